@@ -1,0 +1,121 @@
+//! Two-player environments: a protagonist and an adversary act on the same system.
+//!
+//! The interface follows Gymnasium's semantics (`reset(seed)`, `step` → observation, reward,
+//! `terminated`, `truncated`) with two action slots instead of one, and it reports the torques
+//! that actually reached the system (after clipping and noise) so that evaluation and plots show
+//! what happened, not what was asked for.
+//!
+//! Why this shape: everything an environment returns is borrowed from buffers the environment
+//! owns ([`Step`]), so a step allocates nothing (the simulated pendulum does tens of millions of
+//! steps a second), and an environment served over the network fills the same buffers from a
+//! message. Errors are values ([`EnvError`]), never panics: a NaN action or a dropped connection
+//! must reach the user as one clear line.
+//!
+//! A new environment is one new file implementing [`Env`], plus one line in [`registry`].
+
+pub mod pendulum;
+pub mod registry;
+
+use thiserror::Error;
+
+/// What can go wrong in an environment. Every variant names the problem in one line.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum EnvError {
+    #[error("invalid {who} action: expected {expected} value(s), got {got}")]
+    ActionLength {
+        who: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("invalid {who} action: value {index} is {value} (actions must be finite numbers)")]
+    NonFiniteAction {
+        who: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("invalid environment parameter `{name}`: {reason}")]
+    InvalidParameter { name: String, reason: String },
+    #[error("step called before reset: call reset first")]
+    NotReset,
+    #[error("step called after the episode ended (terminated or truncated): call reset first")]
+    EpisodeOver,
+    #[error("invalid state: {0}")]
+    InvalidState(String),
+    #[error("unknown environment `{0}` (run `ara3c env list` to see the environments)")]
+    Unknown(String),
+    #[error("environment connection failed: {0}")]
+    Connection(String),
+}
+
+/// Sizes and bounds of an environment, fixed for its lifetime.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvSpec {
+    /// Registered name, e.g. `pendulum-v1`.
+    pub name: String,
+    pub obs_dim: usize,
+    /// Protagonist action dimension.
+    pub action_dim: usize,
+    /// Adversary action dimension (may differ from the protagonist's, as in RARL's 2-D forces).
+    pub adversary_dim: usize,
+    /// Protagonist actions are clipped to ±`action_bound`.
+    pub action_bound: f64,
+    /// Adversary actions are clipped to ±`adversary_bound` (= difficulty × max torque).
+    pub adversary_bound: f64,
+    /// Steps after which an episode is truncated (`truncated = true`, not a termination).
+    pub time_limit: usize,
+}
+
+/// The result of one step. Slices borrow the environment's own buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step<'a> {
+    pub obs: &'a [f64],
+    pub reward: f64,
+    /// The episode ended for a reason inside the task (never for the pendulum).
+    pub terminated: bool,
+    /// The episode was cut by the time limit; the state is not terminal (bootstrap from it).
+    pub truncated: bool,
+    /// Protagonist torque that reached the system (after clipping and actuator noise).
+    pub applied_protagonist: &'a [f64],
+    /// Adversary torque that reached the system (after clipping).
+    pub applied_adversary: &'a [f64],
+}
+
+/// A two-player environment.
+pub trait Env: Send {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts an episode. `Some(seed)` reseeds the environment's random stream (initial state,
+    /// noise) as Gymnasium does; `None` continues it. Returns the first observation.
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError>;
+
+    /// Advances one step with both players' actions. An empty adversary slice means "no
+    /// adversary" (zero torque). Actions outside the bounds are clipped; non-finite actions and
+    /// wrong lengths are errors and leave the state unchanged.
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError>;
+
+    /// The internal state (for the pendulum `[theta, thetadot]`, theta not wrapped).
+    fn state(&self) -> Vec<f64>;
+
+    /// Sets the internal state exactly and returns the matching observation, as after a reset
+    /// (the step counter restarts).
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError>;
+
+    /// Changes the adversary's bound (difficulty × max torque) between episodes, for schedules.
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError>;
+}
+
+/// Checks an action slice: length and finiteness. Shared by every environment so that the
+/// error messages are the same everywhere.
+pub fn check_action(who: &'static str, action: &[f64], expected: usize) -> Result<(), EnvError> {
+    if action.len() != expected {
+        return Err(EnvError::ActionLength {
+            who,
+            expected,
+            got: action.len(),
+        });
+    }
+    if let Some((index, &value)) = action.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(EnvError::NonFiniteAction { who, index, value });
+    }
+    Ok(())
+}

@@ -1,0 +1,580 @@
+//! The pendulum swing-up task as a two-player game, exactly as Gymnasium's `Pendulum-v1` and gym's
+//! 2017 `Pendulum-v0` (the AR-A3C paper's), plus the physical variations robustness tests need.
+//!
+//! # Exactness
+//! With default physics (no end mass, damping, friction, noise or impact, no adversary) a step
+//! reproduces the reference implementations bit for bit (`../shared/golden/`):
+//! - `v1`: Gymnasium receives a float32 action and NumPy 2 treats Python-float scalars as "weak",
+//!   so the torque term `3/(m l²)·u` and the action cost `0.001·u²` are float32, the rest float64.
+//!   The observation is float32 (stored here as the exactly representable f64).
+//! - `v0`: all float64, gravity written `-3g/(2l)·sin(θ + π)`, and the angle is integrated with
+//!   the velocity *before* the velocity is clipped.
+//!
+//! Each extra term is added only when it is non-zero so that the default path is the reference
+//! formula written the reference's way.
+//!
+//! # Generalised physics
+//! A point mass `m_c` at the rod's end (the paper's clog) gives inertia about the pivot
+//! `I = m l²/3 + m_c l²` and gravity torque `(m/2 + m_c) g l sin θ`; with `m_c = 0` these reduce
+//! to gym's `3g/(2l)` and `3/(m l²)` (and then gym's own expressions are used). Viscous damping
+//! `−b θ̇` and Coulomb friction `−μ sign θ̇` are torques; the external impact is a torque over a step
+//! range that bypasses the actuator (it is not clipped and not in the action cost).
+//!
+//! # The two players
+//! The adversary's torque is clipped to ±D·max_torque (D = difficulty). How the torques reach the
+//! system is [`ActuatorModel`]: the default is `single-actuator` because the paper's simulation
+//! results were produced that way (its code sent the sum to gym, which clipped it to ±2);
+//! `two-motors` models the dual-motor rig of section 4.4.
+
+use super::{check_action, Env, EnvError, EnvSpec, Step};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+use std::fmt;
+use std::str::FromStr;
+
+/// Which reference the dynamics reproduce.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Version {
+    /// gym 2017 `Pendulum-v0`: integrate θ with the unclipped θ̇', then clip θ̇'; all float64.
+    V0,
+    /// Gymnasium `Pendulum-v1`: clip θ̇' first; float32 action terms.
+    V1,
+}
+
+/// How the protagonist's and adversary's torques reach the pendulum.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActuatorModel {
+    /// The paper's simulation code: the sum goes to one actuator, clipped to ±max_torque; the
+    /// action cost uses the applied total.
+    #[default]
+    SingleActuator,
+    /// The rig: each motor is clipped on its own and the torques add; the action cost uses the
+    /// protagonist's torque only.
+    TwoMotors,
+}
+
+impl FromStr for ActuatorModel {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "single-actuator" => Ok(Self::SingleActuator),
+            "two-motors" => Ok(Self::TwoMotors),
+            _ => Err(format!(
+                "unknown actuator model `{s}` (choose single-actuator or two-motors)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for ActuatorModel {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::SingleActuator => "single-actuator",
+            Self::TwoMotors => "two-motors",
+        })
+    }
+}
+
+/// An external torque of `torque` N·m applied on steps `start .. start + steps` of an episode
+/// (steps counted from 0). Written `TORQUE@STEP:STEPS` on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Impact {
+    pub torque: f64,
+    pub start: usize,
+    pub steps: usize,
+}
+
+impl Impact {
+    fn active(&self, step: usize) -> bool {
+        step >= self.start && step - self.start < self.steps
+    }
+}
+
+impl FromStr for Impact {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("invalid impact `{s}`: expected TORQUE@STEP:STEPS, e.g. 6@100:5");
+        let (torque, rest) = s.split_once('@').ok_or_else(bad)?;
+        let (start, steps) = rest.split_once(':').ok_or_else(bad)?;
+        let torque: f64 = torque.trim().parse().map_err(|_| bad())?;
+        if !torque.is_finite() {
+            return Err(bad());
+        }
+        Ok(Impact {
+            torque,
+            start: start.trim().parse().map_err(|_| bad())?,
+            steps: steps.trim().parse().map_err(|_| bad())?,
+        })
+    }
+}
+
+impl fmt::Display for Impact {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}@{}:{}", self.torque, self.start, self.steps)
+    }
+}
+
+/// Physical and game parameters of the pendulum. Defaults are Gymnasium's / gym's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PendulumConfig {
+    /// Gravity (m/s²). Gymnasium default 10.
+    pub g: f64,
+    /// Rod mass (kg).
+    pub m: f64,
+    /// Rod length (m).
+    pub l: f64,
+    /// Integration step (s).
+    pub dt: f64,
+    /// Angular speed limit (rad/s).
+    pub max_speed: f64,
+    /// Actuator limit (N·m); the protagonist's action bound.
+    pub max_torque: f64,
+    /// Episode length before truncation.
+    pub time_limit: usize,
+    /// Initial θ drawn uniformly from this range at reset (θ = 0 is upright).
+    pub init_theta: [f64; 2],
+    /// Initial θ̇ drawn uniformly from this range at reset.
+    pub init_thetadot: [f64; 2],
+    /// Difficulty D: the adversary's torque is clipped to ±D·max_torque. 0 is the plain task.
+    pub difficulty: f64,
+    pub actuator: ActuatorModel,
+    /// Point mass at the rod's end (kg), the paper's clog.
+    pub end_mass: f64,
+    /// Viscous damping coefficient (N·m·s/rad).
+    pub damping: f64,
+    /// Coulomb friction torque (N·m).
+    pub friction: f64,
+    /// Standard deviation of Gaussian noise added to the protagonist's torque before the
+    /// actuator (the paper's "system inherent noise").
+    pub actuator_noise: f64,
+    /// Standard deviation of Gaussian noise added to each observation component.
+    pub obs_noise: f64,
+    /// An external torque over a step range.
+    pub impact: Option<Impact>,
+}
+
+impl Default for PendulumConfig {
+    fn default() -> Self {
+        PendulumConfig {
+            g: 10.0,
+            m: 1.0,
+            l: 1.0,
+            dt: 0.05,
+            max_speed: 8.0,
+            max_torque: 2.0,
+            time_limit: 200,
+            init_theta: [-PI, PI],
+            init_thetadot: [-1.0, 1.0],
+            difficulty: 0.0,
+            actuator: ActuatorModel::SingleActuator,
+            end_mass: 0.0,
+            damping: 0.0,
+            friction: 0.0,
+            actuator_noise: 0.0,
+            obs_noise: 0.0,
+            impact: None,
+        }
+    }
+}
+
+fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
+    EnvError::InvalidParameter {
+        name: name.to_string(),
+        reason: reason.into(),
+    }
+}
+
+impl PendulumConfig {
+    /// Checks every parameter; the error names the first invalid one.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let positive = [
+            ("m", self.m),
+            ("l", self.l),
+            ("dt", self.dt),
+            ("max_speed", self.max_speed),
+            ("max_torque", self.max_torque),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(name, format!("must be a positive number, got {v}")));
+            }
+        }
+        let non_negative = [
+            ("difficulty", self.difficulty),
+            ("end_mass", self.end_mass),
+            ("damping", self.damping),
+            ("friction", self.friction),
+            ("actuator_noise", self.actuator_noise),
+            ("obs_noise", self.obs_noise),
+        ];
+        for (name, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(name, format!("must be zero or positive, got {v}")));
+            }
+        }
+        if !self.g.is_finite() {
+            return Err(invalid(
+                "g",
+                format!("must be a finite number, got {}", self.g),
+            ));
+        }
+        if self.time_limit == 0 {
+            return Err(invalid("time_limit", "must be at least 1 step"));
+        }
+        for (name, [lo, hi]) in [
+            ("init_theta", self.init_theta),
+            ("init_thetadot", self.init_thetadot),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(invalid(
+                    name,
+                    format!(
+                        "must be a finite range [low, high] with low <= high, got [{lo}, {hi}]"
+                    ),
+                ));
+            }
+        }
+        if let Some(impact) = &self.impact {
+            if !impact.torque.is_finite() {
+                return Err(invalid("impact", "torque must be a finite number"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the physics are exactly the reference's (then gym's own formula is used).
+    fn is_reference_body(&self) -> bool {
+        self.end_mass == 0.0
+    }
+}
+
+/// Python's float `%` (floor modulo: the result takes the divisor's sign), as NumPy's
+/// `remainder`; `angle_normalize` depends on it to the last bit.
+fn py_mod(a: f64, b: f64) -> f64 {
+    let m = a % b; // C fmod
+    if m != 0.0 {
+        if (b < 0.0) != (m < 0.0) {
+            m + b
+        } else {
+            m
+        }
+    } else {
+        0.0f64.copysign(b)
+    }
+}
+
+/// Gym's `angle_normalize`: `((x + π) % 2π) − π`.
+#[inline]
+pub fn angle_normalize(x: f64) -> f64 {
+    let y = x + PI;
+    // fmod returns its argument unchanged when 0 <= y < 2π: skip the division there.
+    if (0.0..2.0 * PI).contains(&y) {
+        y - PI
+    } else {
+        py_mod(y, 2.0 * PI) - PI
+    }
+}
+
+/// The two-player pendulum.
+pub struct Pendulum {
+    version: Version,
+    cfg: PendulumConfig,
+    spec: EnvSpec,
+    theta: f64,
+    thetadot: f64,
+    /// sin θ of the current state, cached from the last observation (same value, same bits).
+    sin_theta: f64,
+    steps: usize,
+    started: bool,
+    done: bool,
+    rng: ChaCha8Rng,
+    /// Gravity coefficient: θ̈ gets `grav · sin θ` (v1) or `grav · sin(θ + π)` (v0).
+    grav: f64,
+    /// Torque to angular acceleration: 1/I.
+    torque_coef: f64,
+    obs: [f64; 3],
+    applied_p: [f64; 1],
+    applied_a: [f64; 1],
+}
+
+impl Pendulum {
+    pub fn new(version: Version, cfg: PendulumConfig, name: &str) -> Result<Self, EnvError> {
+        cfg.validate()?;
+        let (g, m, l, mc) = (cfg.g, cfg.m, cfg.l, cfg.end_mass);
+        let (grav, torque_coef) = if cfg.is_reference_body() {
+            let torque_coef = 3.0 / (m * (l * l));
+            match version {
+                Version::V1 => (3.0 * g / (2.0 * l), torque_coef),
+                Version::V0 => (-3.0 * g / (2.0 * l), torque_coef),
+            }
+        } else {
+            let inertia = m * l * l / 3.0 + mc * l * l;
+            let grav = (m / 2.0 + mc) * g * l / inertia;
+            match version {
+                Version::V1 => (grav, 1.0 / inertia),
+                Version::V0 => (-grav, 1.0 / inertia),
+            }
+        };
+        let spec = EnvSpec {
+            name: name.to_string(),
+            obs_dim: 3,
+            action_dim: 1,
+            adversary_dim: 1,
+            action_bound: cfg.max_torque,
+            adversary_bound: cfg.difficulty * cfg.max_torque,
+            time_limit: cfg.time_limit,
+        };
+        Ok(Pendulum {
+            version,
+            cfg,
+            spec,
+            theta: 0.0,
+            thetadot: 0.0,
+            sin_theta: 0.0,
+            steps: 0,
+            started: false,
+            done: false,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            grav,
+            torque_coef,
+            obs: [0.0; 3],
+            applied_p: [0.0],
+            applied_a: [0.0],
+        })
+    }
+
+    pub fn config(&self) -> &PendulumConfig {
+        &self.cfg
+    }
+
+    pub fn version(&self) -> Version {
+        self.version
+    }
+
+    /// Steps taken in the current episode.
+    pub fn elapsed_steps(&self) -> usize {
+        self.steps
+    }
+
+    fn noise(&mut self, std: f64) -> f64 {
+        let z: f64 = self.rng.sample(StandardNormal);
+        std * z
+    }
+
+    /// Writes the observation of the current state, caching sin θ for the next step.
+    fn observe(&mut self) {
+        let (s, c) = self.theta.sin_cos();
+        self.sin_theta = s;
+        let mut obs = [c, s, self.thetadot];
+        if self.cfg.obs_noise > 0.0 {
+            let std = self.cfg.obs_noise;
+            for o in &mut obs {
+                *o += self.noise(std);
+            }
+        }
+        if self.version == Version::V1 {
+            // Gymnasium returns float32 observations.
+            for o in &mut obs {
+                *o = *o as f32 as f64;
+            }
+        }
+        self.obs = obs;
+    }
+
+    fn start_episode(&mut self) -> &[f64] {
+        self.steps = 0;
+        self.started = true;
+        self.done = false;
+        self.observe();
+        &self.obs
+    }
+}
+
+impl Env for Pendulum {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        let [tl, th] = self.cfg.init_theta;
+        let [dl, dh] = self.cfg.init_thetadot;
+        let u1: f64 = self.rng.random();
+        let u2: f64 = self.rng.random();
+        self.theta = tl + (th - tl) * u1;
+        self.thetadot = dl + (dh - dl) * u2;
+        Ok(self.start_episode())
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        check_action("protagonist", protagonist, 1)?;
+        if !adversary.is_empty() {
+            check_action("adversary", adversary, 1)?;
+        }
+        if !self.started {
+            return Err(EnvError::NotReset);
+        }
+        if self.done {
+            return Err(EnvError::EpisodeOver);
+        }
+        let max_t = self.cfg.max_torque;
+        let mut a_p = protagonist[0];
+        if self.cfg.actuator_noise > 0.0 {
+            a_p += self.noise(self.cfg.actuator_noise);
+        }
+        let adv_bound = self.spec.adversary_bound;
+        let a_a = adversary
+            .first()
+            .map_or(0.0, |a| a.clamp(-adv_bound, adv_bound));
+        let v1 = self.version == Version::V1;
+        // Round to what Gymnasium would receive (a float32 action) in v1.
+        let round = |x: f64| if v1 { x as f32 as f64 } else { x };
+        let (total, cost_u, applied_p) = match self.cfg.actuator {
+            ActuatorModel::SingleActuator => {
+                let total = if a_a == 0.0 {
+                    round(a_p).clamp(-max_t, max_t)
+                } else {
+                    round(a_p + a_a).clamp(-max_t, max_t)
+                };
+                (total, total, round(a_p).clamp(-max_t, max_t))
+            }
+            ActuatorModel::TwoMotors => {
+                let p = round(a_p).clamp(-max_t, max_t);
+                (if a_a == 0.0 { p } else { round(p + a_a) }, p, p)
+            }
+        };
+        self.applied_p = [applied_p];
+        self.applied_a = [total - applied_p];
+
+        let (th, thdot) = (self.theta, self.thetadot);
+        let (action_cost, torque_term) = if v1 {
+            let u = total as f32;
+            let cost_u = cost_u as f32;
+            (
+                (0.001f32 * (cost_u * cost_u)) as f64,
+                ((self.torque_coef as f32) * u) as f64,
+            )
+        } else {
+            (0.001 * (cost_u * cost_u), self.torque_coef * total)
+        };
+        let costs = angle_normalize(th).powi(2) + 0.1 * (thdot * thdot) + action_cost;
+
+        let gravity_term = match self.version {
+            Version::V1 => self.grav * self.sin_theta,
+            Version::V0 => self.grav * (th + PI).sin(),
+        };
+        let mut external = 0.0;
+        if let Some(impact) = &self.cfg.impact {
+            if impact.active(self.steps) {
+                external += impact.torque;
+            }
+        }
+        if self.cfg.damping != 0.0 {
+            external -= self.cfg.damping * thdot;
+        }
+        if self.cfg.friction != 0.0 && thdot != 0.0 {
+            external -= self.cfg.friction * thdot.signum();
+        }
+        let acc = if external == 0.0 {
+            gravity_term + torque_term
+        } else {
+            gravity_term + torque_term + self.torque_coef * external
+        };
+        let max_s = self.cfg.max_speed;
+        let newthdot = thdot + acc * self.cfg.dt;
+        let (newth, newthdot) = match self.version {
+            Version::V1 => {
+                let v = newthdot.clamp(-max_s, max_s);
+                (th + v * self.cfg.dt, v)
+            }
+            Version::V0 => (th + newthdot * self.cfg.dt, newthdot.clamp(-max_s, max_s)),
+        };
+        self.theta = newth;
+        self.thetadot = newthdot;
+        self.steps += 1;
+        self.observe();
+        let truncated = self.steps >= self.cfg.time_limit;
+        self.done = truncated;
+        Ok(Step {
+            obs: &self.obs,
+            reward: -costs,
+            terminated: false,
+            truncated,
+            applied_protagonist: &self.applied_p,
+            applied_adversary: &self.applied_a,
+        })
+    }
+
+    fn state(&self) -> Vec<f64> {
+        vec![self.theta, self.thetadot]
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        match state {
+            [th, thdot] if th.is_finite() && thdot.is_finite() => {
+                self.theta = *th;
+                self.thetadot = *thdot;
+                Ok(self.start_episode())
+            }
+            _ => Err(EnvError::InvalidState(format!(
+                "the pendulum's state is [theta, thetadot] (two finite numbers), got {state:?}"
+            ))),
+        }
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        if !(difficulty.is_finite() && difficulty >= 0.0) {
+            return Err(invalid(
+                "difficulty",
+                format!("must be zero or positive, got {difficulty}"),
+            ));
+        }
+        self.cfg.difficulty = difficulty;
+        self.spec.adversary_bound = difficulty * self.cfg.max_torque;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn py_mod_matches_python_floor_modulo() {
+        // Values from CPython: -1.0 % 6.283185307179586, 7.0 % 6.283185307179586, -0.0 % 2.0
+        assert_eq!(py_mod(-1.0, 2.0 * PI), 5.283185307179586);
+        assert_eq!(py_mod(7.0, 2.0 * PI), 0.7168146928204138);
+        assert!(py_mod(-0.0, 2.0).is_sign_positive());
+        assert_eq!(py_mod(-2.0 * PI, 2.0 * PI), 0.0);
+    }
+
+    #[test]
+    fn angle_normalize_wraps_into_range() {
+        for k in -20..20 {
+            let x = k as f64 * 0.77;
+            let y = angle_normalize(x);
+            assert!((-PI..PI).contains(&y), "{x} -> {y}");
+            let turns = (x - y) / (2.0 * PI);
+            assert!((turns - turns.round()).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn impact_parses_and_rejects() {
+        let i: Impact = "6.5@100:5".parse().unwrap();
+        assert_eq!((i.torque, i.start, i.steps), (6.5, 100, 5));
+        assert!(i.active(100) && i.active(104) && !i.active(105) && !i.active(99));
+        for bad in ["6", "6@1", "x@1:2", "6@-1:2", "nan@1:1"] {
+            assert!(bad.parse::<Impact>().is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,9 @@
+//! ara3c: adversary-robust A3C (AR-A3C) for robust reinforcement learning.
+//!
+//! The library holds everything; the `ara3c` binary only parses the command line and calls it.
+//! See `ARCHITECTURE.md` for the map.
+
+pub mod env;
+pub mod golden;
+pub mod nn;
+pub mod optim;

@@ -1,0 +1,969 @@
+//! Small, explicit multilayer perceptrons with hand-derived backward passes.
+//!
+//! # Why hand-written
+//!
+//! The networks used by AR-A3C are tiny: the actor maps a 3-dimensional
+//! observation through one hidden layer of 200 units to two heads (μ and σ),
+//! the critic maps it through 100 hidden units to one value. At this size a
+//! general tensor library spends almost all of its time in dispatch,
+//! allocation and graph bookkeeping. Measured with candle: 5.2 µs per acting
+//! forward pass and 121 µs per forward + backward + RMSProp step on 10
+//! samples; a plain hand-written version takes 0.17 µs and 8 µs. So this
+//! module implements a small MLP directly on flat parameter vectors, with
+//! the gradients derived by hand (checked against finite differences in
+//! `tests/gradients.rs`).
+//!
+//! # Layout
+//!
+//! All parameters of a network live in one flat slice (`&[T]`, length
+//! [`Mlp::param_count`]); [`LayerInfo`] records where each linear layer's
+//! weight and bias live. Weights are stored *transposed*: `in_dim` rows of
+//! `out_dim` contiguous values, so element `W[o][i]` of the usual `[out, in]`
+//! matrix is at `weight_offset + i * out_dim + o`. With that layout the
+//! forward pass of a wide layer is a sequence of axpy operations over
+//! `out_dim` contiguous values, which the compiler vectorises. Each layer's
+//! bias directly follows its weight.
+//!
+//! Forward and backward passes use a reusable [`Workspace`] that caches the
+//! pre-activations and activations of a batch; after the first call with a
+//! given batch size nothing is allocated.
+
+use std::fmt;
+use std::str::FromStr;
+
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+/// Floating-point element type of parameters and activations (`f32` or `f64`).
+///
+/// Note: `num_traits::ToPrimitive` (a supertrait of `Float`) also has a method
+/// named `to_f64`, so in generic code call `Scalar::to_f64(x)`.
+pub trait Scalar:
+    num_traits::Float + Default + Copy + Send + Sync + fmt::Debug + std::iter::Sum + 'static
+{
+    /// Converts from `f64` (rounding for `f32`).
+    fn from_f64(x: f64) -> Self;
+    /// Converts to `f64`.
+    fn to_f64(self) -> f64;
+}
+
+impl Scalar for f32 {
+    #[inline(always)]
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Scalar for f64 {
+    #[inline(always)]
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+#[inline(always)]
+fn c<T: Scalar>(x: f64) -> T {
+    T::from_f64(x)
+}
+
+/// ln(2π) / 2.
+const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+
+/// Lower bound added to the softplus of the σ head (as in the original code).
+pub const SIGMA_FLOOR: f64 = 1e-4;
+
+/// Hidden-layer activation function.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Activation {
+    /// min(max(x, 0), 6) (TF `relu6`, the original code's choice).
+    Relu6,
+    /// max(x, 0).
+    Relu,
+    /// tanh(x).
+    Tanh,
+}
+
+impl Activation {
+    /// All activations, in declaration order.
+    pub const ALL: [Activation; 3] = [Activation::Relu6, Activation::Relu, Activation::Tanh];
+
+    /// The lowercase name ("relu6", "relu", "tanh"), as accepted by `FromStr`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Activation::Relu6 => "relu6",
+            Activation::Relu => "relu",
+            Activation::Tanh => "tanh",
+        }
+    }
+
+    /// Applies the activation to one value.
+    #[inline(always)]
+    pub fn apply<T: Scalar>(self, z: T) -> T {
+        match self {
+            Activation::Relu6 => relu6(z),
+            Activation::Relu => relu(z),
+            Activation::Tanh => z.tanh(),
+        }
+    }
+
+    /// Derivative at pre-activation `z` (with `a = apply(z)`). For relu6 it
+    /// is 1 for 0 < z < 6 and 0 elsewhere; for relu 1 for z > 0 (like TF).
+    #[inline(always)]
+    pub fn derivative<T: Scalar>(self, z: T, a: T) -> T {
+        match self {
+            Activation::Relu6 => {
+                if z > T::zero() && z < c(6.0) {
+                    T::one()
+                } else {
+                    T::zero()
+                }
+            }
+            Activation::Relu => {
+                if z > T::zero() {
+                    T::one()
+                } else {
+                    T::zero()
+                }
+            }
+            Activation::Tanh => T::one() - a * a,
+        }
+    }
+
+    /// a[i] = f(z[i]).
+    fn apply_slice<T: Scalar>(self, z: &[T], a: &mut [T]) {
+        match self {
+            Activation::Relu6 => a.iter_mut().zip(z).for_each(|(a, &z)| *a = relu6(z)),
+            Activation::Relu => a.iter_mut().zip(z).for_each(|(a, &z)| *a = relu(z)),
+            Activation::Tanh => a.iter_mut().zip(z).for_each(|(a, &z)| *a = z.tanh()),
+        }
+    }
+
+    /// delta[i] *= f'(z[i]).
+    fn mul_derivative_slice<T: Scalar>(self, z: &[T], a: &[T], delta: &mut [T]) {
+        let zero = T::zero();
+        let six: T = c(6.0);
+        match self {
+            Activation::Relu6 => delta.iter_mut().zip(z).for_each(|(d, &z)| {
+                if !(z > zero && z < six) {
+                    *d = zero
+                }
+            }),
+            Activation::Relu => delta.iter_mut().zip(z).for_each(|(d, &z)| {
+                if !(z > zero) {
+                    *d = zero
+                }
+            }),
+            Activation::Tanh => delta
+                .iter_mut()
+                .zip(a)
+                .for_each(|(d, &a)| *d = *d * (T::one() - a * a)),
+        }
+    }
+}
+
+#[inline(always)]
+fn relu<T: Scalar>(z: T) -> T {
+    if z > T::zero() {
+        z
+    } else {
+        T::zero()
+    }
+}
+
+#[inline(always)]
+fn relu6<T: Scalar>(z: T) -> T {
+    let six: T = c(6.0);
+    if z > T::zero() {
+        if z < six {
+            z
+        } else {
+            six
+        }
+    } else {
+        T::zero()
+    }
+}
+
+impl fmt::Display for Activation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Activation {
+    type Err = String;
+
+    /// Parses "relu6", "relu" or "tanh" (case-insensitive).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let t = s.trim();
+        Activation::ALL
+            .into_iter()
+            .find(|a| a.name().eq_ignore_ascii_case(t))
+            .ok_or_else(|| format!("unknown activation '{s}': valid choices are relu6, relu, tanh"))
+    }
+}
+
+/// Numerically stable softplus ln(1 + eᶻ) = max(z, 0) + ln(1 + e^(−|z|)).
+#[inline(always)]
+pub fn softplus<T: Scalar>(z: T) -> T {
+    z.max(T::zero()) + (-z.abs()).exp().ln_1p()
+}
+
+/// Numerically stable logistic sigmoid 1 / (1 + e^(−z)) (the derivative of softplus).
+#[inline(always)]
+pub fn sigmoid<T: Scalar>(z: T) -> T {
+    if z >= T::zero() {
+        T::one() / (T::one() + (-z).exp())
+    } else {
+        let e = z.exp();
+        e / (T::one() + e)
+    }
+}
+
+/// log N(a | μ, σ²) of a one-dimensional Gaussian.
+pub fn log_prob_gaussian(a: f64, mu: f64, sigma: f64) -> f64 {
+    let u = (a - mu) / sigma;
+    -0.5 * u * u - sigma.ln() - HALF_LN_2PI
+}
+
+/// Differential entropy of a one-dimensional Gaussian: ½ + ½ ln 2π + ln σ.
+pub fn entropy_gaussian(sigma: f64) -> f64 {
+    0.5 + HALF_LN_2PI + sigma.ln()
+}
+
+/// One linear layer's place in the flat parameter vector.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerInfo {
+    pub name: String,
+    pub in_dim: usize,
+    pub out_dim: usize,
+    pub weight_offset: usize,
+    pub bias_offset: usize,
+}
+
+impl LayerInfo {
+    /// Number of weight entries (`in_dim * out_dim`).
+    pub fn weight_len(&self) -> usize {
+        self.in_dim * self.out_dim
+    }
+
+    /// The stored (transposed, `[in][out]`) weight slice.
+    pub fn weight<'a, T>(&self, params: &'a [T]) -> &'a [T] {
+        &params[self.weight_offset..self.weight_offset + self.weight_len()]
+    }
+
+    /// The bias slice (`out_dim` values).
+    pub fn bias<'a, T>(&self, params: &'a [T]) -> &'a [T] {
+        &params[self.bias_offset..self.bias_offset + self.out_dim]
+    }
+
+    /// Mutable stored weight (`[in][out]`) and bias slices.
+    pub fn weight_bias_mut<'a, T>(&self, params: &'a mut [T]) -> (&'a mut [T], &'a mut [T]) {
+        debug_assert_eq!(self.bias_offset, self.weight_offset + self.weight_len());
+        params[self.weight_offset..self.bias_offset + self.out_dim].split_at_mut(self.weight_len())
+    }
+
+    /// The weight in the usual row-major `[out, in]` order.
+    pub fn weight_out_in<T: Scalar>(&self, params: &[T]) -> Vec<T> {
+        let w = self.weight(params);
+        let mut res = vec![T::zero(); self.weight_len()];
+        for (o, row) in res.chunks_exact_mut(self.in_dim).enumerate() {
+            for (i, r) in row.iter_mut().enumerate() {
+                *r = w[i * self.out_dim + o];
+            }
+        }
+        res
+    }
+
+    /// Inverse of [`LayerInfo::weight_out_in`]: writes a row-major `[out, in]`
+    /// weight into the (transposed) parameter storage.
+    pub fn set_weight_out_in<T: Copy>(&self, params: &mut [T], w_out_in: &[T]) {
+        assert_eq!(
+            w_out_in.len(),
+            self.weight_len(),
+            "weight of layer {}",
+            self.name
+        );
+        let (w, _) = self.weight_bias_mut(params);
+        for (o, row) in w_out_in.chunks_exact(self.in_dim).enumerate() {
+            for (i, &v) in row.iter().enumerate() {
+                w[i * self.out_dim + o] = v;
+            }
+        }
+    }
+}
+
+/// A multilayer perceptron: hidden trunk layers named "hidden0", "hidden1",
+/// … each followed by the activation, then one or more linear heads (no
+/// activation) reading the last hidden layer (or the input if there is no
+/// hidden layer).
+///
+/// Parameters are ordered layer by layer (hidden layers, then heads in the
+/// given order), each as weight (transposed) followed by bias.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    input: usize,
+    hidden: Vec<usize>,
+    activation: Activation,
+    heads: Vec<(String, usize)>,
+    layers: Vec<LayerInfo>,
+    param_count: usize,
+}
+
+impl Mlp {
+    /// Builds the layer table. Panics on a zero size or when `heads` is empty.
+    pub fn new(
+        input: usize,
+        hidden: &[usize],
+        activation: Activation,
+        heads: &[(&str, usize)],
+    ) -> Mlp {
+        assert!(input > 0, "input dimension must be positive");
+        assert!(
+            hidden.iter().all(|&h| h > 0),
+            "hidden sizes must be positive"
+        );
+        assert!(!heads.is_empty(), "an Mlp needs at least one head");
+        assert!(
+            heads.iter().all(|&(_, d)| d > 0),
+            "head sizes must be positive"
+        );
+        let mut layers = Vec::with_capacity(hidden.len() + heads.len());
+        let mut offset = 0;
+        let mut push = |name: String, in_dim: usize, out_dim: usize| {
+            let weight_offset = offset;
+            let bias_offset = weight_offset + in_dim * out_dim;
+            offset = bias_offset + out_dim;
+            layers.push(LayerInfo {
+                name,
+                in_dim,
+                out_dim,
+                weight_offset,
+                bias_offset,
+            });
+        };
+        let mut prev = input;
+        for (l, &h) in hidden.iter().enumerate() {
+            push(format!("hidden{l}"), prev, h);
+            prev = h;
+        }
+        for &(name, d) in heads {
+            push(name.to_string(), prev, d);
+        }
+        Mlp {
+            input,
+            hidden: hidden.to_vec(),
+            activation,
+            heads: heads.iter().map(|&(n, d)| (n.to_string(), d)).collect(),
+            layers,
+            param_count: offset,
+        }
+    }
+
+    /// All linear layers: hidden layers first, then heads.
+    pub fn layers(&self) -> &[LayerInfo] {
+        &self.layers
+    }
+
+    /// The layer with the given name.
+    pub fn layer(&self, name: &str) -> Option<&LayerInfo> {
+        self.layers.iter().find(|l| l.name == name)
+    }
+
+    /// The layer of head `head`.
+    pub fn head_layer(&self, head: usize) -> &LayerInfo {
+        &self.layers[self.hidden.len() + head]
+    }
+
+    /// Total number of parameters.
+    pub fn param_count(&self) -> usize {
+        self.param_count
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.input
+    }
+
+    pub fn hidden(&self) -> &[usize] {
+        &self.hidden
+    }
+
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    /// Head names and output sizes.
+    pub fn heads(&self) -> &[(String, usize)] {
+        &self.heads
+    }
+
+    /// Weights N(0, std²) (the original code uses TF `random_normal_initializer(0, 0.1)`),
+    /// biases zero (the `tf.layers.dense` default).
+    pub fn init_params<T: Scalar, R: Rng + ?Sized>(&self, rng: &mut R, std: f64) -> Vec<T> {
+        let mut params = vec![T::zero(); self.param_count];
+        for layer in &self.layers {
+            let (w, _) = layer.weight_bias_mut(&mut params);
+            for v in w {
+                let z: f64 = rng.sample(StandardNormal);
+                *v = c(z * std);
+            }
+        }
+        params
+    }
+
+    /// Forward a batch of `n` inputs (row-major `[n][input]`); outputs are read
+    /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
+    pub fn forward<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
+        assert_eq!(params.len(), self.param_count, "parameter count");
+        assert_eq!(
+            inputs.len(),
+            n * self.input,
+            "inputs must be [n][input_dim]"
+        );
+        ws.check(self);
+        ws.prepare(n);
+        ws.input.copy_from_slice(inputs);
+        let nh = self.hidden.len();
+        let Workspace {
+            input, z, a, out, ..
+        } = ws;
+        for l in 0..nh {
+            let li = &self.layers[l];
+            let (prev, rest) = a.split_at_mut(l);
+            let x: &[T] = if l == 0 { input } else { &prev[l - 1] };
+            linear_forward(
+                li.weight(params),
+                li.bias(params),
+                x,
+                &mut z[l],
+                li.in_dim,
+                li.out_dim,
+            );
+            self.activation.apply_slice(&z[l], &mut rest[0]);
+        }
+        let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
+        for (k, y) in out.iter_mut().enumerate() {
+            let li = &self.layers[nh + k];
+            linear_forward(
+                li.weight(params),
+                li.bias(params),
+                x,
+                y,
+                li.in_dim,
+                li.out_dim,
+            );
+        }
+    }
+
+    /// Output of head `head` from the last forward pass, `[n][head_dim]`.
+    pub fn head_output<'a, T: Scalar>(&self, ws: &'a Workspace<T>, head: usize) -> &'a [T] {
+        &ws.out[head]
+    }
+
+    /// Backward from d(loss)/d(head outputs) (one slice per head, each
+    /// `[n][head_dim]`); ACCUMULATES (`+=`) into `grads` (length
+    /// `param_count`). Uses the cache from the last forward pass.
+    pub fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &mut Workspace<T>,
+        d_heads: &[&[T]],
+        grads: &mut [T],
+    ) {
+        assert_eq!(params.len(), self.param_count, "parameter count");
+        assert_eq!(grads.len(), self.param_count, "gradient length");
+        assert_eq!(
+            d_heads.len(),
+            self.heads.len(),
+            "one gradient slice per head"
+        );
+        ws.check(self);
+        let n = ws.n;
+        let nh = self.hidden.len();
+        let Workspace {
+            input, z, a, delta, ..
+        } = ws;
+        if nh > 0 {
+            delta[nh - 1].fill(T::zero());
+        }
+        for (k, &d) in d_heads.iter().enumerate() {
+            let li = &self.layers[nh + k];
+            assert_eq!(d.len(), n * li.out_dim, "gradient of head {}", li.name);
+            let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
+            let (gw, gb) = li.weight_bias_mut(grads);
+            linear_backward_params(gw, gb, x, d, li.in_dim, li.out_dim);
+            if nh > 0 {
+                linear_backward_input(
+                    li.weight(params),
+                    d,
+                    &mut delta[nh - 1],
+                    li.in_dim,
+                    li.out_dim,
+                );
+            }
+        }
+        for l in (0..nh).rev() {
+            let li = &self.layers[l];
+            let (lo, hi) = delta.split_at_mut(l);
+            let d = &mut hi[0];
+            self.activation.mul_derivative_slice(&z[l], &a[l], d);
+            let x: &[T] = if l == 0 { input } else { &a[l - 1] };
+            let (gw, gb) = li.weight_bias_mut(grads);
+            linear_backward_params(gw, gb, x, d, li.in_dim, li.out_dim);
+            if l > 0 {
+                let dx = &mut lo[l - 1];
+                dx.fill(T::zero());
+                linear_backward_input(li.weight(params), d, dx, li.in_dim, li.out_dim);
+            }
+        }
+    }
+}
+
+/// Per-batch cache of a forward pass (pre-activations, activations, head
+/// outputs) plus scratch space for the backward pass. Buffers grow on the
+/// first call with a larger batch and are then reused.
+#[derive(Clone, Debug, Default)]
+pub struct Workspace<T> {
+    n: usize,
+    input_dim: usize,
+    hidden: Vec<usize>,
+    head_dims: Vec<usize>,
+    input: Vec<T>,
+    z: Vec<Vec<T>>,
+    a: Vec<Vec<T>>,
+    delta: Vec<Vec<T>>,
+    out: Vec<Vec<T>>,
+    dhead: Vec<Vec<T>>,
+}
+
+impl<T: Scalar> Workspace<T> {
+    pub fn new(mlp: &Mlp) -> Self {
+        let nh = mlp.hidden.len();
+        let nk = mlp.heads.len();
+        Workspace {
+            n: 0,
+            input_dim: mlp.input,
+            hidden: mlp.hidden.clone(),
+            head_dims: mlp.heads.iter().map(|h| h.1).collect(),
+            input: Vec::new(),
+            z: vec![Vec::new(); nh],
+            a: vec![Vec::new(); nh],
+            delta: vec![Vec::new(); nh],
+            out: vec![Vec::new(); nk],
+            dhead: vec![Vec::new(); nk],
+        }
+    }
+
+    /// Batch size of the last forward pass.
+    pub fn batch_size(&self) -> usize {
+        self.n
+    }
+
+    /// Pre-activations of hidden layer `layer` from the last forward pass, `[n][hidden]`.
+    pub fn pre_activation(&self, layer: usize) -> &[T] {
+        &self.z[layer]
+    }
+
+    /// Activations of hidden layer `layer` from the last forward pass, `[n][hidden]`.
+    pub fn activation_output(&self, layer: usize) -> &[T] {
+        &self.a[layer]
+    }
+
+    /// Head `head`'s output from the last forward pass, `[n][head_dim]`.
+    pub fn head(&self, head: usize) -> &[T] {
+        &self.out[head]
+    }
+
+    fn check(&self, mlp: &Mlp) {
+        debug_assert!(
+            self.input_dim == mlp.input
+                && self.hidden == mlp.hidden
+                && self.head_dims.len() == mlp.heads.len()
+                && self
+                    .head_dims
+                    .iter()
+                    .zip(&mlp.heads)
+                    .all(|(a, b)| *a == b.1),
+            "workspace built for a different network"
+        );
+    }
+
+    fn prepare(&mut self, n: usize) {
+        if self.n == n && !self.input.is_empty() {
+            return;
+        }
+        self.n = n;
+        self.input.resize(n * self.input_dim, T::zero());
+        for (l, &h) in self.hidden.iter().enumerate() {
+            self.z[l].resize(n * h, T::zero());
+            self.a[l].resize(n * h, T::zero());
+            self.delta[l].resize(n * h, T::zero());
+        }
+        for (k, &d) in self.head_dims.iter().enumerate() {
+            self.out[k].resize(n * d, T::zero());
+            self.dhead[k].resize(n * d, T::zero());
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Kernels. No `mul_add`: without a hardware FMA target feature it becomes a
+// libm call.
+
+/// Σ a[i]·b[i] with 8 independent accumulators (vectorises for f32/f64).
+#[inline(always)]
+fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [T::zero(); 8];
+    let ca = a.chunks_exact(8);
+    let cb = b.chunks_exact(8);
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for j in 0..8 {
+            acc[j] = acc[j] + x[j] * y[j];
+        }
+    }
+    let mut tail = T::zero();
+    for (&x, &y) in ra.iter().zip(rb) {
+        tail = tail + x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
+/// y += alpha·x.
+#[inline(always)]
+fn axpy<T: Scalar>(alpha: T, x: &[T], y: &mut [T]) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y = *y + alpha * x;
+    }
+}
+
+/// y[s][o] = b[o] + Σ_i x[s][i]·W[o][i] for all samples s (W stored `[in][out]`).
+#[inline]
+fn linear_forward<T: Scalar>(
+    w: &[T],
+    b: &[T],
+    x: &[T],
+    y: &mut [T],
+    in_dim: usize,
+    out_dim: usize,
+) {
+    if out_dim == 1 {
+        let b0 = b[0];
+        for (xr, yv) in x.chunks_exact(in_dim).zip(y.iter_mut()) {
+            *yv = b0 + dot(xr, w);
+        }
+    } else {
+        for (xr, yr) in x.chunks_exact(in_dim).zip(y.chunks_exact_mut(out_dim)) {
+            yr.copy_from_slice(b);
+            for (&xi, wr) in xr.iter().zip(w.chunks_exact(out_dim)) {
+                axpy(xi, wr, yr);
+            }
+        }
+    }
+}
+
+/// gW[i][o] += Σ_s x[s][i]·d[s][o]; gb[o] += Σ_s d[s][o].
+#[inline]
+fn linear_backward_params<T: Scalar>(
+    gw: &mut [T],
+    gb: &mut [T],
+    x: &[T],
+    d: &[T],
+    in_dim: usize,
+    out_dim: usize,
+) {
+    if out_dim == 1 {
+        let mut sb = T::zero();
+        for (xr, &dv) in x.chunks_exact(in_dim).zip(d) {
+            sb = sb + dv;
+            axpy(dv, xr, gw);
+        }
+        gb[0] = gb[0] + sb;
+    } else {
+        for (xr, dr) in x.chunks_exact(in_dim).zip(d.chunks_exact(out_dim)) {
+            axpy(T::one(), dr, gb);
+            for (&xi, gwr) in xr.iter().zip(gw.chunks_exact_mut(out_dim)) {
+                axpy(xi, dr, gwr);
+            }
+        }
+    }
+}
+
+/// dx[s][i] += Σ_o W[o][i]·d[s][o].
+#[inline]
+fn linear_backward_input<T: Scalar>(w: &[T], d: &[T], dx: &mut [T], in_dim: usize, out_dim: usize) {
+    if out_dim == 1 {
+        for (dxr, &dv) in dx.chunks_exact_mut(in_dim).zip(d) {
+            axpy(dv, w, dxr);
+        }
+    } else {
+        for (dxr, dr) in dx.chunks_exact_mut(in_dim).zip(d.chunks_exact(out_dim)) {
+            for (dxi, wr) in dxr.iter_mut().zip(w.chunks_exact(out_dim)) {
+                *dxi = *dxi + dot(wr, dr);
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+
+/// Batch statistics returned by [`GaussianActor::loss_and_grad`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActorStats<T> {
+    /// The loss (mean over samples).
+    pub loss: T,
+    /// Policy entropy, summed over action dimensions, mean over samples.
+    pub entropy: T,
+}
+
+/// Diagonal-Gaussian policy network with heads "mu" and "sigma" (each
+/// `action_dim`): μ = bound·tanh(z_μ), σ = softplus(z_σ) + 1e-4.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaussianActor {
+    pub mlp: Mlp,
+    pub action_dim: usize,
+    pub bound: f64,
+}
+
+impl GaussianActor {
+    pub fn new(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: &[usize],
+        activation: Activation,
+        bound: f64,
+    ) -> Self {
+        GaussianActor {
+            mlp: Mlp::new(
+                obs_dim,
+                hidden,
+                activation,
+                &[("mu", action_dim), ("sigma", action_dim)],
+            ),
+            action_dim,
+            bound,
+        }
+    }
+
+    /// μ and σ for one observation; writes `mu` and `sigma` (each `action_dim`).
+    /// Gives bit-identical numbers to the batch path.
+    pub fn act<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        ws: &mut Workspace<T>,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        self.mlp.forward(params, obs, 1, ws);
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        for (m, &z) in mu.iter_mut().zip(&ws.out[0]) {
+            *m = bound * z.tanh();
+        }
+        for (s, &z) in sigma.iter_mut().zip(&ws.out[1]) {
+            *s = softplus(z) + floor;
+        }
+    }
+
+    /// μ and σ of sample `i` of the last forward pass (batch path), written to `mu`, `sigma`.
+    pub fn mu_sigma_from_ws<T: Scalar>(
+        &self,
+        ws: &Workspace<T>,
+        i: usize,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        let a = self.action_dim;
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        for (m, &z) in mu.iter_mut().zip(&ws.out[0][i * a..(i + 1) * a]) {
+            *m = bound * z.tanh();
+        }
+        for (s, &z) in sigma.iter_mut().zip(&ws.out[1][i * a..(i + 1) * a]) {
+            *s = softplus(z) + floor;
+        }
+    }
+
+    /// Batch of `n`: loss = mean over samples of −(log π(a|s)·A + β·H(π(·|s))),
+    /// with log π and H summed over action dimensions. ACCUMULATES
+    /// d loss/d params into `grads`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+    ) -> ActorStats<T> {
+        self.mlp.forward(params, obs, n, ws);
+        let mut dmu = std::mem::take(&mut ws.dhead[0]);
+        let mut dsig = std::mem::take(&mut ws.dhead[1]);
+        let stats = self.loss_terms(
+            ws,
+            actions,
+            advantages,
+            n,
+            beta,
+            Some((&mut dmu, &mut dsig)),
+        );
+        self.mlp.backward(params, ws, &[&dmu, &dsig], grads);
+        ws.dhead[0] = dmu;
+        ws.dhead[1] = dsig;
+        stats
+    }
+
+    /// Same loss as [`GaussianActor::loss_and_grad`], value only.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+    ) -> T {
+        self.mlp.forward(params, obs, n, ws);
+        self.loss_terms(ws, actions, advantages, n, beta, None).loss
+    }
+
+    /// Loss and (optionally) d loss / d(head pre-outputs) from the cached forward pass.
+    fn loss_terms<T: Scalar>(
+        &self,
+        ws: &Workspace<T>,
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        mut grads: Option<(&mut [T], &mut [T])>,
+    ) -> ActorStats<T> {
+        let ad = self.action_dim;
+        assert_eq!(actions.len(), n * ad, "actions must be [n][action_dim]");
+        assert_eq!(advantages.len(), n, "one advantage per sample");
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        let half_ln_2pi: T = c(HALF_LN_2PI);
+        let half: T = c(0.5);
+        let inv_n = T::one() / c(n as f64);
+        let one = T::one();
+        let zmu = &ws.out[0];
+        let zsig = &ws.out[1];
+        let mut loss = T::zero();
+        let mut ent = T::zero();
+        for (s, &adv) in advantages.iter().enumerate() {
+            for j in s * ad..(s + 1) * ad {
+                let t = zmu[j].tanh();
+                let mu = bound * t;
+                let zs = zsig[j];
+                let sigma = softplus(zs) + floor;
+                let ln_sigma = sigma.ln();
+                let inv_sigma = one / sigma;
+                let u = (actions[j] - mu) * inv_sigma;
+                let log_p = -half * u * u - ln_sigma - half_ln_2pi;
+                let h = half + half_ln_2pi + ln_sigma;
+                loss = loss - (log_p * adv + beta * h);
+                ent = ent + h;
+                if let Some((dmu, dsig)) = grads.as_mut() {
+                    // d logp/dμ = u/σ; d logp/dσ = (u²−1)/σ; dH/dσ = 1/σ.
+                    dmu[j] = -(adv * u * inv_sigma) * inv_n * bound * (one - t * t);
+                    dsig[j] = -(adv * (u * u - one) + beta) * inv_sigma * inv_n * sigmoid(zs);
+                }
+            }
+        }
+        ActorStats {
+            loss: loss * inv_n,
+            entropy: ent * inv_n,
+        }
+    }
+}
+
+/// State-value network with one head "value" (1 output).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Critic {
+    pub mlp: Mlp,
+}
+
+impl Critic {
+    pub fn new(obs_dim: usize, hidden: &[usize], activation: Activation) -> Self {
+        Critic {
+            mlp: Mlp::new(obs_dim, hidden, activation, &[("value", 1)]),
+        }
+    }
+
+    /// V(s) of one observation.
+    pub fn value<T: Scalar>(&self, params: &[T], obs: &[T], ws: &mut Workspace<T>) -> T {
+        self.mlp.forward(params, obs, 1, ws);
+        ws.out[0][0]
+    }
+
+    /// loss = mean over samples of (R − V(s))²; ACCUMULATES d loss/d params
+    /// into `grads`; writes V(s_i) into `values_out` (length `n`). Returns the loss.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        returns: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+        values_out: &mut [T],
+    ) -> T {
+        assert_eq!(returns.len(), n, "one return per sample");
+        assert_eq!(values_out.len(), n, "values_out must have length n");
+        self.mlp.forward(params, obs, n, ws);
+        let mut dv = std::mem::take(&mut ws.dhead[0]);
+        let scale: T = c(-2.0 / n as f64);
+        let mut loss = T::zero();
+        for (((d, vo), &v), &r) in dv
+            .iter_mut()
+            .zip(values_out.iter_mut())
+            .zip(&ws.out[0])
+            .zip(returns)
+        {
+            let e = r - v;
+            loss = loss + e * e;
+            *d = scale * e;
+            *vo = v;
+        }
+        self.mlp.backward(params, ws, &[&dv], grads);
+        ws.dhead[0] = dv;
+        loss / c(n as f64)
+    }
+
+    /// Same loss as [`Critic::loss_and_grad`], value only.
+    pub fn loss<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        returns: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+    ) -> T {
+        assert_eq!(returns.len(), n, "one return per sample");
+        self.mlp.forward(params, obs, n, ws);
+        let mut loss = T::zero();
+        for (&v, &r) in ws.out[0].iter().zip(returns) {
+            let e = r - v;
+            loss = loss + e * e;
+        }
+        loss / c(n as f64)
+    }
+}

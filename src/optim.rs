@@ -1,0 +1,81 @@
+//! Optimisers and gradient utilities over flat parameter vectors.
+
+use crate::nn::Scalar;
+
+/// Default RMSProp decay (TF1 `RMSPropOptimizer`).
+pub const DEFAULT_DECAY: f64 = 0.9;
+/// Default RMSProp epsilon (TF1 `RMSPropOptimizer`).
+pub const DEFAULT_EPS: f64 = 1e-10;
+
+/// RMSProp exactly as TensorFlow 1's `RMSPropOptimizer` with momentum 0 (the
+/// original A3C code's optimizer):
+///
+/// ms ← decay·ms + (1−decay)·g²;  θ ← θ − lr·g / sqrt(ms + ε).
+///
+/// `ms` starts at ONE (TF1 initialises the accumulator to ones). Defaults:
+/// decay 0.9, ε 1e-10.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RmsProp<T> {
+    pub lr: f64,
+    pub decay: f64,
+    pub eps: f64,
+    pub ms: Vec<T>,
+}
+
+impl<T: Scalar> RmsProp<T> {
+    /// A fresh optimiser for `n_params` parameters (accumulator = 1).
+    pub fn new(n_params: usize, lr: f64, decay: f64, eps: f64) -> Self {
+        RmsProp {
+            lr,
+            decay,
+            eps,
+            ms: vec![T::one(); n_params],
+        }
+    }
+
+    /// [`RmsProp::new`] with decay 0.9 and ε 1e-10.
+    pub fn with_defaults(n_params: usize, lr: f64) -> Self {
+        Self::new(n_params, lr, DEFAULT_DECAY, DEFAULT_EPS)
+    }
+
+    /// Resets the accumulator to ones.
+    pub fn reset(&mut self) {
+        self.ms.fill(T::one());
+    }
+
+    /// One update of `params` from `grads` (both of length `ms.len()`).
+    pub fn step(&mut self, params: &mut [T], grads: &[T]) {
+        assert_eq!(params.len(), self.ms.len(), "parameter count");
+        assert_eq!(grads.len(), self.ms.len(), "gradient count");
+        let lr = T::from_f64(self.lr);
+        let decay = T::from_f64(self.decay);
+        let one_minus = T::from_f64(1.0 - self.decay);
+        let eps = T::from_f64(self.eps);
+        for ((p, &g), m) in params.iter_mut().zip(grads).zip(self.ms.iter_mut()) {
+            let ms = decay * *m + one_minus * g * g;
+            *m = ms;
+            *p = *p - lr * g / (ms + eps).sqrt();
+        }
+    }
+}
+
+/// Scales `grads` in place so that their L2 norm is at most `max_norm`;
+/// returns the norm before clipping. Gradients with a non-finite norm are
+/// left unchanged.
+pub fn clip_grad_norm<T: Scalar>(grads: &mut [T], max_norm: f64) -> f64 {
+    let norm = grads
+        .iter()
+        .map(|&g| {
+            let g = Scalar::to_f64(g);
+            g * g
+        })
+        .sum::<f64>()
+        .sqrt();
+    if norm.is_finite() && norm > max_norm {
+        let scale = T::from_f64(max_norm / norm);
+        for g in grads.iter_mut() {
+            *g = *g * scale;
+        }
+    }
+    norm
+}
