@@ -88,7 +88,7 @@ pub fn replay(case: &Case) -> Result<Case> {
         ..PendulumConfig::default()
     };
     let mut env =
-        registry::make(name, &physics).with_context(|| format!("case `{}`", case.name))?;
+        registry::make(name, &physics, 0.0).with_context(|| format!("case `{}`", case.name))?;
     env.set_state(&case.init)
         .with_context(|| format!("case `{}`", case.name))?;
     let mut out = Case {

@@ -3,7 +3,11 @@
 //! The library holds everything; the `ara3c` binary only parses the command line and calls it.
 //! See `ARCHITECTURE.md` for the map.
 
+pub mod ar_a3c;
+pub mod config;
 pub mod env;
 pub mod golden;
 pub mod nn;
 pub mod optim;
+pub mod policy;
+pub mod run;

@@ -152,16 +152,14 @@ impl Activation {
         let zero = T::zero();
         let six: T = c(6.0);
         match self {
-            Activation::Relu6 => delta.iter_mut().zip(z).for_each(|(d, &z)| {
-                if !(z > zero && z < six) {
-                    *d = zero
-                }
-            }),
-            Activation::Relu => delta.iter_mut().zip(z).for_each(|(d, &z)| {
-                if !(z > zero) {
-                    *d = zero
-                }
-            }),
+            Activation::Relu6 => delta
+                .iter_mut()
+                .zip(z)
+                .for_each(|(d, &z)| *d = if z > zero && z < six { *d } else { zero }),
+            Activation::Relu => delta
+                .iter_mut()
+                .zip(z)
+                .for_each(|(d, &z)| *d = if z > zero { *d } else { zero }),
             Activation::Tanh => delta
                 .iter_mut()
                 .zip(a)
@@ -182,14 +180,11 @@ fn relu<T: Scalar>(z: T) -> T {
 #[inline(always)]
 fn relu6<T: Scalar>(z: T) -> T {
     let six: T = c(6.0);
-    if z > T::zero() {
-        if z < six {
-            z
-        } else {
-            six
-        }
+    let z = if z > T::zero() { z } else { T::zero() };
+    if z < six {
+        z
     } else {
-        T::zero()
+        six
     }
 }
 
@@ -872,7 +867,9 @@ impl GaussianActor {
                 let t = zmu[j].tanh();
                 let mu = bound * t;
                 let zs = zsig[j];
-                let sigma = softplus(zs) + floor;
+                // softplus and its derivative (sigmoid) share e^(−|z|).
+                let e = (-zs.abs()).exp();
+                let sigma = zs.max(T::zero()) + e.ln_1p() + floor;
                 let ln_sigma = sigma.ln();
                 let inv_sigma = one / sigma;
                 let u = (actions[j] - mu) * inv_sigma;
@@ -883,7 +880,12 @@ impl GaussianActor {
                 if let Some((dmu, dsig)) = grads.as_mut() {
                     // d logp/dμ = u/σ; d logp/dσ = (u²−1)/σ; dH/dσ = 1/σ.
                     dmu[j] = -(adv * u * inv_sigma) * inv_n * bound * (one - t * t);
-                    dsig[j] = -(adv * (u * u - one) + beta) * inv_sigma * inv_n * sigmoid(zs);
+                    let sig = if zs >= T::zero() {
+                        one / (one + e)
+                    } else {
+                        e / (one + e)
+                    };
+                    dsig[j] = -(adv * (u * u - one) + beta) * inv_sigma * inv_n * sig;
                 }
             }
         }

@@ -438,7 +438,7 @@ fn actor_loss_matches_closed_form() {
 
 #[test]
 fn actor_learns_one_step_bandit() {
-    let target = 1.3;
+    let target = 1.3f32;
     let actor = GaussianActor::new(3, 1, &[32], Activation::Relu6, 2.0);
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
     let mut params: Vec<f32> = actor.mlp.init_params(&mut rng, 0.1);
@@ -471,7 +471,7 @@ fn actor_learns_one_step_bandit() {
     }
     actor.act(&params, &obs1, &mut ws_act, &mut mu, &mut sigma);
     assert!(
-        (mu[0] - target as f32).abs() < 0.1,
+        (mu[0] - target).abs() < 0.1,
         "mu = {}, sigma = {}",
         mu[0],
         sigma[0]

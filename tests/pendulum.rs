@@ -9,6 +9,12 @@ fn pendulum(cfg: PendulumConfig) -> Pendulum {
     Pendulum::new(Version::V1, cfg, "pendulum-v1").unwrap()
 }
 
+fn game(cfg: PendulumConfig, difficulty: f64) -> Pendulum {
+    let mut env = pendulum(cfg);
+    env.set_difficulty(difficulty).unwrap();
+    env
+}
+
 #[test]
 fn bad_actions_are_errors_and_leave_the_state_alone() {
     let mut env = pendulum(PendulumConfig::default());
@@ -88,13 +94,6 @@ fn invalid_parameters_name_the_field() {
         ),
         (
             PendulumConfig {
-                difficulty: -0.5,
-                ..Default::default()
-            },
-            "`difficulty`",
-        ),
-        (
-            PendulumConfig {
                 time_limit: 0,
                 ..Default::default()
             },
@@ -118,7 +117,7 @@ fn invalid_parameters_name_the_field() {
 
 #[test]
 fn unknown_environment_is_a_clear_error() {
-    let err = registry::make("cartpole", &PendulumConfig::default())
+    let err = registry::make("cartpole", &PendulumConfig::default(), 0.0)
         .err()
         .unwrap();
     assert!(err.to_string().contains("cartpole"));
@@ -212,11 +211,7 @@ fn zero_difficulty_silences_the_adversary() {
 
 #[test]
 fn single_actuator_clips_the_sum_and_charges_it() {
-    let cfg = PendulumConfig {
-        difficulty: 0.5,
-        ..Default::default()
-    };
-    let mut env = pendulum(cfg);
+    let mut env = game(PendulumConfig::default(), 0.5);
     // Protagonist at the limit pushing +, adversary pushing + too: the sum saturates at 2.
     env.set_state(&[0.0, 0.0]).unwrap();
     let s = env.step(&[2.0], &[5.0]).unwrap();
@@ -234,11 +229,10 @@ fn single_actuator_clips_the_sum_and_charges_it() {
 #[test]
 fn two_motors_clip_each_and_charge_the_protagonist() {
     let cfg = PendulumConfig {
-        difficulty: 0.5,
         actuator: ActuatorModel::TwoMotors,
         ..Default::default()
     };
-    let mut env = pendulum(cfg);
+    let mut env = game(cfg, 0.5);
     env.set_state(&[0.0, 0.0]).unwrap();
     let s = env.step(&[2.0], &[5.0]).unwrap();
     assert_eq!(s.applied_protagonist, &[2.0]);
@@ -420,7 +414,7 @@ proptest! {
         p in -50.0f64..50.0, a in -50.0f64..50.0, d in 0.0f64..1.5, two in any::<bool>(),
     ) {
         let actuator = if two { ActuatorModel::TwoMotors } else { ActuatorModel::SingleActuator };
-        let mut env = pendulum(PendulumConfig { difficulty: d, actuator, ..Default::default() });
+        let mut env = game(PendulumConfig { actuator, ..Default::default() }, d);
         env.set_state(&[th, thd]).unwrap();
         let s = env.step(&[p], &[a]).unwrap();
         let (ap, aa) = (s.applied_protagonist[0], s.applied_adversary[0]);

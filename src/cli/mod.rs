@@ -1,10 +1,13 @@
 //! Argument definitions (clap) and dispatch to the library.
 
+mod args;
 mod env_cmd;
+mod train_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Parser)]
 #[command(
@@ -21,11 +24,24 @@ struct Cli {
 enum Command {
     /// Environments: list them, replay golden trajectories.
     Env(env_cmd::EnvArgs),
+    /// Train AR-A3C (or A3C) into a run directory.
+    Train(Box<train_cmd::TrainCmd>),
 }
+
+/// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
+static STOP: AtomicBool = AtomicBool::new(false);
 
 pub fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
+    // A second signal while stopping exits at once (the last checkpoint is still intact).
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })
+    .ok();
     match cli.command {
         Command::Env(args) => env_cmd::run(args),
+        Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
     }
 }

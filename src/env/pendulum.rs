@@ -142,8 +142,6 @@ pub struct PendulumConfig {
     pub init_theta: [f64; 2],
     /// Initial θ̇ drawn uniformly from this range at reset.
     pub init_thetadot: [f64; 2],
-    /// Difficulty D: the adversary's torque is clipped to ±D·max_torque. 0 is the plain task.
-    pub difficulty: f64,
     pub actuator: ActuatorModel,
     /// Point mass at the rod's end (kg), the paper's clog.
     pub end_mass: f64,
@@ -172,7 +170,6 @@ impl Default for PendulumConfig {
             time_limit: 200,
             init_theta: [-PI, PI],
             init_thetadot: [-1.0, 1.0],
-            difficulty: 0.0,
             actuator: ActuatorModel::SingleActuator,
             end_mass: 0.0,
             damping: 0.0,
@@ -207,7 +204,6 @@ impl PendulumConfig {
             }
         }
         let non_negative = [
-            ("difficulty", self.difficulty),
             ("end_mass", self.end_mass),
             ("damping", self.damping),
             ("friction", self.friction),
@@ -282,7 +278,9 @@ pub fn angle_normalize(x: f64) -> f64 {
     }
 }
 
-/// The two-player pendulum.
+/// The two-player pendulum. It starts at difficulty 0 (the plain task); the game's difficulty is
+/// set with [`Env::set_difficulty`] because it is a setting of the game, not of the physics, and
+/// schedules change it during training.
 pub struct Pendulum {
     version: Version,
     cfg: PendulumConfig,
@@ -328,7 +326,7 @@ impl Pendulum {
             action_dim: 1,
             adversary_dim: 1,
             action_bound: cfg.max_torque,
-            adversary_bound: cfg.difficulty * cfg.max_torque,
+            adversary_bound: 0.0,
             time_limit: cfg.time_limit,
         };
         Ok(Pendulum {
@@ -538,7 +536,6 @@ impl Env for Pendulum {
                 format!("must be zero or positive, got {difficulty}"),
             ));
         }
-        self.cfg.difficulty = difficulty;
         self.spec.adversary_bound = difficulty * self.cfg.max_torque;
         Ok(())
     }

@@ -30,10 +30,16 @@ pub fn pendulum_version(name: &str) -> Result<Version, EnvError> {
     }
 }
 
-/// Builds environment `name` with the given physics.
-pub fn make(name: &str, physics: &PendulumConfig) -> Result<Box<dyn Env>, EnvError> {
+/// Builds environment `name` with the given physics, its adversary bounded by `difficulty`.
+pub fn make(
+    name: &str,
+    physics: &PendulumConfig,
+    difficulty: f64,
+) -> Result<Box<dyn Env>, EnvError> {
     let version = pendulum_version(name)?;
-    Ok(Box::new(Pendulum::new(version, physics.clone(), name)?))
+    let mut env = Pendulum::new(version, physics.clone(), name)?;
+    env.set_difficulty(difficulty)?;
+    Ok(Box::new(env))
 }
 
 /// One parameter row for `ara3c env list`: name, default value, meaning.
@@ -64,11 +70,6 @@ pub fn parameter_table() -> Vec<(&'static str, String, &'static str)> {
             "init_thetadot",
             format!("{:?}", d.init_thetadot),
             "reset range of theta-dot",
-        ),
-        (
-            "difficulty",
-            d.difficulty.to_string(),
-            "D: adversary torque bound = D * max_torque",
         ),
         (
             "actuator",

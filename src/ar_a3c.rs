@@ -1,0 +1,613 @@
+//! AR-A3C (Gu, Jia, Choset 2018, Algorithm 1) and, with the adversary switched off, A3C (Mnih et
+//! al. 2016). Reads top to bottom: the agents, the global network, one worker's loop, the update,
+//! and `train`, which runs the workers on OS threads.
+//!
+//! - Each worker holds local copies of a protagonist and an adversary actor-critic. Both act on
+//!   every step on the same observation; the environment gets both torques (the adversary's
+//!   bounded by the difficulty D).
+//! - Every `t_max` steps or at the episode's end the worker computes n-step returns bootstrapped
+//!   with V(s') (none after termination), advantages A = R − V(s), the actor loss
+//!   −log π(a|s)·A − β·H and the critic's squared error, applies the gradients to the global
+//!   network with RMSProp and copies the global weights back. The adversary learns the same way
+//!   from −r.
+//! - No lock is held while a worker computes: a global agent is locked only to apply a finished
+//!   gradient and copy the weights back (a few microseconds).
+//!
+//! Reproducibility: every random stream of an episode (the reset, both agents' sampling noise) is
+//! derived from (seed, episode index), and weights from the seed. So one worker with one seed is
+//! the same run bit for bit, and a run resumed at an episode boundary continues exactly.
+//!
+//! The adversary acts in normalised units: its policy's bound is 1 and its action is scaled by
+//! D·max_torque. Under a difficulty curriculum the adversary's policy keeps its meaning ("push
+//! fully left") while its strength grows; at constant D this is the original code's policy up to
+//! a fixed rescaling.
+
+use crate::config::{TrainConfig, Truncation};
+use crate::env::{registry, Env, EnvSpec};
+use crate::nn::{Critic, GaussianActor, Workspace};
+use crate::optim::{clip_grad_norm, RmsProp};
+use anyhow::{anyhow, bail, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use std::collections::BTreeSet;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::Sender;
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// The two networks of one agent (protagonist or adversary). Architecture only; weights live in
+/// [`AgentParams`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentNets {
+    pub actor: GaussianActor,
+    pub critic: Critic,
+}
+
+impl AgentNets {
+    /// The protagonist's networks for `spec`: actions bounded by the actuator's limit.
+    pub fn protagonist(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
+        Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
+    }
+
+    /// The adversary's networks: normalised actions in [−1, 1], scaled by D·max_torque.
+    pub fn adversary(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
+        Self::with_bound(cfg, spec.obs_dim, spec.adversary_dim, 1.0)
+    }
+
+    fn with_bound(cfg: &TrainConfig, obs_dim: usize, action_dim: usize, bound: f64) -> Self {
+        AgentNets {
+            actor: GaussianActor::new(
+                obs_dim,
+                action_dim,
+                &cfg.actor_hidden,
+                cfg.activation,
+                bound,
+            ),
+            critic: Critic::new(obs_dim, &cfg.critic_hidden, cfg.activation),
+        }
+    }
+}
+
+/// One agent's weights, flat, in the layout of [`crate::nn::Mlp`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentParams {
+    pub actor: Vec<f32>,
+    pub critic: Vec<f32>,
+}
+
+/// One agent of the global network: weights and the shared RMSProp state. The original code
+/// shares one optimiser (its accumulators) across workers; so do we.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GlobalAgent {
+    pub params: AgentParams,
+    pub actor_opt: RmsProp<f32>,
+    pub critic_opt: RmsProp<f32>,
+}
+
+impl GlobalAgent {
+    fn new(nets: &AgentNets, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Self {
+        let actor = nets.actor.mlp.init_params(rng, cfg.init_std);
+        let critic = nets.critic.mlp.init_params(rng, cfg.init_std);
+        GlobalAgent {
+            actor_opt: RmsProp::new(
+                actor.len(),
+                cfg.actor_lr,
+                cfg.rmsprop_decay,
+                cfg.rmsprop_eps,
+            ),
+            critic_opt: RmsProp::new(
+                critic.len(),
+                cfg.critic_lr,
+                cfg.rmsprop_decay,
+                cfg.rmsprop_eps,
+            ),
+            params: AgentParams { actor, critic },
+        }
+    }
+}
+
+/// Everything needed to continue training: the global network and the run's counters. This is
+/// what a checkpoint holds; random streams need no state because they are derived from
+/// (seed, episode).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainState {
+    pub protagonist: GlobalAgent,
+    pub adversary: Option<GlobalAgent>,
+    /// Every episode below this index is finished.
+    pub next_episode: usize,
+    /// Environment steps of the finished episodes.
+    pub global_steps: u64,
+    /// Moving average of the protagonist's return, as the original code kept it
+    /// (0.9·previous + 0.1·return).
+    pub moving_average: Option<f64>,
+    /// Wall seconds spent training, over all sessions of the run.
+    pub wall_seconds: f64,
+}
+
+/// Random stream `stream` of episode `episode` (streams 0..4 are the episode's; weights use
+/// the top of the range).
+fn episode_rng(seed: u64, episode: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(episode.wrapping_mul(4).wrapping_add(stream));
+    rng
+}
+
+impl TrainState {
+    /// A fresh run: weights N(0, init_std), biases 0, RMSProp accumulators 1.
+    pub fn new(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
+        let mut rng = episode_rng(cfg.seed, u64::MAX / 4, 0);
+        let protagonist = GlobalAgent::new(&AgentNets::protagonist(cfg, spec), cfg, &mut rng);
+        let adversary = cfg
+            .has_adversary()
+            .then(|| GlobalAgent::new(&AgentNets::adversary(cfg, spec), cfg, &mut rng));
+        TrainState {
+            protagonist,
+            adversary,
+            next_episode: 0,
+            global_steps: 0,
+            moving_average: None,
+            wall_seconds: 0.0,
+        }
+    }
+}
+
+/// What one finished episode reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    pub episode: usize,
+    /// Environment steps of all finished episodes, this one included.
+    pub global_steps: u64,
+    pub wall_seconds: f64,
+    pub worker: usize,
+    pub steps: usize,
+    /// Sum of the environment's raw rewards.
+    pub protagonist_return: f64,
+    /// Sum of the adversary's raw rewards (−r), when an adversary plays.
+    pub adversary_return: Option<f64>,
+    pub moving_average: f64,
+    pub difficulty: f64,
+}
+
+/// Messages from the workers to whoever runs the training (the run directory, the progress bar).
+#[derive(Debug)]
+pub enum Event {
+    Episode(EpisodeRecord),
+    /// A consistent snapshot to write as a checkpoint.
+    Checkpoint(Box<TrainState>),
+}
+
+/// Shared bookkeeping, touched once per episode.
+struct Ledger {
+    next_to_assign: usize,
+    finished_above_watermark: BTreeSet<usize>,
+    watermark: usize,
+    global_steps: u64,
+    moving_average: Option<f64>,
+    since_checkpoint: usize,
+}
+
+/// The global network as the workers share it.
+struct Global {
+    protagonist: Mutex<GlobalAgent>,
+    adversary: Option<Mutex<GlobalAgent>>,
+}
+
+/// Per-agent scratch of a worker, allocated once.
+struct Learner {
+    nets: AgentNets,
+    local: AgentParams,
+    actor_ws: Workspace<f32>,
+    critic_ws: Workspace<f32>,
+    actor_grads: Vec<f32>,
+    critic_grads: Vec<f32>,
+    returns: Vec<f32>,
+    values: Vec<f32>,
+    advantages: Vec<f32>,
+    /// Actions taken in the current batch (normalised for the adversary).
+    actions: Vec<f32>,
+    mu: Vec<f32>,
+    sigma: Vec<f32>,
+    /// Bound of the sampled action (±bound); the adversary samples in [−1, 1].
+    bound: f32,
+}
+
+impl Learner {
+    fn new(nets: AgentNets, global: &GlobalAgent, cfg: &TrainConfig) -> Self {
+        let dim = nets.actor.action_dim;
+        Learner {
+            actor_ws: Workspace::new(&nets.actor.mlp),
+            critic_ws: Workspace::new(&nets.critic.mlp),
+            actor_grads: vec![0.0; global.params.actor.len()],
+            critic_grads: vec![0.0; global.params.critic.len()],
+            returns: Vec::with_capacity(cfg.t_max),
+            values: Vec::with_capacity(cfg.t_max),
+            advantages: Vec::with_capacity(cfg.t_max),
+            actions: Vec::with_capacity(cfg.t_max * dim),
+            mu: vec![0.0; dim],
+            sigma: vec![0.0; dim],
+            bound: nets.actor.bound as f32,
+            local: global.params.clone(),
+            nets,
+        }
+    }
+
+    /// Samples an action a ~ N(μ, σ), clipped to the bound (as the original code did), appends it
+    /// to the batch and writes it to `out` (in the agent's units).
+    fn act(&mut self, obs: &[f32], rng: &mut ChaCha8Rng, out: &mut [f64]) {
+        self.nets.actor.act(
+            &self.local.actor,
+            obs,
+            &mut self.actor_ws,
+            &mut self.mu,
+            &mut self.sigma,
+        );
+        for ((o, &m), &s) in out.iter_mut().zip(&self.mu).zip(&self.sigma) {
+            let z: f32 = rng.sample(StandardNormal);
+            let a = (m + s * z).clamp(-self.bound, self.bound);
+            self.actions.push(a);
+            *o = a as f64;
+        }
+    }
+
+    /// One A3C update from a batch: n-step returns, advantages, gradients of both losses,
+    /// RMSProp on the global agent, then the global weights copied back.
+    fn update(
+        &mut self,
+        obs: &[f32],
+        rewards: &[f32],
+        bootstrap: Option<&[f32]>,
+        cfg: &TrainConfig,
+        global: &Mutex<GlobalAgent>,
+    ) -> Result<()> {
+        let n = rewards.len();
+        let gamma = cfg.gamma as f32;
+        let mut ret = match bootstrap {
+            Some(next) => self
+                .nets
+                .critic
+                .value(&self.local.critic, next, &mut self.critic_ws),
+            None => 0.0,
+        };
+        self.returns.clear();
+        self.returns.resize(n, 0.0);
+        for (r_out, &r) in self.returns.iter_mut().rev().zip(rewards.iter().rev()) {
+            ret = r + gamma * ret;
+            *r_out = ret;
+        }
+        self.critic_grads.fill(0.0);
+        self.values.clear();
+        self.values.resize(n, 0.0);
+        let critic_loss = self.nets.critic.loss_and_grad(
+            &self.local.critic,
+            obs,
+            &self.returns,
+            n,
+            &mut self.critic_ws,
+            &mut self.critic_grads,
+            &mut self.values,
+        );
+        self.advantages.clear();
+        self.advantages
+            .extend(self.returns.iter().zip(&self.values).map(|(r, v)| r - v));
+        self.actor_grads.fill(0.0);
+        let stats = self.nets.actor.loss_and_grad(
+            &self.local.actor,
+            obs,
+            &self.actions,
+            &self.advantages,
+            n,
+            cfg.entropy_beta as f32,
+            &mut self.actor_ws,
+            &mut self.actor_grads,
+        );
+        self.actions.clear();
+        if !(critic_loss.is_finite() && stats.loss.is_finite()) {
+            bail!(
+                "training diverged (actor loss {}, critic loss {critic_loss}): lower actor_lr / critic_lr or set max_grad_norm",
+                stats.loss
+            );
+        }
+        if cfg.max_grad_norm > 0.0 {
+            clip_grad_norm(&mut self.actor_grads, cfg.max_grad_norm);
+            clip_grad_norm(&mut self.critic_grads, cfg.max_grad_norm);
+        }
+        let mut g = global
+            .lock()
+            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        let GlobalAgent {
+            params,
+            actor_opt,
+            critic_opt,
+        } = &mut *g;
+        actor_opt.step(&mut params.actor, &self.actor_grads);
+        critic_opt.step(&mut params.critic, &self.critic_grads);
+        self.local.actor.copy_from_slice(&params.actor);
+        self.local.critic.copy_from_slice(&params.critic);
+        Ok(())
+    }
+
+    fn pull(&mut self, global: &Mutex<GlobalAgent>) -> Result<()> {
+        let g = global
+            .lock()
+            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        self.local.actor.copy_from_slice(&g.params.actor);
+        self.local.critic.copy_from_slice(&g.params.critic);
+        Ok(())
+    }
+}
+
+pub(crate) fn f32_into(src: &[f64], dst: &mut Vec<f32>) {
+    dst.extend(src.iter().map(|&x| x as f32));
+}
+
+/// Shared context of the workers.
+struct Shared<'a> {
+    cfg: &'a TrainConfig,
+    global: Global,
+    ledger: Mutex<Ledger>,
+    stop: &'a AtomicBool,
+    failed: AtomicBool,
+    events: Sender<Event>,
+    started: Instant,
+    wall_before: f64,
+}
+
+impl Shared<'_> {
+    fn snapshot(
+        &self,
+        next_episode: usize,
+        global_steps: u64,
+        moving_average: Option<f64>,
+    ) -> Result<TrainState> {
+        let poisoned = |_| anyhow!("a worker thread panicked");
+        let protagonist = self.global.protagonist.lock().map_err(poisoned)?.clone();
+        let adversary = match &self.global.adversary {
+            Some(a) => Some(a.lock().map_err(poisoned)?.clone()),
+            None => None,
+        };
+        Ok(TrainState {
+            protagonist,
+            adversary,
+            next_episode,
+            global_steps,
+            moving_average,
+            wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Takes the next episode index, or None when the run is complete or asked to stop.
+    fn claim_episode(&self) -> Option<usize> {
+        if self.stop.load(Ordering::Relaxed) || self.failed.load(Ordering::Relaxed) {
+            return None;
+        }
+        let mut l = self.ledger.lock().ok()?;
+        if l.next_to_assign >= self.cfg.episodes {
+            return None;
+        }
+        l.next_to_assign += 1;
+        Some(l.next_to_assign - 1)
+    }
+
+    /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
+    fn finish_episode(&self, mut record: EpisodeRecord) -> Result<()> {
+        let mut l = self
+            .ledger
+            .lock()
+            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        l.global_steps += record.steps as u64;
+        let ma = match l.moving_average {
+            None => record.protagonist_return,
+            Some(prev) => 0.9 * prev + 0.1 * record.protagonist_return,
+        };
+        l.moving_average = Some(ma);
+        l.finished_above_watermark.insert(record.episode);
+        loop {
+            let w = l.watermark;
+            if !l.finished_above_watermark.remove(&w) {
+                break;
+            }
+            l.watermark += 1;
+        }
+        l.since_checkpoint += 1;
+        record.moving_average = ma;
+        record.global_steps = l.global_steps;
+        record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
+        // A send fails only when the receiver is gone, i.e. the run is being torn down.
+        let _ = self.events.send(Event::Episode(record));
+        if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
+            l.since_checkpoint = 0;
+            let snap = self.snapshot(l.watermark, l.global_steps, l.moving_average)?;
+            let _ = self.events.send(Event::Checkpoint(Box::new(snap)));
+        }
+        Ok(())
+    }
+}
+
+/// One worker: claims episodes until the run is done, acting and learning.
+fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
+    let cfg = shared.cfg;
+    let mut env: Box<dyn Env> = registry::make(&cfg.env, &cfg.physics, 0.0)?;
+    let poisoned = |_| anyhow!("a worker thread panicked");
+    let mut protagonist = {
+        let g = shared.global.protagonist.lock().map_err(poisoned)?;
+        Learner::new(AgentNets::protagonist(cfg, spec), &g, cfg)
+    };
+    let mut adversary = match &shared.global.adversary {
+        Some(a) => {
+            let g = a.lock().map_err(poisoned)?;
+            Some(Learner::new(AgentNets::adversary(cfg, spec), &g, cfg))
+        }
+        None => None,
+    };
+    let obs_dim = spec.obs_dim;
+    let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * obs_dim);
+    let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max);
+    let mut obs: Vec<f32> = Vec::with_capacity(obs_dim);
+    let mut next_obs: Vec<f32> = Vec::with_capacity(obs_dim);
+    let mut a_p = vec![0.0f64; spec.action_dim];
+    let mut a_a = vec![0.0f64; spec.adversary_dim];
+    let mut a_env = vec![0.0f64; spec.adversary_dim];
+
+    while let Some(episode) = shared.claim_episode() {
+        let difficulty = cfg.difficulty_at(episode);
+        env.set_difficulty(difficulty)?;
+        let adv_scale = env.spec().adversary_bound;
+        let (p_learns, a_learns) = cfg.learners_at(episode);
+        let mut reset_rng = episode_rng(cfg.seed, episode as u64, 0);
+        let mut p_rng = episode_rng(cfg.seed, episode as u64, 1);
+        let mut a_rng = episode_rng(cfg.seed, episode as u64, 2);
+        obs.clear();
+        f32_into(env.reset(Some(reset_rng.random()))?, &mut obs);
+        let (mut ret, mut steps) = (0.0f64, 0usize);
+        loop {
+            protagonist.act(&obs, &mut p_rng, &mut a_p);
+            let adv_action: &[f64] = match adversary.as_mut() {
+                Some(adv) => {
+                    adv.act(&obs, &mut a_rng, &mut a_a);
+                    for (e, &a) in a_env.iter_mut().zip(&a_a) {
+                        *e = a * adv_scale;
+                    }
+                    &a_env
+                }
+                None => &[],
+            };
+            let step = env.step(&a_p, adv_action)?;
+            let (done, terminated) = (step.terminated || step.truncated, step.terminated);
+            ret += step.reward;
+            steps += 1;
+            batch_obs.extend_from_slice(&obs);
+            rewards.push(cfg.scale_reward(step.reward) as f32);
+            next_obs.clear();
+            f32_into(step.obs, &mut next_obs);
+            if rewards.len() >= cfg.t_max || done {
+                let bootstrap = if terminated || (done && cfg.truncation == Truncation::Terminal) {
+                    None
+                } else {
+                    Some(next_obs.as_slice())
+                };
+                if p_learns {
+                    protagonist.update(
+                        &batch_obs,
+                        &rewards,
+                        bootstrap,
+                        cfg,
+                        &shared.global.protagonist,
+                    )?;
+                } else {
+                    protagonist.actions.clear();
+                }
+                if let (Some(adv), Some(global)) = (adversary.as_mut(), &shared.global.adversary) {
+                    if a_learns {
+                        for r in &mut rewards {
+                            *r = -*r;
+                        }
+                        adv.update(&batch_obs, &rewards, bootstrap, cfg, global)?;
+                    } else {
+                        adv.actions.clear();
+                    }
+                }
+                batch_obs.clear();
+                rewards.clear();
+            }
+            std::mem::swap(&mut obs, &mut next_obs);
+            if done {
+                break;
+            }
+        }
+        // The agent that did not learn in this episode may have been updated by other workers.
+        if !p_learns {
+            protagonist.pull(&shared.global.protagonist)?;
+        }
+        if let (Some(adv), Some(global), false) =
+            (adversary.as_mut(), &shared.global.adversary, a_learns)
+        {
+            adv.pull(global)?;
+        }
+        shared.finish_episode(EpisodeRecord {
+            episode,
+            global_steps: 0,
+            wall_seconds: 0.0,
+            worker: id,
+            steps,
+            protagonist_return: ret,
+            adversary_return: adversary.as_ref().map(|_| -ret),
+            moving_average: 0.0,
+            difficulty,
+        })?;
+    }
+    Ok(())
+}
+
+/// Trains from `state` until `cfg.episodes` episodes are finished or `stop` is set, on
+/// `cfg.workers` OS threads. Episode records and checkpoint snapshots go to `events` as they
+/// happen; the returned state is the global network once every worker has stopped.
+pub fn train(
+    cfg: &TrainConfig,
+    state: TrainState,
+    stop: &AtomicBool,
+    events: Sender<Event>,
+) -> Result<TrainState> {
+    cfg.validate()?;
+    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    if state.adversary.is_some() != cfg.has_adversary() {
+        bail!(
+            "the training state's agents do not match algo = {}",
+            cfg.algo
+        );
+    }
+    let shared = Shared {
+        cfg,
+        global: Global {
+            protagonist: Mutex::new(state.protagonist),
+            adversary: state.adversary.map(Mutex::new),
+        },
+        ledger: Mutex::new(Ledger {
+            next_to_assign: state.next_episode,
+            finished_above_watermark: BTreeSet::new(),
+            watermark: state.next_episode,
+            global_steps: state.global_steps,
+            moving_average: state.moving_average,
+            since_checkpoint: 0,
+        }),
+        stop,
+        failed: AtomicBool::new(false),
+        events,
+        started: Instant::now(),
+        wall_before: state.wall_seconds,
+    };
+    let results: Vec<Result<()>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..cfg.workers)
+            .map(|id| {
+                let (shared, spec) = (&shared, &spec);
+                std::thread::Builder::new()
+                    .name(format!("worker-{id}"))
+                    .spawn_scoped(scope, move || {
+                        let r = worker(id, shared, spec);
+                        if r.is_err() {
+                            shared.failed.store(true, Ordering::Relaxed);
+                        }
+                        r
+                    })
+                    .expect("spawning a worker thread")
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(anyhow!("a worker thread panicked")))
+            })
+            .collect()
+    });
+    for r in results {
+        r?;
+    }
+    let l = shared
+        .ledger
+        .lock()
+        .map_err(|_| anyhow!("a worker thread panicked"))?;
+    let (watermark, steps, ma) = (l.watermark, l.global_steps, l.moving_average);
+    drop(l);
+    shared.snapshot(watermark, steps, ma)
+}

@@ -1,0 +1,181 @@
+//! Flags shared by several commands: the physics of the environment and the training config.
+
+use ara3c::config::{Algo, Curriculum, Schedule, TrainConfig, Truncation};
+use ara3c::env::pendulum::{ActuatorModel, Impact, PendulumConfig};
+use ara3c::nn::Activation;
+use clap::Args;
+
+/// Sets `target.field` from every flag that was given.
+macro_rules! apply {
+    ($src:expr, $dst:expr; $($f:ident),+ $(,)?) => {
+        $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
+    };
+}
+
+/// Physical variations of the environment (each overrides the config / the run's value).
+#[derive(Args, Clone, Debug, Default)]
+pub struct PhysicsArgs {
+    /// Gravity (m/s^2).
+    #[arg(long, help_heading = "Physics")]
+    pub g: Option<f64>,
+    /// Rod mass (kg).
+    #[arg(long, help_heading = "Physics")]
+    pub m: Option<f64>,
+    /// Rod length (m).
+    #[arg(long = "length", help_heading = "Physics")]
+    pub l: Option<f64>,
+    /// Integration step (s).
+    #[arg(long, help_heading = "Physics")]
+    pub dt: Option<f64>,
+    /// Speed limit (rad/s).
+    #[arg(long, help_heading = "Physics")]
+    pub max_speed: Option<f64>,
+    /// Actuator limit (N m).
+    #[arg(long, help_heading = "Physics")]
+    pub max_torque: Option<f64>,
+    /// Episode length (steps).
+    #[arg(long, help_heading = "Physics")]
+    pub time_limit: Option<usize>,
+    /// single-actuator | two-motors.
+    #[arg(long, help_heading = "Physics")]
+    pub actuator: Option<ActuatorModel>,
+    /// Point mass at the rod's end (kg).
+    #[arg(long, help_heading = "Physics")]
+    pub end_mass: Option<f64>,
+    /// Viscous damping (N m s/rad).
+    #[arg(long, help_heading = "Physics")]
+    pub damping: Option<f64>,
+    /// Coulomb friction torque (N m).
+    #[arg(long, help_heading = "Physics")]
+    pub friction: Option<f64>,
+    /// Std of Gaussian noise on the protagonist's torque.
+    #[arg(long, help_heading = "Physics")]
+    pub actuator_noise: Option<f64>,
+    /// Std of Gaussian noise on each observation value.
+    #[arg(long, help_heading = "Physics")]
+    pub obs_noise: Option<f64>,
+    /// External torque TORQUE@STEP:STEPS, e.g. 6@100:5.
+    #[arg(long, help_heading = "Physics")]
+    pub impact: Option<Impact>,
+}
+
+impl PhysicsArgs {
+    pub fn apply(&self, p: &mut PendulumConfig) {
+        apply!(self, p; g, m, l, dt, max_speed, max_torque, time_limit, actuator, end_mass,
+            damping, friction, actuator_noise, obs_noise);
+        if let Some(i) = self.impact {
+            p.impact = Some(i);
+        }
+    }
+}
+
+fn parse_layers(s: &str) -> Result<Vec<usize>, String> {
+    if s.trim().is_empty() || s.trim() == "none" {
+        return Ok(vec![]);
+    }
+    s.split(',')
+        .map(|x| {
+            x.trim().parse::<usize>().map_err(|_| {
+                format!("`{s}` is not a comma-separated list of layer sizes, e.g. 200 or 64,64")
+            })
+        })
+        .collect()
+}
+
+/// Every field of the training config as a flag.
+#[derive(Args, Clone, Debug, Default)]
+pub struct TrainArgs {
+    /// ar-a3c (protagonist + adversary) or a3c (no adversary).
+    #[arg(long)]
+    pub algo: Option<Algo>,
+    /// Environment (see `ara3c env list`).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Seed of every random stream.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Episodes to train, over all workers.
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Worker threads.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Steps between global updates (n-step return).
+    #[arg(long)]
+    pub t_max: Option<usize>,
+    /// Discount factor.
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// Entropy bonus beta.
+    #[arg(long)]
+    pub entropy_beta: Option<f64>,
+    /// Actor learning rate.
+    #[arg(long)]
+    pub actor_lr: Option<f64>,
+    /// Critic learning rate.
+    #[arg(long)]
+    pub critic_lr: Option<f64>,
+    /// RMSProp decay.
+    #[arg(long)]
+    pub rmsprop_decay: Option<f64>,
+    /// RMSProp epsilon.
+    #[arg(long)]
+    pub rmsprop_eps: Option<f64>,
+    /// Clip gradients to this L2 norm (0 = off).
+    #[arg(long)]
+    pub max_grad_norm: Option<f64>,
+    /// Std of the initial weights.
+    #[arg(long)]
+    pub init_std: Option<f64>,
+    /// Actor hidden layers, e.g. 200 or 64,64.
+    #[arg(long, value_parser = parse_layers)]
+    pub actor_hidden: Option<Vec<usize>>,
+    /// Critic hidden layers, e.g. 100.
+    #[arg(long, value_parser = parse_layers)]
+    pub critic_hidden: Option<Vec<usize>>,
+    /// relu6 | relu | tanh.
+    #[arg(long)]
+    pub activation: Option<Activation>,
+    /// Learning reward = (r + offset) / scale.
+    #[arg(long, allow_negative_numbers = true)]
+    pub reward_offset: Option<f64>,
+    #[arg(long)]
+    pub reward_scale: Option<f64>,
+    /// bootstrap (correct) | terminal (the original code).
+    #[arg(long)]
+    pub truncation: Option<Truncation>,
+    /// simultaneous (the paper) | alternating (the original code).
+    #[arg(long)]
+    pub schedule: Option<Schedule>,
+    /// Episodes per turn of the alternating schedule.
+    #[arg(long)]
+    pub alternate_every: Option<usize>,
+    /// Difficulty D (final D of a curriculum).
+    #[arg(long)]
+    pub difficulty: Option<f64>,
+    /// constant | linear | steps.
+    #[arg(long)]
+    pub curriculum: Option<Curriculum>,
+    /// Starting difficulty of a curriculum.
+    #[arg(long)]
+    pub difficulty_start: Option<f64>,
+    /// Levels of the steps curriculum.
+    #[arg(long)]
+    pub difficulty_levels: Option<usize>,
+    /// Episodes between checkpoints.
+    #[arg(long)]
+    pub checkpoint_every: Option<usize>,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+impl TrainArgs {
+    pub fn apply(&self, c: &mut TrainConfig) {
+        apply!(self, c; algo, env, seed, episodes, workers, t_max, gamma, entropy_beta, actor_lr,
+            critic_lr, rmsprop_decay, rmsprop_eps, max_grad_norm, init_std, actor_hidden,
+            critic_hidden, activation, reward_offset, reward_scale, truncation, schedule,
+            alternate_every, difficulty, curriculum, difficulty_start, difficulty_levels,
+            checkpoint_every);
+        self.physics.apply(&mut c.physics);
+    }
+}

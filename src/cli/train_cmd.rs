@@ -1,0 +1,97 @@
+//! `ara3c train …`
+
+use super::args::TrainArgs;
+use anyhow::Result;
+use ara3c::config::TrainConfig;
+use ara3c::run::{self, RunOptions};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Args)]
+pub struct TrainCmd {
+    /// TOML file setting any config field (flags override it).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Run directory (default runs/<algo>-<env>-seed<seed>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in DIR from its last checkpoint (only --episodes may change).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
+    resume: Option<PathBuf>,
+    /// Print the resolved configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Write one JSON object per finished episode to standard output.
+    #[arg(long)]
+    log_json: bool,
+    #[command(flatten)]
+    fields: TrainArgs,
+}
+
+pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    let mut cfg = match (&cmd.resume, &cmd.config) {
+        (Some(dir), _) => run::read_run_config(dir)?,
+        (None, Some(path)) => TrainConfig::from_toml_file(path)?,
+        (None, None) => TrainConfig::default(),
+    };
+    cmd.fields.apply(&mut cfg);
+    cfg.validate()?;
+    if cmd.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = match (&cmd.resume, &cmd.out) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(out)) => out.clone(),
+        (None, None) => PathBuf::from(format!("runs/{}-{}-seed{}", cfg.algo, cfg.env, cfg.seed)),
+    };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: cmd.resume.is_some(),
+        quiet: cmd.quiet,
+        log_json: cmd.log_json,
+    };
+    let quiet = cmd.quiet || cmd.log_json;
+    if !quiet {
+        eprintln!(
+            "training {} on {} ({} episodes, {} workers, D = {}, seed {}) into {}",
+            cfg.algo,
+            cfg.env,
+            cfg.episodes,
+            cfg.workers,
+            cfg.difficulty,
+            cfg.seed,
+            out.display()
+        );
+    }
+    let s = run::train_run(cfg, &opts, stop)?;
+    if s.interrupted {
+        eprintln!(
+            "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c train --resume {}",
+            s.episodes_finished, s.episodes_planned, out.display()
+        );
+        return Ok(ExitCode::from(130));
+    }
+    if !quiet {
+        eprintln!(
+            "done: {} episodes, {} steps in {:.2} s ({}), moving average return {:.1}, last-100 mean {:.1}",
+            s.episodes_finished,
+            s.global_steps,
+            s.wall_seconds,
+            run::human_rate(s.steps_per_second),
+            s.final_moving_average.unwrap_or(f64::NAN),
+            s.last_100_mean_return.unwrap_or(f64::NAN),
+        );
+        eprintln!(
+            "policy: {}/policy.safetensors — evaluate with: ara3c eval --policy {}",
+            out.display(),
+            out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

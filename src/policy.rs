@@ -1,0 +1,541 @@
+//! Policy files and checkpoints (safetensors), and a loaded protagonist that acts.
+//!
+//! Policy file (`policy.safetensors`, spelled out in `docs/policy-format.md`): one f32 tensor per
+//! layer, `{agent}.{net}.{layer}.weight` of shape [out, in] and `.bias` of shape [out], agent ∈
+//! {protagonist, adversary}, net ∈ {actor, critic}, layers `hidden0`, `hidden1`, … then `mu`,
+//! `sigma` (actor) or `value` (critic). Metadata gives the format version, the activation and the
+//! action bounds, so that a reader needs nothing else.
+//!
+//! Checkpoint (`checkpoint.safetensors`): the flat parameter vectors and RMSProp accumulators of
+//! every network plus the run's counters in the metadata. Random streams are derived from
+//! (seed, episode), so the counters are the complete random state.
+
+use crate::ar_a3c::{f32_into, AgentNets, AgentParams, GlobalAgent, TrainState};
+use crate::config::TrainConfig;
+use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
+use crate::optim::RmsProp;
+use anyhow::{anyhow, bail, Context, Result};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::Path;
+
+pub const POLICY_FORMAT: &str = "ara3c-policy";
+pub const CHECKPOINT_FORMAT: &str = "ara3c-checkpoint";
+pub const FORMAT_VERSION: &str = "1";
+pub const POLICY_FILE: &str = "policy.safetensors";
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed to disk, then
+/// renamed over the target. A crash leaves either the old file or the new one, never half of one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .ok_or_else(|| anyhow!("{} is not a file path", path.display()))?;
+    let tmp = dir.join(format!(
+        ".{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+        Ok(())
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        anyhow!("cannot write {}: {e}", path.display())
+    })
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn f32_from_view(view: &TensorView<'_>, name: &str) -> Result<Vec<f32>> {
+    if view.dtype() != Dtype::F32 {
+        bail!("tensor `{name}` is {:?}, expected F32", view.dtype());
+    }
+    Ok(view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// The tensors of one network in the policy format, named `{prefix}.{layer}.weight|bias`.
+fn network_tensors(
+    prefix: &str,
+    mlp: &Mlp,
+    params: &[f32],
+    out: &mut Vec<(String, Vec<usize>, Vec<u8>)>,
+) {
+    for layer in mlp.layers() {
+        let w = layer.weight_out_in(params);
+        out.push((
+            format!("{prefix}.{}.weight", layer.name),
+            vec![layer.out_dim, layer.in_dim],
+            f32_bytes(&w),
+        ));
+        let b = &params[layer.bias_offset..layer.bias_offset + layer.out_dim];
+        out.push((
+            format!("{prefix}.{}.bias", layer.name),
+            vec![layer.out_dim],
+            f32_bytes(b),
+        ));
+    }
+}
+
+fn serialize(
+    tensors: &[(String, Vec<usize>, Vec<u8>)],
+    metadata: HashMap<String, String>,
+) -> Result<Vec<u8>> {
+    let views: Vec<(String, TensorView<'_>)> = tensors
+        .iter()
+        .map(|(n, shape, data)| Ok((n.clone(), TensorView::new(Dtype::F32, shape.clone(), data)?)))
+        .collect::<Result<_, safetensors::SafeTensorError>>()?;
+    Ok(safetensors::serialize(views, Some(metadata))?)
+}
+
+/// One agent as stored: its networks and weights.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoredAgent {
+    pub nets: AgentNets,
+    pub params: AgentParams,
+}
+
+/// A policy file's contents.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyFile {
+    pub protagonist: StoredAgent,
+    pub adversary: Option<StoredAgent>,
+    pub metadata: HashMap<String, String>,
+}
+
+/// Saves the protagonist (and adversary) of a run as a policy file.
+pub fn save_policy(
+    path: &Path,
+    protagonist: (&AgentNets, &AgentParams),
+    adversary: Option<(&AgentNets, &AgentParams)>,
+    cfg: &TrainConfig,
+) -> Result<()> {
+    let mut tensors = Vec::new();
+    let mut metadata = HashMap::from([
+        ("format".to_string(), POLICY_FORMAT.to_string()),
+        ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        (
+            "activation".to_string(),
+            protagonist.0.actor.mlp.activation().name().to_string(),
+        ),
+        ("sigma_floor".to_string(), "1e-4".to_string()),
+        ("env".to_string(), cfg.env.clone()),
+        ("algo".to_string(), cfg.algo.to_string()),
+        (
+            "ara3c_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        ),
+        (
+            "protagonist.action_bound".to_string(),
+            protagonist.0.actor.bound.to_string(),
+        ),
+    ]);
+    for (agent, stored) in [("protagonist", Some(protagonist)), ("adversary", adversary)] {
+        let Some((nets, params)) = stored else {
+            continue;
+        };
+        network_tensors(
+            &format!("{agent}.actor"),
+            &nets.actor.mlp,
+            &params.actor,
+            &mut tensors,
+        );
+        network_tensors(
+            &format!("{agent}.critic"),
+            &nets.critic.mlp,
+            &params.critic,
+            &mut tensors,
+        );
+        metadata.insert(
+            format!("{agent}.action_bound"),
+            nets.actor.bound.to_string(),
+        );
+    }
+    if adversary.is_some() {
+        metadata.insert(
+            "adversary.action_scale".to_string(),
+            "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
+                .to_string(),
+        );
+    }
+    write_atomic(path, &serialize(&tensors, metadata)?)
+}
+
+/// Reads one network's layers `{prefix}.hidden0…` and the heads, checking every shape.
+fn read_network(
+    st: &SafeTensors<'_>,
+    prefix: &str,
+    heads: &[&str],
+) -> Result<(
+    usize,
+    Vec<usize>,
+    Vec<usize>,
+    Vec<(String, Vec<f32>, Vec<f32>)>,
+)> {
+    let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>)> {
+        let view = st
+            .tensor(name)
+            .map_err(|_| anyhow!("missing tensor `{name}`"))?;
+        Ok((view.shape().to_vec(), f32_from_view(&view, name)?))
+    };
+    let mut layers = Vec::new();
+    let mut hidden = Vec::new();
+    let mut input = None;
+    let mut prev: Option<usize> = None;
+    let mut names: Vec<String> = (0..)
+        .map(|i| format!("hidden{i}"))
+        .take_while(|n| st.tensor(&format!("{prefix}.{n}.weight")).is_ok())
+        .collect();
+    let n_hidden = names.len();
+    names.extend(heads.iter().map(|h| h.to_string()));
+    let mut head_dims = Vec::new();
+    for (i, layer) in names.iter().enumerate() {
+        let (wshape, w) = get(&format!("{prefix}.{layer}.weight"))?;
+        let (bshape, b) = get(&format!("{prefix}.{layer}.bias"))?;
+        let [out, inp] = wshape[..] else {
+            bail!("tensor `{prefix}.{layer}.weight` has shape {wshape:?}, expected [out, in]");
+        };
+        if bshape != [out] {
+            bail!("tensor `{prefix}.{layer}.bias` has shape {bshape:?}, expected [{out}]");
+        }
+        let expected_in = if i < n_hidden {
+            prev
+        } else {
+            hidden.last().copied().or(input)
+        };
+        match expected_in {
+            Some(e) if e != inp => bail!(
+                "tensor `{prefix}.{layer}.weight` reads {inp} inputs but the layer before has {e}"
+            ),
+            None => input = Some(inp),
+            _ => {}
+        }
+        if i < n_hidden {
+            hidden.push(out);
+            prev = Some(out);
+        } else {
+            head_dims.push(out);
+        }
+        layers.push((layer.clone(), w, b));
+    }
+    let input = input.ok_or_else(|| anyhow!("network `{prefix}` has no layers"))?;
+    Ok((input, hidden, head_dims, layers))
+}
+
+fn fill_params(mlp: &Mlp, layers: &[(String, Vec<f32>, Vec<f32>)]) -> Vec<f32> {
+    let mut params = vec![0.0f32; mlp.param_count()];
+    for (info, (_, w, b)) in mlp.layers().iter().zip(layers) {
+        info.set_weight_out_in(&mut params, w);
+        params[info.bias_offset..info.bias_offset + info.out_dim].copy_from_slice(b);
+    }
+    params
+}
+
+fn read_agent(
+    st: &SafeTensors<'_>,
+    agent: &str,
+    meta: &HashMap<String, String>,
+    activation: Activation,
+) -> Result<StoredAgent> {
+    let (obs_dim, a_hidden, a_heads, a_layers) =
+        read_network(st, &format!("{agent}.actor"), &["mu", "sigma"])?;
+    let (c_obs, c_hidden, c_heads, c_layers) =
+        read_network(st, &format!("{agent}.critic"), &["value"])?;
+    if a_heads[0] != a_heads[1] || c_heads[0] != 1 || c_obs != obs_dim {
+        bail!("the {agent}'s tensors do not form an actor-critic (mu/sigma sizes {a_heads:?}, value size {}, inputs {obs_dim} vs {c_obs})", c_heads[0]);
+    }
+    let bound: f64 = meta
+        .get(&format!("{agent}.action_bound"))
+        .and_then(|b| b.parse().ok())
+        .filter(|b: &f64| b.is_finite() && *b > 0.0)
+        .ok_or_else(|| {
+            anyhow!("metadata `{agent}.action_bound` is missing or not a positive number")
+        })?;
+    let actor = GaussianActor::new(obs_dim, a_heads[0], &a_hidden, activation, bound);
+    let critic = Critic::new(obs_dim, &c_hidden, activation);
+    let params = AgentParams {
+        actor: fill_params(&actor.mlp, &a_layers),
+        critic: fill_params(&critic.mlp, &c_layers),
+    };
+    Ok(StoredAgent {
+        nets: AgentNets { actor, critic },
+        params,
+    })
+}
+
+/// Reads a policy file, or `DIR/policy.safetensors` when given a run directory.
+pub fn load_policy(path: &Path) -> Result<PolicyFile> {
+    let file = if path.is_dir() {
+        path.join(POLICY_FILE)
+    } else {
+        path.to_path_buf()
+    };
+    let bytes =
+        std::fs::read(&file).with_context(|| format!("cannot read policy {}", file.display()))?;
+    parse_policy(&bytes).with_context(|| format!("{} is not a valid ara3c policy", file.display()))
+}
+
+fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
+    let (_, header) =
+        SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(POLICY_FORMAT) {
+        bail!("metadata `format` is not `{POLICY_FORMAT}` (is this a checkpoint or another tool's file?)");
+    }
+    if meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION) {
+        bail!(
+            "format version {:?} is not supported (this ara3c reads version {FORMAT_VERSION})",
+            meta.get("format_version")
+        );
+    }
+    let activation: Activation = meta
+        .get("activation")
+        .ok_or_else(|| anyhow!("metadata `activation` is missing"))?
+        .parse()
+        .map_err(|e: String| anyhow!(e))?;
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    let protagonist = read_agent(&st, "protagonist", &meta, activation)?;
+    let adversary = if st.tensor("adversary.actor.mu.weight").is_ok() {
+        Some(read_agent(&st, "adversary", &meta, activation)?)
+    } else {
+        None
+    };
+    Ok(PolicyFile {
+        protagonist,
+        adversary,
+        metadata: meta,
+    })
+}
+
+/// Saves a checkpoint of the training state.
+pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Result<()> {
+    let mut tensors = Vec::new();
+    for (agent, global) in [
+        ("protagonist", Some(&state.protagonist)),
+        ("adversary", state.adversary.as_ref()),
+    ] {
+        let Some(g) = global else { continue };
+        for (net, params, ms) in [
+            ("actor", &g.params.actor, &g.actor_opt.ms),
+            ("critic", &g.params.critic, &g.critic_opt.ms),
+        ] {
+            tensors.push((
+                format!("{agent}.{net}.params"),
+                vec![params.len()],
+                f32_bytes(params),
+            ));
+            tensors.push((
+                format!("{agent}.{net}.rmsprop_ms"),
+                vec![ms.len()],
+                f32_bytes(ms),
+            ));
+        }
+    }
+    let metadata = HashMap::from([
+        ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
+        ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        ("next_episode".to_string(), state.next_episode.to_string()),
+        ("global_steps".to_string(), state.global_steps.to_string()),
+        (
+            "moving_average".to_string(),
+            state
+                .moving_average
+                .map_or("none".to_string(), |m| format!("{m:?}")),
+        ),
+        (
+            "wall_seconds".to_string(),
+            format!("{:?}", state.wall_seconds),
+        ),
+        ("seed".to_string(), cfg.seed.to_string()),
+        (
+            "ara3c_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        ),
+    ]);
+    write_atomic(path, &serialize(&tensors, metadata)?)
+}
+
+/// Reads a checkpoint and checks it against the run's config (network sizes, agents, seed).
+pub fn load_checkpoint(path: &Path, cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+    let bytes = std::fs::read(path)
+        .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
+    parse_checkpoint(&bytes, cfg, fresh)
+        .with_context(|| format!("checkpoint {} is unusable", path.display()))
+}
+
+fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+    let (_, header) =
+        SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
+        bail!("metadata `format` is not `{CHECKPOINT_FORMAT}`");
+    }
+    let field = |k: &str| {
+        meta.get(k)
+            .ok_or_else(|| anyhow!("metadata `{k}` is missing"))
+    };
+    if field("seed")? != &cfg.seed.to_string() {
+        bail!(
+            "it was written with seed {} but the config says {}",
+            field("seed")?,
+            cfg.seed
+        );
+    }
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    let read = |name: String, len: usize| -> Result<Vec<f32>> {
+        let view = st.tensor(&name).map_err(|_| {
+            anyhow!("missing tensor `{name}` (does the config's algo match the run?)")
+        })?;
+        let v = f32_from_view(&view, &name)?;
+        if v.len() != len {
+            bail!(
+                "tensor `{name}` holds {} values but the config's network needs {len}",
+                v.len()
+            );
+        }
+        if v.iter().any(|x| !x.is_finite()) {
+            bail!("tensor `{name}` holds non-finite values");
+        }
+        Ok(v)
+    };
+    let restore = |agent: &str, fresh: &GlobalAgent| -> Result<GlobalAgent> {
+        let mut g = fresh.clone();
+        g.params.actor = read(format!("{agent}.actor.params"), fresh.params.actor.len())?;
+        g.params.critic = read(format!("{agent}.critic.params"), fresh.params.critic.len())?;
+        g.actor_opt = RmsProp {
+            ms: read(
+                format!("{agent}.actor.rmsprop_ms"),
+                fresh.actor_opt.ms.len(),
+            )?,
+            ..fresh.actor_opt.clone()
+        };
+        g.critic_opt = RmsProp {
+            ms: read(
+                format!("{agent}.critic.rmsprop_ms"),
+                fresh.critic_opt.ms.len(),
+            )?,
+            ..fresh.critic_opt.clone()
+        };
+        Ok(g)
+    };
+    if st.tensor("adversary.actor.params").is_ok() != fresh.adversary.is_some() {
+        bail!("its agents do not match algo = {}", cfg.algo);
+    }
+    let parse_num = |k: &str| -> Result<f64> {
+        field(k)?
+            .parse::<f64>()
+            .map_err(|_| anyhow!("metadata `{k}` is not a number"))
+    };
+    Ok(TrainState {
+        protagonist: restore("protagonist", &fresh.protagonist)?,
+        adversary: match &fresh.adversary {
+            Some(a) => Some(restore("adversary", a)?),
+            None => None,
+        },
+        next_episode: field("next_episode")?
+            .parse()
+            .map_err(|_| anyhow!("metadata `next_episode` is not a count"))?,
+        global_steps: field("global_steps")?
+            .parse()
+            .map_err(|_| anyhow!("metadata `global_steps` is not a count"))?,
+        moving_average: match field("moving_average")?.as_str() {
+            "none" => None,
+            _ => Some(parse_num("moving_average")?),
+        },
+        wall_seconds: parse_num("wall_seconds")?,
+    })
+}
+
+/// A protagonist (or adversary) ready to act.
+pub struct Actor {
+    pub agent: StoredAgent,
+    ws: Workspace<f32>,
+    critic_ws: Workspace<f32>,
+    obs: Vec<f32>,
+    mu: Vec<f32>,
+    sigma: Vec<f32>,
+}
+
+impl Actor {
+    pub fn new(agent: StoredAgent) -> Self {
+        let dim = agent.nets.actor.action_dim;
+        Actor {
+            ws: Workspace::new(&agent.nets.actor.mlp),
+            critic_ws: Workspace::new(&agent.nets.critic.mlp),
+            obs: Vec::new(),
+            mu: vec![0.0; dim],
+            sigma: vec![0.0; dim],
+            agent,
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.agent.nets.actor.mlp.input_dim()
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.agent.nets.actor.action_dim
+    }
+
+    /// μ(s) (deterministic, `rng` = None) or a sample of π(·|s) clipped to the bound.
+    pub fn act(&mut self, obs: &[f64], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
+        self.obs.clear();
+        f32_into(obs, &mut self.obs);
+        let actor = &self.agent.nets.actor;
+        actor.act(
+            &self.agent.params.actor,
+            &self.obs,
+            &mut self.ws,
+            &mut self.mu,
+            &mut self.sigma,
+        );
+        let bound = actor.bound as f32;
+        match rng {
+            None => {
+                for (o, &m) in out.iter_mut().zip(&self.mu) {
+                    *o = m as f64;
+                }
+            }
+            Some(rng) => {
+                for ((o, &m), &s) in out.iter_mut().zip(&self.mu).zip(&self.sigma) {
+                    let z: f32 = rng.sample(StandardNormal);
+                    *o = (m + s * z).clamp(-bound, bound) as f64;
+                }
+            }
+        }
+    }
+
+    /// V(s) of the agent's critic.
+    pub fn value(&mut self, obs: &[f64]) -> f64 {
+        self.obs.clear();
+        f32_into(obs, &mut self.obs);
+        self.agent
+            .nets
+            .critic
+            .value(&self.agent.params.critic, &self.obs, &mut self.critic_ws) as f64
+    }
+}
