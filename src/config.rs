@@ -214,7 +214,7 @@ impl TrainConfig {
 
     /// Checks every field; the error names the first invalid one and says what is allowed.
     pub fn validate(&self) -> Result<()> {
-        registry::pendulum_version(&self.env).map_err(|e| field_error("env", e))?;
+        registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
         self.physics
             .validate()
             .map_err(|e| field_error("physics", e))?;

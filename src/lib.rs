@@ -6,8 +6,10 @@
 pub mod ar_a3c;
 pub mod config;
 pub mod env;
+pub mod eval;
 pub mod golden;
 pub mod nn;
 pub mod optim;
 pub mod policy;
 pub mod run;
+pub mod stats;

@@ -107,7 +107,27 @@ fn serialize(
         .iter()
         .map(|(n, shape, data)| Ok((n.clone(), TensorView::new(Dtype::F32, shape.clone(), data)?)))
         .collect::<Result<_, safetensors::SafeTensorError>>()?;
-    Ok(safetensors::serialize(views, Some(metadata))?)
+    let mut bytes = safetensors::serialize(views, Some(metadata))?;
+    canonicalise_header(&mut bytes)?;
+    Ok(bytes)
+}
+
+/// Rewrites the JSON header with its keys sorted. `safetensors::serialize` takes the metadata as
+/// a `HashMap`, whose order changes from process to process; the same weights must give the
+/// same file byte for byte (reproducibility), so the header is put in one order here. The
+/// content and so the length are unchanged (serde_json's maps are sorted).
+fn canonicalise_header(bytes: &mut [u8]) -> Result<()> {
+    let n = u64::from_le_bytes(bytes[..8].try_into()?) as usize;
+    let header = &bytes[8..8 + n];
+    let value: serde_json::Value = serde_json::from_slice(header)?;
+    let text = serde_json::to_string(&value)?;
+    if text.len() > n {
+        bail!("internal error: canonical header is longer than the original");
+    }
+    let slot = &mut bytes[8..8 + n];
+    slot[..text.len()].copy_from_slice(text.as_bytes());
+    slot[text.len()..].fill(b' ');
+    Ok(())
 }
 
 /// One agent as stored: its networks and weights.

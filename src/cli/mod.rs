@@ -2,6 +2,7 @@
 
 mod args;
 mod env_cmd;
+mod eval_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -26,6 +27,8 @@ enum Command {
     Env(env_cmd::EnvArgs),
     /// Train AR-A3C (or A3C) into a run directory.
     Train(Box<train_cmd::TrainCmd>),
+    /// Evaluate a trained protagonist, under any perturbation and adversary.
+    Eval(Box<eval_cmd::EvalCmd>),
 }
 
 /// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
@@ -43,5 +46,6 @@ pub fn run() -> Result<ExitCode> {
     match cli.command {
         Command::Env(args) => env_cmd::run(args),
         Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
+        Command::Eval(cmd) => eval_cmd::run(*cmd),
     }
 }

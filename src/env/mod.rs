@@ -13,6 +13,7 @@
 //!
 //! A new environment is one new file implementing [`Env`], plus one line in [`registry`].
 
+pub mod bandit;
 pub mod pendulum;
 pub mod registry;
 

@@ -1,5 +1,6 @@
 //! Environment names → constructors. Adding an environment is one entry here.
 
+use super::bandit::Bandit;
 use super::pendulum::{Pendulum, PendulumConfig, Version};
 use super::{Env, EnvError};
 
@@ -19,6 +20,10 @@ pub const ENVIRONMENTS: &[EnvEntry] = &[
         name: "pendulum-v0",
         description: "gym's 2017 Pendulum-v0, the AR-A3C paper's (integrates the angle before clipping the speed)",
     },
+    EnvEntry {
+        name: "bandit",
+        description: "one-step game with a known optimum (best action 1.3), for testing learners; ignores the physics",
+    },
 ];
 
 /// The pendulum dynamics a registered name stands for.
@@ -36,10 +41,25 @@ pub fn make(
     physics: &PendulumConfig,
     difficulty: f64,
 ) -> Result<Box<dyn Env>, EnvError> {
-    let version = pendulum_version(name)?;
-    let mut env = Pendulum::new(version, physics.clone(), name)?;
+    let mut env: Box<dyn Env> = match name {
+        "bandit" => Box::new(Bandit::new(name)),
+        _ => Box::new(Pendulum::new(
+            pendulum_version(name)?,
+            physics.clone(),
+            name,
+        )?),
+    };
     env.set_difficulty(difficulty)?;
-    Ok(Box::new(env))
+    Ok(env)
+}
+
+/// Whether `name` is a registered environment.
+pub fn check_name(name: &str) -> Result<(), EnvError> {
+    if ENVIRONMENTS.iter().any(|e| e.name == name) {
+        Ok(())
+    } else {
+        Err(EnvError::Unknown(name.to_string()))
+    }
 }
 
 /// One parameter row for `ara3c env list`: name, default value, meaning.

@@ -1,0 +1,102 @@
+//! A one-step game with a known optimum, to prove the learner converges: the observation is
+//! `[1]`, the protagonist's action a ∈ [−2, 2] and the adversary's b ∈ ±D·2 earn
+//! r = −(a + b − target)², and the episode ends after one step (terminated). Without an adversary
+//! the best action is `target`; with one, the adversary's best reply to μ is to push away from
+//! the target by its whole bound, and the protagonist's best action is still `target`.
+
+use super::{check_action, Env, EnvError, EnvSpec, Step};
+
+pub const TARGET: f64 = 1.3;
+
+pub struct Bandit {
+    spec: EnvSpec,
+    obs: [f64; 1],
+    applied_p: [f64; 1],
+    applied_a: [f64; 1],
+    started: bool,
+    done: bool,
+}
+
+impl Bandit {
+    pub fn new(name: &str) -> Self {
+        Bandit {
+            spec: EnvSpec {
+                name: name.to_string(),
+                obs_dim: 1,
+                action_dim: 1,
+                adversary_dim: 1,
+                action_bound: 2.0,
+                adversary_bound: 0.0,
+                time_limit: 1,
+            },
+            obs: [1.0],
+            applied_p: [0.0],
+            applied_a: [0.0],
+            started: false,
+            done: false,
+        }
+    }
+}
+
+impl Env for Bandit {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, _seed: Option<u64>) -> Result<&[f64], EnvError> {
+        self.started = true;
+        self.done = false;
+        Ok(&self.obs)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        check_action("protagonist", protagonist, 1)?;
+        if !adversary.is_empty() {
+            check_action("adversary", adversary, 1)?;
+        }
+        if !self.started {
+            return Err(EnvError::NotReset);
+        }
+        if self.done {
+            return Err(EnvError::EpisodeOver);
+        }
+        let a = protagonist[0].clamp(-2.0, 2.0);
+        let bound = self.spec.adversary_bound;
+        let b = adversary.first().map_or(0.0, |b| b.clamp(-bound, bound));
+        self.applied_p = [a];
+        self.applied_a = [b];
+        self.done = true;
+        Ok(Step {
+            obs: &self.obs,
+            reward: -(a + b - TARGET).powi(2),
+            terminated: true,
+            truncated: false,
+            applied_protagonist: &self.applied_p,
+            applied_adversary: &self.applied_a,
+        })
+    }
+
+    fn state(&self) -> Vec<f64> {
+        vec![]
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        if !state.is_empty() {
+            return Err(EnvError::InvalidState(
+                "the bandit has no state: pass []".into(),
+            ));
+        }
+        self.reset(None)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        if !(difficulty.is_finite() && difficulty >= 0.0) {
+            return Err(EnvError::InvalidParameter {
+                name: "difficulty".into(),
+                reason: format!("must be zero or positive, got {difficulty}"),
+            });
+        }
+        self.spec.adversary_bound = difficulty * 2.0;
+        Ok(())
+    }
+}

@@ -1,0 +1,180 @@
+//! Evaluation: play a protagonist for a number of episodes, under any perturbation the
+//! environment offers and against any adversary, and summarise the returns.
+//!
+//! Episode `i` starts from a reset seeded by (seed, i), so two policies evaluated with the same
+//! seed face the same initial states (common random numbers): differences between them are the
+//! policies', not the draws'.
+
+use crate::env::pendulum::PendulumConfig;
+use crate::env::{registry, Env};
+use crate::policy::Actor;
+use crate::stats::Stats;
+use anyhow::{bail, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+/// Who plays the adversary during evaluation.
+pub enum Opponent {
+    /// No adversary.
+    None,
+    /// Uniform random torque in ±D·max_torque every step.
+    Random,
+    /// The "inverse force" baseline: −k × the protagonist's torque (clipped to ±D·max_torque).
+    Inverse { k: f64 },
+    /// A trained adversary (normalised actions, scaled by D·max_torque), acting on its mean
+    /// unless evaluation is stochastic.
+    Trained(Box<Actor>),
+}
+
+impl Opponent {
+    pub fn describe(&self) -> String {
+        match self {
+            Opponent::None => "none".into(),
+            Opponent::Random => "random".into(),
+            Opponent::Inverse { k } => format!("inverse (k = {k})"),
+            Opponent::Trained(_) => "trained".into(),
+        }
+    }
+}
+
+/// What to evaluate on.
+#[derive(Clone, Debug)]
+pub struct EvalSettings {
+    pub env: String,
+    pub physics: PendulumConfig,
+    pub difficulty: f64,
+    pub episodes: usize,
+    pub seed: u64,
+    /// Sample actions from π instead of playing μ.
+    pub stochastic: bool,
+}
+
+/// One step of a recorded episode (for traces and recovery curves).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TraceStep {
+    pub step: usize,
+    pub theta: f64,
+    pub thetadot: f64,
+    pub protagonist_torque: f64,
+    pub adversary_torque: f64,
+    pub reward: f64,
+}
+
+/// The returns of every episode and their statistics.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    pub returns: Vec<f64>,
+    pub stats: Stats,
+}
+
+fn eval_rng(seed: u64, episode: usize, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_e7a1);
+    rng.set_stream((episode as u64).wrapping_mul(4).wrapping_add(stream));
+    rng
+}
+
+/// Plays one episode; `trace` receives every step when given.
+pub fn play_episode(
+    env: &mut dyn Env,
+    protagonist: &mut Actor,
+    opponent: &mut Opponent,
+    settings: &EvalSettings,
+    episode: usize,
+    mut trace: Option<&mut Vec<TraceStep>>,
+) -> Result<f64> {
+    let mut reset_rng = eval_rng(settings.seed, episode, 0);
+    let mut p_rng = eval_rng(settings.seed, episode, 1);
+    let mut a_rng = eval_rng(settings.seed, episode, 2);
+    let spec = env.spec().clone();
+    let bound = spec.adversary_bound;
+    let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();
+    let mut a_p = vec![0.0; spec.action_dim];
+    let mut a_a = vec![0.0; spec.adversary_dim];
+    let mut total = 0.0;
+    for t in 0.. {
+        protagonist.act(&obs, settings.stochastic.then_some(&mut p_rng), &mut a_p);
+        let adversary: &[f64] = match opponent {
+            Opponent::None => &[],
+            Opponent::Random => {
+                for a in &mut a_a {
+                    *a = a_rng.random_range(-1.0..=1.0) * bound;
+                }
+                &a_a
+            }
+            Opponent::Inverse { k } => {
+                for (a, p) in a_a.iter_mut().zip(&a_p) {
+                    *a = -*k * p;
+                }
+                &a_a
+            }
+            Opponent::Trained(actor) => {
+                actor.act(&obs, settings.stochastic.then_some(&mut a_rng), &mut a_a);
+                for a in &mut a_a {
+                    *a *= bound;
+                }
+                &a_a
+            }
+        };
+        let step = env.step(&a_p, adversary)?;
+        total += step.reward;
+        let done = step.terminated || step.truncated;
+        let (tp, ta, reward) = (
+            step.applied_protagonist[0],
+            step.applied_adversary[0],
+            step.reward,
+        );
+        obs.clear();
+        obs.extend_from_slice(step.obs);
+        if let Some(trace) = trace.as_deref_mut() {
+            let s = env.state();
+            trace.push(TraceStep {
+                step: t,
+                theta: s[0],
+                thetadot: s[1],
+                protagonist_torque: tp,
+                adversary_torque: ta,
+                reward,
+            });
+        }
+        if done {
+            break;
+        }
+    }
+    Ok(total)
+}
+
+/// Builds the evaluation environment and checks the policy fits it.
+pub fn make_env(settings: &EvalSettings, protagonist: &Actor) -> Result<Box<dyn Env>> {
+    let env = registry::make(&settings.env, &settings.physics, settings.difficulty)?;
+    let spec = env.spec();
+    if protagonist.obs_dim() != spec.obs_dim || protagonist.action_dim() != spec.action_dim {
+        bail!(
+            "the policy reads {} observations and writes {} actions, but {} has {} and {}",
+            protagonist.obs_dim(),
+            protagonist.action_dim(),
+            spec.name,
+            spec.obs_dim,
+            spec.action_dim
+        );
+    }
+    Ok(env)
+}
+
+/// Evaluates `protagonist` for `settings.episodes` episodes.
+pub fn evaluate(
+    protagonist: &mut Actor,
+    opponent: &mut Opponent,
+    settings: &EvalSettings,
+) -> Result<EvalReport> {
+    if settings.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut env = make_env(settings, protagonist)?;
+    let returns = (0..settings.episodes)
+        .map(|i| play_episode(env.as_mut(), protagonist, opponent, settings, i, None))
+        .collect::<Result<Vec<f64>>>()?;
+    let stats =
+        Stats::of(&returns).ok_or_else(|| anyhow::anyhow!("an episode's return is not finite"))?;
+    Ok(EvalReport { returns, stats })
+}

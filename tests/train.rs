@@ -1,0 +1,348 @@
+//! The trainer: reproducibility, resume, convergence on a problem with a known optimum, and the
+//! files of a run directory.
+
+use ara3c::config::{Algo, Schedule, TrainConfig};
+use ara3c::env::bandit::TARGET;
+use ara3c::eval::{self, EvalSettings, Opponent};
+use ara3c::policy::{self, Actor};
+use ara3c::run::{self, RunOptions};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+fn train(cfg: &TrainConfig, dir: &Path) -> run::Summary {
+    let opts = RunOptions {
+        out: dir.to_path_buf(),
+        quiet: true,
+        ..Default::default()
+    };
+    run::train_run(cfg.clone(), &opts, &AtomicBool::new(false)).unwrap()
+}
+
+fn small(seed: u64) -> TrainConfig {
+    TrainConfig {
+        episodes: 30,
+        workers: 1,
+        seed,
+        checkpoint_every: 10,
+        ..Default::default()
+    }
+}
+
+/// progress.csv without its wall-time column.
+fn progress_without_wall(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(2);
+            f.join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn same_seed_one_worker_is_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b, c) = (
+        tmp.path().join("a"),
+        tmp.path().join("b"),
+        tmp.path().join("c"),
+    );
+    train(&small(3), &a);
+    train(&small(3), &b);
+    train(&small(4), &c);
+    let pa = std::fs::read(a.join("policy.safetensors")).unwrap();
+    assert_eq!(pa, std::fs::read(b.join("policy.safetensors")).unwrap());
+    assert_ne!(
+        pa,
+        std::fs::read(c.join("policy.safetensors")).unwrap(),
+        "the seed must matter"
+    );
+    let rows = progress_without_wall(&a);
+    assert_eq!(rows.len(), 31);
+    assert_eq!(rows, progress_without_wall(&b));
+}
+
+#[test]
+fn resume_continues_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (whole, split) = (tmp.path().join("whole"), tmp.path().join("split"));
+    train(&small(5), &whole);
+    train(
+        &TrainConfig {
+            episodes: 20,
+            ..small(5)
+        },
+        &split,
+    );
+    let opts = RunOptions {
+        out: split.clone(),
+        resume: true,
+        quiet: true,
+        ..Default::default()
+    };
+    let s = run::train_run(small(5), &opts, &AtomicBool::new(false)).unwrap();
+    assert_eq!(s.episodes_finished, 30);
+    assert_eq!(
+        std::fs::read(whole.join("policy.safetensors")).unwrap(),
+        std::fs::read(split.join("policy.safetensors")).unwrap()
+    );
+    assert_eq!(progress_without_wall(&whole), progress_without_wall(&split));
+}
+
+#[test]
+fn resume_refuses_changed_settings_and_missing_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    train(
+        &TrainConfig {
+            episodes: 5,
+            ..small(1)
+        },
+        &dir,
+    );
+    let opts = RunOptions {
+        out: dir.clone(),
+        resume: true,
+        quiet: true,
+        ..Default::default()
+    };
+    let changed = TrainConfig {
+        gamma: 0.5,
+        ..small(1)
+    };
+    let err = run::train_run(changed, &opts, &AtomicBool::new(false))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("--episodes"), "{err}");
+    // Starting a new run over an existing one is refused too.
+    let fresh = RunOptions {
+        out: dir.clone(),
+        quiet: true,
+        ..Default::default()
+    };
+    let err = run::train_run(small(1), &fresh, &AtomicBool::new(false))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("--resume"), "{err}");
+    let nowhere = RunOptions {
+        out: tmp.path().join("none"),
+        resume: true,
+        quiet: true,
+        ..Default::default()
+    };
+    assert!(run::train_run(small(1), &nowhere, &AtomicBool::new(false)).is_err());
+}
+
+#[test]
+fn a_stop_request_saves_a_checkpoint_that_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("stopped");
+    let opts = RunOptions {
+        out: dir.clone(),
+        quiet: true,
+        ..Default::default()
+    };
+    let s = run::train_run(small(2), &opts, &AtomicBool::new(true)).unwrap();
+    assert!(s.interrupted);
+    assert_eq!(s.episodes_finished, 0);
+    assert!(dir.join("checkpoint.safetensors").exists());
+    let resume = RunOptions {
+        resume: true,
+        ..opts
+    };
+    let s = run::train_run(small(2), &resume, &AtomicBool::new(false)).unwrap();
+    assert!(!s.interrupted && s.episodes_finished == 30);
+}
+
+#[test]
+fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("c");
+    train(
+        &TrainConfig {
+            episodes: 5,
+            ..small(1)
+        },
+        &dir,
+    );
+    let ckpt = dir.join("checkpoint.safetensors");
+    let good = std::fs::read(&ckpt).unwrap();
+    let opts = RunOptions {
+        out: dir.clone(),
+        resume: true,
+        quiet: true,
+        ..Default::default()
+    };
+    std::fs::write(&ckpt, &good[..good.len() / 2]).unwrap();
+    let err = format!(
+        "{:#}",
+        run::train_run(small(1), &opts, &AtomicBool::new(false)).unwrap_err()
+    );
+    assert!(
+        err.contains("checkpoint") && err.contains("corrupt"),
+        "{err}"
+    );
+    // A checkpoint of another architecture.
+    let other = tmp.path().join("other");
+    train(
+        &TrainConfig {
+            episodes: 5,
+            actor_hidden: vec![16],
+            ..small(1)
+        },
+        &other,
+    );
+    std::fs::copy(other.join("checkpoint.safetensors"), &ckpt).unwrap();
+    let err = format!(
+        "{:#}",
+        run::train_run(small(1), &opts, &AtomicBool::new(false)).unwrap_err()
+    );
+    assert!(
+        err.contains("values but the config's network needs"),
+        "{err}"
+    );
+    // A policy file is not a checkpoint.
+    std::fs::copy(dir.join("policy.safetensors"), &ckpt).unwrap();
+    let err = format!(
+        "{:#}",
+        run::train_run(small(1), &opts, &AtomicBool::new(false)).unwrap_err()
+    );
+    assert!(err.contains("ara3c-checkpoint"), "{err}");
+}
+
+#[test]
+fn run_directory_records_config_seed_and_version() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("r");
+    let cfg = TrainConfig {
+        episodes: 4,
+        seed: 11,
+        ..small(11)
+    };
+    train(&cfg, &dir);
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(text.contains(env!("CARGO_PKG_VERSION")) && text.contains("seed = 11"));
+    assert_eq!(run::read_run_config(&dir).unwrap(), cfg);
+    let summary: run::Summary =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        (
+            summary.episodes_finished,
+            summary.global_steps,
+            summary.seed
+        ),
+        (4, 800, 11)
+    );
+    let header = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+    assert!(header.starts_with(
+        "episode,global_step,wall_seconds,worker,protagonist_return,adversary_return,moving_average,difficulty\n"
+    ));
+}
+
+fn bandit_mu(dir: &Path) -> f64 {
+    let file = policy::load_policy(dir).unwrap();
+    let mut actor = Actor::new(file.protagonist);
+    let mut out = [0.0];
+    actor.act(&[1.0], None, &mut out);
+    out[0]
+}
+
+/// Through the whole pipeline (workers, returns, advantages, RMSProp on the global network), the
+/// protagonist finds the known best action of a one-step game, with and without an adversary,
+/// and with several workers.
+#[test]
+fn converges_on_a_problem_with_a_known_optimum() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = TrainConfig {
+        env: "bandit".into(),
+        episodes: 3000,
+        t_max: 1,
+        actor_lr: 1e-3,
+        workers: 1,
+        ..Default::default()
+    };
+    for (name, cfg) in [
+        (
+            "a3c",
+            TrainConfig {
+                algo: Algo::A3c,
+                ..base.clone()
+            },
+        ),
+        (
+            "a3c-2-workers",
+            TrainConfig {
+                algo: Algo::A3c,
+                workers: 2,
+                ..base.clone()
+            },
+        ),
+        (
+            "ar-a3c",
+            TrainConfig {
+                difficulty: 0.1,
+                ..base.clone()
+            },
+        ),
+    ] {
+        let dir = tmp.path().join(name);
+        train(&cfg, &dir);
+        let mu = bandit_mu(&dir);
+        assert!(
+            (mu - TARGET).abs() < 0.1,
+            "{name}: mu = {mu}, best action {TARGET}"
+        );
+    }
+}
+
+/// The adversary learns on −r: in the bandit it learns to push away from the target.
+#[test]
+fn adversary_learns_to_hurt() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("adv");
+    let cfg = TrainConfig {
+        env: "bandit".into(),
+        episodes: 3000,
+        t_max: 1,
+        actor_lr: 1e-3,
+        workers: 1,
+        difficulty: 0.25,
+        schedule: Schedule::Simultaneous,
+        ..Default::default()
+    };
+    train(&cfg, &dir);
+    let file = policy::load_policy(&dir).unwrap();
+    let mut adversary = Actor::new(file.adversary.unwrap());
+    let mut out = [0.0];
+    adversary.act(&[1.0], None, &mut out);
+    assert!(
+        out[0].abs() > 0.8,
+        "adversary mean action {} should be near ±1 (its whole bound)",
+        out[0]
+    );
+    // And evaluation against it is worse than without it.
+    let settings = EvalSettings {
+        env: "bandit".into(),
+        physics: Default::default(),
+        difficulty: 0.25,
+        episodes: 5,
+        seed: 0,
+        stochastic: false,
+    };
+    let mut protagonist = Actor::new(file.protagonist);
+    let clean = eval::evaluate(&mut protagonist, &mut Opponent::None, &settings).unwrap();
+    let attacked = eval::evaluate(
+        &mut protagonist,
+        &mut Opponent::Trained(Box::new(adversary)),
+        &settings,
+    )
+    .unwrap();
+    assert!(
+        attacked.stats.mean < clean.stats.mean - 0.1,
+        "{} vs {}",
+        attacked.stats.mean,
+        clean.stats.mean
+    );
+}
