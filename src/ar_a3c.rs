@@ -232,9 +232,9 @@ impl Learner {
         }
     }
 
-    /// Samples an action a ~ N(μ, σ), clipped to the bound (as the original code did), appends it
-    /// to the batch and writes it to `out` (in the agent's units).
-    fn act(&mut self, obs: &[f32], rng: &mut ChaCha8Rng, out: &mut [f64]) {
+    /// Samples an action a ~ N(μ, σ), clipped to the bound (as the original code did), or plays μ
+    /// when `rng` is None; appends it to the batch and writes it to `out` (in the agent's units).
+    fn act(&mut self, obs: &[f32], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
         self.nets.actor.act(
             &self.local.actor,
             obs,
@@ -242,10 +242,9 @@ impl Learner {
             &mut self.mu,
             &mut self.sigma,
         );
-        for ((o, &m), &s) in out.iter_mut().zip(&self.mu).zip(&self.sigma) {
-            let z: f32 = rng.sample(StandardNormal);
-            let a = (m + s * z).clamp(-self.bound, self.bound);
-            self.actions.push(a);
+        let first = self.actions.len();
+        sample_actions(&self.mu, &self.sigma, self.bound, rng, &mut self.actions);
+        for (o, &a) in out.iter_mut().zip(&self.actions[first..]) {
             *o = a as f64;
         }
     }
@@ -334,6 +333,24 @@ impl Learner {
         self.local.actor.copy_from_slice(&g.params.actor);
         self.local.critic.copy_from_slice(&g.params.critic);
         Ok(())
+    }
+}
+
+/// a = μ + σ·z, z ~ N(0, 1), clipped to ±bound; or μ itself when `rng` is None. Appends to `out`.
+/// The one place where actions are drawn, for training and evaluation alike.
+pub(crate) fn sample_actions(
+    mu: &[f32],
+    sigma: &[f32],
+    bound: f32,
+    rng: Option<&mut ChaCha8Rng>,
+    out: &mut Vec<f32>,
+) {
+    match rng {
+        None => out.extend_from_slice(mu),
+        Some(rng) => out.extend(mu.iter().zip(sigma).map(|(&m, &s)| {
+            let z: f32 = rng.sample(StandardNormal);
+            (m + s * z).clamp(-bound, bound)
+        })),
     }
 }
 
@@ -461,10 +478,11 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         f32_into(env.reset(Some(reset_rng.random()))?, &mut obs);
         let (mut ret, mut steps) = (0.0f64, 0usize);
         loop {
-            protagonist.act(&obs, &mut p_rng, &mut a_p);
+            let p_rng = (!cfg.freeze_protagonist).then_some(&mut p_rng);
+            protagonist.act(&obs, p_rng, &mut a_p);
             let adv_action: &[f64] = match adversary.as_mut() {
                 Some(adv) => {
-                    adv.act(&obs, &mut a_rng, &mut a_a);
+                    adv.act(&obs, Some(&mut a_rng), &mut a_a);
                     for (e, &a) in a_env.iter_mut().zip(&a_a) {
                         *e = a * adv_scale;
                     }

@@ -94,7 +94,9 @@ pub struct TrainConfig {
     /// Seed of every random stream (weights, actions, resets). Same seed + one worker ⇒ the same
     /// run, bit for bit.
     pub seed: u64,
-    /// Episodes to train, over all workers. The paper trained 1500 in simulation [paper §4.4].
+    /// Episodes to train, over all workers. The paper trained 1500 in simulation [paper §4.4],
+    /// but with the paper's learning rates 1500 episodes leave a deterministic policy near −220
+    /// (measured over 5 seeds); 10 000 reach ≥ −200 reliably, in about 1.5 s on 2 cores.
     pub episodes: usize,
     /// Worker threads. Two, to match the rig's two pendulums [paper §4.1, code].
     pub workers: usize,
@@ -141,6 +143,9 @@ pub struct TrainConfig {
     pub difficulty_start: f64,
     /// Number of levels of the `steps` curriculum.
     pub difficulty_levels: usize,
+    /// Train only the adversary against a fixed protagonist that plays its mean action: the
+    /// best-response attack of `ara3c attack` (not in the paper).
+    pub freeze_protagonist: bool,
     /// Episodes between checkpoints.
     pub checkpoint_every: usize,
     /// Physics of the environment (see `ara3c env list`).
@@ -153,7 +158,7 @@ impl Default for TrainConfig {
             algo: Algo::ArA3c,
             env: "pendulum-v1".to_string(),
             seed: 0,
-            episodes: 1500,
+            episodes: 10_000,
             workers: 2,
             t_max: 10,
             gamma: 0.9,
@@ -176,6 +181,7 @@ impl Default for TrainConfig {
             curriculum: Curriculum::Constant,
             difficulty_start: 0.0,
             difficulty_levels: 5,
+            freeze_protagonist: false,
             checkpoint_every: 100,
             physics: PendulumConfig::default(),
         }
@@ -327,6 +333,9 @@ impl TrainConfig {
     pub fn learners_at(&self, episode: usize) -> (bool, bool) {
         if !self.has_adversary() {
             return (true, false);
+        }
+        if self.freeze_protagonist {
+            return (false, true);
         }
         match self.schedule {
             Schedule::Simultaneous => (true, true),

@@ -4,12 +4,14 @@
 //! See `ARCHITECTURE.md` for the map.
 
 pub mod ar_a3c;
+pub mod attack;
 pub mod config;
 pub mod env;
 pub mod eval;
 pub mod golden;
 pub mod nn;
 pub mod optim;
+pub mod plot;
 pub mod policy;
 pub mod run;
 pub mod stats;

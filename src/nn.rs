@@ -418,6 +418,30 @@ impl Mlp {
     /// Forward a batch of `n` inputs (row-major `[n][input]`); outputs are read
     /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
     pub fn forward<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.forward_avx2(params, inputs, n, ws) };
+        }
+        self.forward_impl(params, inputs, n, ws)
+    }
+
+    /// [`Mlp::forward`] compiled for AVX2. Only wider vectors: no FMA, and every reduction has a
+    /// fixed order (`dot`), so the numbers are bit-identical to the baseline build.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn forward_avx2<T: Scalar>(
+        &self,
+        params: &[T],
+        inputs: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+    ) {
+        self.forward_impl(params, inputs, n, ws)
+    }
+
+    #[inline(always)]
+    fn forward_impl<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
         assert_eq!(params.len(), self.param_count, "parameter count");
         assert_eq!(
             inputs.len(),
@@ -468,6 +492,35 @@ impl Mlp {
     /// `[n][head_dim]`); ACCUMULATES (`+=`) into `grads` (length
     /// `param_count`). Uses the cache from the last forward pass.
     pub fn backward<T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &mut Workspace<T>,
+        d_heads: &[&[T]],
+        grads: &mut [T],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.backward_avx2(params, ws, d_heads, grads) };
+        }
+        self.backward_impl(params, ws, d_heads, grads)
+    }
+
+    /// [`Mlp::backward`] compiled for AVX2, bit-identical to the baseline (see `forward_avx2`).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn backward_avx2<T: Scalar>(
+        &self,
+        params: &[T],
+        ws: &mut Workspace<T>,
+        d_heads: &[&[T]],
+        grads: &mut [T],
+    ) {
+        self.backward_impl(params, ws, d_heads, grads)
+    }
+
+    #[inline(always)]
+    fn backward_impl<T: Scalar>(
         &self,
         params: &[T],
         ws: &mut Workspace<T>,
@@ -644,7 +697,7 @@ fn axpy<T: Scalar>(alpha: T, x: &[T], y: &mut [T]) {
 }
 
 /// y[s][o] = b[o] + Σ_i x[s][i]·W[o][i] for all samples s (W stored `[in][out]`).
-#[inline]
+#[inline(always)]
 fn linear_forward<T: Scalar>(
     w: &[T],
     b: &[T],
@@ -669,7 +722,7 @@ fn linear_forward<T: Scalar>(
 }
 
 /// gW[i][o] += Σ_s x[s][i]·d[s][o]; gb[o] += Σ_s d[s][o].
-#[inline]
+#[inline(always)]
 fn linear_backward_params<T: Scalar>(
     gw: &mut [T],
     gb: &mut [T],
@@ -696,7 +749,7 @@ fn linear_backward_params<T: Scalar>(
 }
 
 /// dx[s][i] += Σ_o W[o][i]·d[s][o].
-#[inline]
+#[inline(always)]
 fn linear_backward_input<T: Scalar>(w: &[T], d: &[T], dx: &mut [T], in_dim: usize, out_dim: usize) {
     if out_dim == 1 {
         for (dxr, &dv) in dx.chunks_exact_mut(in_dim).zip(d) {

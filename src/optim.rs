@@ -45,6 +45,23 @@ impl<T: Scalar> RmsProp<T> {
 
     /// One update of `params` from `grads` (both of length `ms.len()`).
     pub fn step(&mut self, params: &mut [T], grads: &[T]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.step_avx2(params, grads) };
+        }
+        self.step_impl(params, grads)
+    }
+
+    /// [`RmsProp::step`] compiled for AVX2: element-wise, so bit-identical to the baseline.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_avx2(&mut self, params: &mut [T], grads: &[T]) {
+        self.step_impl(params, grads)
+    }
+
+    #[inline(always)]
+    fn step_impl(&mut self, params: &mut [T], grads: &[T]) {
         assert_eq!(params.len(), self.ms.len(), "parameter count");
         assert_eq!(grads.len(), self.ms.len(), "gradient count");
         let lr = T::from_f64(self.lr);

@@ -10,14 +10,12 @@
 //! every network plus the run's counters in the metadata. Random streams are derived from
 //! (seed, episode), so the counters are the complete random state.
 
-use crate::ar_a3c::{f32_into, AgentNets, AgentParams, GlobalAgent, TrainState};
+use crate::ar_a3c::{f32_into, sample_actions, AgentNets, AgentParams, GlobalAgent, TrainState};
 use crate::config::TrainConfig;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
 use crate::optim::RmsProp;
 use anyhow::{anyhow, bail, Context, Result};
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
@@ -498,6 +496,7 @@ pub struct Actor {
     obs: Vec<f32>,
     mu: Vec<f32>,
     sigma: Vec<f32>,
+    actions: Vec<f32>,
 }
 
 impl Actor {
@@ -509,6 +508,7 @@ impl Actor {
             obs: Vec::new(),
             mu: vec![0.0; dim],
             sigma: vec![0.0; dim],
+            actions: Vec::with_capacity(dim),
             agent,
         }
     }
@@ -533,19 +533,16 @@ impl Actor {
             &mut self.mu,
             &mut self.sigma,
         );
-        let bound = actor.bound as f32;
-        match rng {
-            None => {
-                for (o, &m) in out.iter_mut().zip(&self.mu) {
-                    *o = m as f64;
-                }
-            }
-            Some(rng) => {
-                for ((o, &m), &s) in out.iter_mut().zip(&self.mu).zip(&self.sigma) {
-                    let z: f32 = rng.sample(StandardNormal);
-                    *o = (m + s * z).clamp(-bound, bound) as f64;
-                }
-            }
+        self.actions.clear();
+        sample_actions(
+            &self.mu,
+            &self.sigma,
+            actor.bound as f32,
+            rng,
+            &mut self.actions,
+        );
+        for (o, &a) in out.iter_mut().zip(&self.actions) {
+            *o = a as f64;
         }
     }
 

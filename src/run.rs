@@ -116,6 +116,17 @@ fn truncate_progress(path: &Path, next_episode: usize) -> Result<()> {
 
 /// Trains as `cfg` says into `opts.out` (or resumes it), until done or `stop` is set.
 pub fn train_run(cfg: TrainConfig, opts: &RunOptions, stop: &AtomicBool) -> Result<Summary> {
+    train_run_from(cfg, opts, stop, None)
+}
+
+/// [`train_run`] starting a new run from a given state instead of fresh weights (the attack
+/// starts from a trained protagonist). Ignored when resuming.
+pub fn train_run_from(
+    cfg: TrainConfig,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    initial: Option<TrainState>,
+) -> Result<Summary> {
     let dir = &opts.out;
     let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
     let (cfg, state) = if opts.resume {
@@ -143,7 +154,7 @@ pub fn train_run(cfg: TrainConfig, opts: &RunOptions, stop: &AtomicBool) -> Resu
             &dir.join(PROGRESS_FILE),
             format!("{PROGRESS_HEADER}\n").as_bytes(),
         )?;
-        let state = TrainState::new(&cfg, &spec);
+        let state = initial.unwrap_or_else(|| TrainState::new(&cfg, &spec));
         (cfg, state)
     };
     write_atomic(&dir.join(CONFIG_FILE), config_text(&cfg).as_bytes())?;

@@ -1,6 +1,7 @@
 //! Argument definitions (clap) and dispatch to the library.
 
 mod args;
+mod attack_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod train_cmd;
@@ -29,6 +30,8 @@ enum Command {
     Train(Box<train_cmd::TrainCmd>),
     /// Evaluate a trained protagonist, under any perturbation and adversary.
     Eval(Box<eval_cmd::EvalCmd>),
+    /// Train a best-response adversary against a frozen protagonist and report its return.
+    Attack(attack_cmd::AttackCmd),
 }
 
 /// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
@@ -47,5 +50,6 @@ pub fn run() -> Result<ExitCode> {
         Command::Env(args) => env_cmd::run(args),
         Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
         Command::Eval(cmd) => eval_cmd::run(*cmd),
+        Command::Attack(cmd) => attack_cmd::run(cmd, &STOP),
     }
 }

@@ -1,0 +1,136 @@
+//! The best-response attacker: freeze a run's protagonist, train a fresh adversary against it
+//! (A3C on −r, same environment), and measure the protagonist under that attack.
+//!
+//! This is the worst-case test the paper's own adversary cannot give: that adversary co-evolved
+//! with the protagonist it would be judged on, so it may be a weak opponent of the final policy.
+
+use crate::ar_a3c::TrainState;
+use crate::config::{Algo, Curriculum, Schedule, TrainConfig};
+use crate::env::registry;
+use crate::eval::{self, EvalSettings, Opponent};
+use crate::policy::{self, Actor};
+use crate::run::{self, RunOptions, Summary};
+use crate::stats::Stats;
+use anyhow::{bail, Result};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// What to attack and how hard.
+#[derive(Clone, Debug)]
+pub struct AttackSettings {
+    /// The run whose protagonist is attacked.
+    pub run: PathBuf,
+    pub difficulty: f64,
+    /// Training episodes of the attacker.
+    pub episodes: usize,
+    pub seed: u64,
+    /// Evaluation episodes for each comparison.
+    pub eval_episodes: usize,
+    /// Where the attacker's run goes.
+    pub out: PathBuf,
+    pub quiet: bool,
+}
+
+/// Returns of the protagonist without an adversary, against its own co-trained adversary (if it
+/// has one) and against the best response.
+#[derive(Clone, Debug, Serialize)]
+pub struct AttackReport {
+    pub run: String,
+    pub difficulty: f64,
+    pub attacker_episodes: usize,
+    pub clean: Stats,
+    pub own_adversary: Option<Stats>,
+    pub best_response: Stats,
+    pub attacker_run: String,
+    pub attacker_training: Summary,
+}
+
+/// The attacker's training config: the run's own settings, with only the adversary learning.
+pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
+    TrainConfig {
+        algo: Algo::ArA3c,
+        difficulty: s.difficulty,
+        curriculum: Curriculum::Constant,
+        schedule: Schedule::Simultaneous,
+        freeze_protagonist: true,
+        episodes: s.episodes,
+        seed: s.seed,
+        ..run_cfg.clone()
+    }
+}
+
+pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
+    let run_cfg = run::read_run_config(&s.run)?;
+    let file = policy::load_policy(&s.run)?;
+    let cfg = attack_config(&run_cfg, s);
+    cfg.validate()?;
+    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let mut state = TrainState::new(&cfg, &spec);
+    let trained = &file.protagonist.params;
+    if trained.actor.len() != state.protagonist.params.actor.len()
+        || trained.critic.len() != state.protagonist.params.critic.len()
+    {
+        bail!(
+            "the policy in {} does not match its config.toml's network sizes",
+            s.run.display()
+        );
+    }
+    state.protagonist.params = trained.clone();
+    let opts = RunOptions {
+        out: s.out.clone(),
+        resume: false,
+        quiet: s.quiet,
+        log_json: false,
+    };
+    let training = run::train_run_from(cfg.clone(), &opts, stop, Some(state))?;
+    if training.interrupted {
+        bail!(
+            "the attack was interrupted; its run is in {} (resume with ara3c train --resume)",
+            s.out.display()
+        );
+    }
+
+    let settings = EvalSettings {
+        env: run_cfg.env.clone(),
+        physics: run_cfg.physics.clone(),
+        difficulty: s.difficulty,
+        episodes: s.eval_episodes,
+        seed: s.seed,
+        stochastic: false,
+    };
+    let mut protagonist = Actor::new(file.protagonist.clone());
+    let clean = eval::evaluate(&mut protagonist, &mut Opponent::None, &settings)?.stats;
+    let own_adversary = match file.adversary.clone() {
+        Some(adv) => {
+            let mut opp = Opponent::Trained(Box::new(Actor::new(adv)));
+            Some(eval::evaluate(&mut protagonist, &mut opp, &settings)?.stats)
+        }
+        None => None,
+    };
+    let attacker = policy::load_policy(&s.out)?
+        .adversary
+        .ok_or_else(|| anyhow::anyhow!("the attack run has no adversary"))?;
+    let mut opp = Opponent::Trained(Box::new(Actor::new(attacker)));
+    let best_response = eval::evaluate(&mut protagonist, &mut opp, &settings)?.stats;
+    let report = AttackReport {
+        run: s.run.display().to_string(),
+        difficulty: s.difficulty,
+        attacker_episodes: s.episodes,
+        clean,
+        own_adversary,
+        best_response,
+        attacker_run: s.out.display().to_string(),
+        attacker_training: training,
+    };
+    policy::write_atomic(
+        &s.out.join("attack.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// Default place of an attack's run: inside the attacked run.
+pub fn default_out(run: &Path, difficulty: f64, seed: u64) -> PathBuf {
+    run.join(format!("attack-d{difficulty}-seed{seed}"))
+}

@@ -1,0 +1,87 @@
+//! `ara3c attack …`
+
+use anyhow::Result;
+use ara3c::attack::{self, AttackSettings};
+use ara3c::stats::Stats;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Args)]
+pub struct AttackCmd {
+    /// The run whose protagonist is attacked.
+    #[arg(long)]
+    policy: PathBuf,
+    /// Difficulty D bounding the attacker.
+    #[arg(long, default_value_t = 0.2)]
+    difficulty: f64,
+    /// Training episodes of the attacker.
+    #[arg(long, default_value_t = 3000)]
+    episodes: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Evaluation episodes of each comparison.
+    #[arg(long, default_value_t = 100)]
+    eval_episodes: usize,
+    /// The attacker's run directory (default RUN/attack-d<D>-seed<S>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn line(name: &str, s: &Stats) {
+    println!(
+        "  {name:<22} mean {:>8.1}  95% CI [{:>8.1}, {:>8.1}]  min {:>8.1}  5% {:>8.1}  median {:>8.1}",
+        s.mean, s.ci95_low, s.ci95_high, s.min, s.q05, s.median
+    );
+}
+
+pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    let out = cmd
+        .out
+        .clone()
+        .unwrap_or_else(|| attack::default_out(&cmd.policy, cmd.difficulty, cmd.seed));
+    let settings = AttackSettings {
+        run: cmd.policy.clone(),
+        difficulty: cmd.difficulty,
+        episodes: cmd.episodes,
+        seed: cmd.seed,
+        eval_episodes: cmd.eval_episodes,
+        out: out.clone(),
+        quiet: cmd.quiet || cmd.json,
+    };
+    if !settings.quiet {
+        eprintln!(
+            "training a best-response adversary (D = {}) against {} for {} episodes into {}",
+            cmd.difficulty,
+            cmd.policy.display(),
+            cmd.episodes,
+            out.display()
+        );
+    }
+    let r = attack::attack(&settings, stop)?;
+    if cmd.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "protagonist of {} (deterministic), D = {}, {} episodes each:",
+        r.run, r.difficulty, r.clean.n
+    );
+    line("no adversary", &r.clean);
+    if let Some(own) = &r.own_adversary {
+        line("its own adversary", own);
+    }
+    line("best-response attacker", &r.best_response);
+    println!(
+        "attacker's training curve: {}/progress.csv (drop in return under attack: {:.1})",
+        r.attacker_run,
+        r.clean.mean - r.best_response.mean
+    );
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,358 @@
+//! PNG charts for reproducing the paper's figures.
+//!
+//! * figure 2a: training curves, mean across seeds with a min/max (or std) band;
+//! * figures 2b and 5: return against a swept parameter with a 95 % CI band;
+//! * figure 7: per-step reward after an impact;
+//! * figure 8: an episode trace in stacked panels ([`stacked_charts`]) and a θ–θ̇ phase
+//!   portrait (a [`Series`] whose `x` is θ and `y` is θ̇; x need not be sorted).
+//!
+//! # Why these choices
+//!
+//! `plotters` is built with `default-features = false` and only the bitmap backend, the PNG
+//! encoder, the line/area/point series and the `ab_glyph` text renderer. Its default `ttf`
+//! feature goes through `font-kit`, which links the system fontconfig/freetype and pulls in a
+//! much bigger dependency tree; `ab_glyph` is pure Rust (a TTF parser and rasteriser) and
+//! compiles in seconds. The price is that `ab_glyph` knows no system fonts: a font must be
+//! registered by hand. We load `DejaVuSans.ttf` once per process (a [`OnceLock`]) from the
+//! file named by the environment variable `ARA3C_FONT` if it is set, or else from a short
+//! list of standard paths (Debian's `fonts-dejavu-core` puts it in
+//! `/usr/share/fonts/truetype/dejavu/`). Without a font every plotting call fails with an
+//! error that says to install `fonts-dejavu-core` or set `ARA3C_FONT`; nothing panics.
+//!
+//! Non-finite points (NaN, ±inf) are skipped: a line is broken at them and a band is drawn
+//! only over runs where the point and both band edges are finite. Empty charts and series,
+//! and x/y/band length mismatches, are errors naming the chart and the series.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use anyhow::{anyhow, bail, Result};
+use plotters::prelude::*;
+use plotters::style::{register_font, FontStyle};
+
+/// Width and height of a [`line_chart`] PNG, in pixels.
+pub const CHART_SIZE: (u32, u32) = (900, 600);
+/// Height of one panel of a [`stacked_charts`] PNG (the width is `CHART_SIZE.0`).
+pub const PANEL_HEIGHT: u32 = 300;
+
+/// Environment variable naming a TTF font file to use instead of the standard paths.
+pub const FONT_ENV: &str = "ARA3C_FONT";
+
+/// Where DejaVu Sans lives on common systems (Debian/Ubuntu first).
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
+    "/usr/local/share/fonts/DejaVuSans.ttf",
+    "/Library/Fonts/DejaVuSans.ttf",
+];
+
+/// The font family every text element uses; the loaded font is registered under this name.
+const FAMILY: &str = "sans-serif";
+
+/// Distinct colours (matplotlib's "tab10"), cycled over the series of a chart.
+const PALETTE: &[RGBColor] = &[
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// One curve of a chart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Shown in the legend (drawn when a chart has more than one series).
+    pub label: String,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    /// optional (low, high) band drawn as a translucent area in the series colour
+    pub band: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+/// One set of axes with its series.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chart {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+}
+
+/// One chart, PNG, 900x600 default.
+pub fn line_chart(path: &std::path::Path, chart: &Chart) -> anyhow::Result<()> {
+    let ranges = validate(chart)?;
+    ensure_font()?;
+    let root = BitMapBackend::new(path, CHART_SIZE).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    draw_chart(&root, chart, ranges).map_err(|e| plot_err(path, e))?;
+    root.present().map_err(|e| plot_err(path, e))
+}
+
+/// Several charts stacked vertically in one PNG (shared figure), e.g. figure 8's three panels.
+///
+/// The image is `CHART_SIZE.0` wide and `PANEL_HEIGHT` per panel high (at least
+/// `CHART_SIZE.1`).
+pub fn stacked_charts(path: &std::path::Path, charts: &[Chart]) -> anyhow::Result<()> {
+    if charts.is_empty() {
+        bail!("stacked chart {}: no charts given", path.display());
+    }
+    let ranges = charts.iter().map(validate).collect::<Result<Vec<_>>>()?;
+    ensure_font()?;
+    let (w, h) = stacked_size(charts.len());
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let panels = root.split_evenly((charts.len(), 1));
+    for ((panel, chart), r) in panels.iter().zip(charts).zip(ranges) {
+        draw_chart(panel, chart, r).map_err(|e| plot_err(path, e))?;
+    }
+    root.present().map_err(|e| plot_err(path, e))
+}
+
+/// Pixel size of a [`stacked_charts`] image with `n` panels.
+pub fn stacked_size(n: usize) -> (u32, u32) {
+    let h = PANEL_HEIGHT.saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));
+    (CHART_SIZE.0, h.max(CHART_SIZE.1))
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> anyhow::Error {
+    // plotters' messages can span lines; keep ours to one.
+    let msg = e
+        .to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    anyhow!("cannot draw plot {}: {msg}", path.display())
+}
+
+/// Loads and registers the font once per process; later calls return the cached outcome.
+fn ensure_font() -> Result<()> {
+    static FONT: OnceLock<std::result::Result<PathBuf, String>> = OnceLock::new();
+    FONT.get_or_init(load_font)
+        .as_ref()
+        .map(|_| ())
+        .map_err(|e| anyhow!("{e}"))
+}
+
+fn load_font() -> std::result::Result<PathBuf, String> {
+    let candidates: Vec<PathBuf> = match std::env::var_os(FONT_ENV) {
+        Some(p) if !p.is_empty() => vec![PathBuf::from(p)],
+        _ => FONT_PATHS.iter().map(PathBuf::from).collect(),
+    };
+    let mut tried = Vec::new();
+    for p in &candidates {
+        match std::fs::read(p) {
+            Ok(bytes) => {
+                // register_font wants 'static bytes; one font, loaded once per process.
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                return register_font(FAMILY, FontStyle::Normal, bytes)
+                    .map(|()| p.clone())
+                    .map_err(|_| {
+                        format!("font {} is not a valid TrueType/OpenType font", p.display())
+                    });
+            }
+            Err(e) => tried.push(format!("{} ({e})", p.display())),
+        }
+    }
+    Err(format!(
+        "no font for plot text: install fonts-dejavu-core or set {FONT_ENV} to a .ttf file; tried {}",
+        tried.join(", ")
+    ))
+}
+
+type Range = (f64, f64);
+
+/// Checks shapes and returns the (x, y) axis ranges, margins included.
+fn validate(chart: &Chart) -> Result<(Range, Range)> {
+    let name = |s: &Series| format!("series '{}' of chart '{}'", s.label, chart.title);
+    if chart.series.is_empty() {
+        bail!("chart '{}' has no series", chart.title);
+    }
+    let (mut xs, mut ys) = (Extent::default(), Extent::default());
+    for s in &chart.series {
+        if s.x.is_empty() {
+            bail!("{} is empty", name(s));
+        }
+        if s.x.len() != s.y.len() {
+            bail!(
+                "{}: x has {} points but y has {}",
+                name(s),
+                s.x.len(),
+                s.y.len()
+            );
+        }
+        if let Some((lo, hi)) = &s.band {
+            if lo.len() != s.x.len() || hi.len() != s.x.len() {
+                bail!(
+                    "{}: x has {} points but the band has {} low and {} high",
+                    name(s),
+                    s.x.len(),
+                    lo.len(),
+                    hi.len()
+                );
+            }
+        }
+        for (i, (&x, &y)) in s.x.iter().zip(&s.y).enumerate() {
+            if !x.is_finite() {
+                continue;
+            }
+            let band = s.band.as_ref().map(|(lo, hi)| (lo[i], hi[i]));
+            let band_ok = band.is_some_and(|(l, h)| l.is_finite() && h.is_finite());
+            if y.is_finite() || band_ok {
+                xs.add(x);
+            }
+            if y.is_finite() {
+                ys.add(y);
+            }
+            if let (Some((l, h)), true) = (band, band_ok) {
+                ys.add(l);
+                ys.add(h);
+            }
+        }
+    }
+    match (xs.range(0.02), ys.range(0.05)) {
+        (Some(x), Some(y)) => Ok((x, y)),
+        _ => bail!("chart '{}' has no finite data points", chart.title),
+    }
+}
+
+#[derive(Default)]
+struct Extent(Option<(f64, f64)>);
+
+impl Extent {
+    fn add(&mut self, v: f64) {
+        self.0 = Some(match self.0 {
+            None => (v, v),
+            Some((lo, hi)) => (lo.min(v), hi.max(v)),
+        });
+    }
+
+    /// The extent widened by `margin` of its span on each side (a flat extent gets ±max(|v|/10, 1)/2).
+    fn range(&self, margin: f64) -> Option<Range> {
+        let (lo, hi) = self.0?;
+        let span = hi - lo;
+        if span > 0.0 && span.is_finite() {
+            Some((lo - margin * span, hi + margin * span))
+        } else {
+            let pad = (lo.abs() * 0.1).max(1.0) / 2.0;
+            Some((lo - pad, hi + pad))
+        }
+    }
+}
+
+/// Decimals enough to tell apart ticks over `span`: plotters puts at most 10 labels on an
+/// axis, so the tick step is at least `span / 10`.
+fn tick_decimals(span: f64) -> usize {
+    let step = span / 10.0;
+    if step > 0.0 && step.is_finite() {
+        (-step.log10()).ceil().clamp(0.0, 9.0) as usize
+    } else {
+        1
+    }
+}
+
+/// A tick label with `decimals` digits, never "-0.0".
+fn tick_label(v: f64, decimals: usize) -> String {
+    let s = format!("{v:.decimals$}");
+    match s.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => s,
+    }
+}
+
+/// Maximal runs of consecutive indices where `ok(i)` holds.
+fn runs(n: usize, ok: impl Fn(usize) -> bool) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for i in 0..=n {
+        match (i < n && ok(i), start) {
+            (true, None) => start = Some(i),
+            (false, Some(s)) => {
+                out.push(s..i);
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+fn draw_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    chart: &Chart,
+    ((x0, x1), (y0, y1)): (Range, Range),
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70);
+    if !chart.title.is_empty() {
+        builder.caption(&chart.title, (FAMILY, 22));
+    }
+    let mut ctx = builder.build_cartesian_2d(x0..x1, y0..y1)?;
+    let (x_dec, y_dec) = (tick_decimals(x1 - x0), tick_decimals(y1 - y0));
+    let x_fmt = move |v: &f64| tick_label(*v, x_dec);
+    let y_fmt = move |v: &f64| tick_label(*v, y_dec);
+    ctx.configure_mesh()
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .x_desc(chart.x_label.as_str())
+        .y_desc(chart.y_label.as_str())
+        .label_style((FAMILY, 14))
+        .axis_desc_style((FAMILY, 16))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(210, 210, 210))
+        .draw()?;
+
+    // Bands first, so every line is drawn on top of every band.
+    for (k, s) in chart.series.iter().enumerate() {
+        let Some((lo, hi)) = &s.band else { continue };
+        let colour = PALETTE[k % PALETTE.len()];
+        let ok = |i: usize| s.x[i].is_finite() && lo[i].is_finite() && hi[i].is_finite();
+        for r in runs(s.x.len(), ok) {
+            let mut pts: Vec<(f64, f64)> = r.clone().map(|i| (s.x[i], hi[i])).collect();
+            pts.extend(r.rev().map(|i| (s.x[i], lo[i])));
+            ctx.draw_series(std::iter::once(Polygon::new(pts, colour.mix(0.2).filled())))?;
+        }
+    }
+
+    for (k, s) in chart.series.iter().enumerate() {
+        let colour = PALETTE[k % PALETTE.len()];
+        let line = colour.stroke_width(2);
+        let ok = |i: usize| s.x[i].is_finite() && s.y[i].is_finite();
+        for r in runs(s.x.len(), ok) {
+            if r.len() == 1 {
+                // An isolated point between gaps would vanish as a line: mark it.
+                let i = r.start;
+                ctx.draw_series(std::iter::once(Circle::new(
+                    (s.x[i], s.y[i]),
+                    3,
+                    colour.filled(),
+                )))?;
+            } else {
+                ctx.draw_series(LineSeries::new(r.map(|i| (s.x[i], s.y[i])), line))?;
+            }
+        }
+        // An empty series carrying only the legend entry.
+        ctx.draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())?
+            .label(s.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], line));
+    }
+
+    if chart.series.len() > 1 {
+        ctx.configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FAMILY, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(160, 160, 160))
+            .draw()?;
+    }
+    Ok(())
+}
