@@ -18,11 +18,8 @@ fn bench(c: &mut Criterion) {
         ("pendulum-v0", Version::V0, 0.0),
         ("pendulum-v1+adversary", Version::V1, 0.2),
     ] {
-        let cfg = PendulumConfig {
-            difficulty,
-            ..Default::default()
-        };
-        let mut env = Pendulum::new(version, cfg, name).unwrap();
+        let mut env = Pendulum::new(version, PendulumConfig::default(), name).unwrap();
+        env.set_difficulty(difficulty).unwrap();
         group.bench_function(name, |b| {
             b.iter(|| {
                 env.reset(None).unwrap();

@@ -165,10 +165,8 @@ pub fn save_policy(
             "ara3c_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
-        (
-            "protagonist.action_bound".to_string(),
-            protagonist.0.actor.bound.to_string(),
-        ),
+        ("max_torque".to_string(), cfg.physics.max_torque.to_string()),
+        ("difficulty".to_string(), cfg.difficulty.to_string()),
     ]);
     for (agent, stored) in [("protagonist", Some(protagonist)), ("adversary", adversary)] {
         let Some((nets, params)) = stored else {
@@ -202,16 +200,16 @@ pub fn save_policy(
 }
 
 /// Reads one network's layers `{prefix}.hidden0…` and the heads, checking every shape.
-fn read_network(
-    st: &SafeTensors<'_>,
-    prefix: &str,
-    heads: &[&str],
-) -> Result<(
-    usize,
-    Vec<usize>,
-    Vec<usize>,
-    Vec<(String, Vec<f32>, Vec<f32>)>,
-)> {
+/// One network as read from a policy file.
+struct ReadNetwork {
+    input: usize,
+    hidden: Vec<usize>,
+    head_dims: Vec<usize>,
+    /// (layer name, weight [out, in], bias) in file order.
+    layers: Vec<(String, Vec<f32>, Vec<f32>)>,
+}
+
+fn read_network(st: &SafeTensors<'_>, prefix: &str, heads: &[&str]) -> Result<ReadNetwork> {
     let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>)> {
         let view = st
             .tensor(name)
@@ -259,7 +257,21 @@ fn read_network(
         layers.push((layer.clone(), w, b));
     }
     let input = input.ok_or_else(|| anyhow!("network `{prefix}` has no layers"))?;
-    Ok((input, hidden, head_dims, layers))
+    let expected = 2 * layers.len();
+    let present = st
+        .names()
+        .iter()
+        .filter(|n| n.starts_with(&format!("{prefix}.")))
+        .count();
+    if present != expected {
+        bail!("network `{prefix}` has {present} tensors but its layers account for {expected}: unexpected or missing hidden layers");
+    }
+    Ok(ReadNetwork {
+        input,
+        hidden,
+        head_dims,
+        layers,
+    })
 }
 
 fn fill_params(mlp: &Mlp, layers: &[(String, Vec<f32>, Vec<f32>)]) -> Vec<f32> {
@@ -277,10 +289,18 @@ fn read_agent(
     meta: &HashMap<String, String>,
     activation: Activation,
 ) -> Result<StoredAgent> {
-    let (obs_dim, a_hidden, a_heads, a_layers) =
-        read_network(st, &format!("{agent}.actor"), &["mu", "sigma"])?;
-    let (c_obs, c_hidden, c_heads, c_layers) =
-        read_network(st, &format!("{agent}.critic"), &["value"])?;
+    let ReadNetwork {
+        input: obs_dim,
+        hidden: a_hidden,
+        head_dims: a_heads,
+        layers: a_layers,
+    } = read_network(st, &format!("{agent}.actor"), &["mu", "sigma"])?;
+    let ReadNetwork {
+        input: c_obs,
+        hidden: c_hidden,
+        head_dims: c_heads,
+        layers: c_layers,
+    } = read_network(st, &format!("{agent}.critic"), &["value"])?;
     if a_heads[0] != a_heads[1] || c_heads[0] != 1 || c_obs != obs_dim {
         bail!("the {agent}'s tensors do not form an actor-critic (mu/sigma sizes {a_heads:?}, value size {}, inputs {obs_dim} vs {c_obs})", c_heads[0]);
     }

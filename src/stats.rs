@@ -1,8 +1,8 @@
 //! Summary statistics of episode returns, with a 95 % confidence interval of the mean.
 //!
 //! Written by hand: it is a dozen lines of arithmetic, and the one non-trivial piece, Student's t
-//! quantile, needs no more than the Cornish-Fisher expansion below (error < 1e-3 for df ≥ 3, exact
-//! normal limit), where a statistics crate would pull in far more than it gives here.
+//! quantile, needs no more than a 30-row table and the Cornish-Fisher expansion beyond it, where
+//! a statistics crate would pull in far more than it gives here.
 
 use serde::{Deserialize, Serialize};
 
@@ -32,15 +32,46 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
-/// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom.
+/// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom: a table up to 30
+/// (scipy.stats.t.ppf(0.975, df)), the Cornish-Fisher expansion beyond (error < 1e-4 there).
 pub fn t975(df: usize) -> f64 {
-    // Exact for the smallest df, where the expansion is poor.
-    const SMALL: [f64; 3] = [12.706204736, 4.302652730, 3.182446305];
+    const TABLE: [f64; 30] = [
+        12.706204736,
+        4.302652730,
+        3.182446305,
+        2.776445105,
+        2.570581836,
+        2.446911851,
+        2.364624252,
+        2.306004135,
+        2.262157163,
+        2.228138852,
+        2.200985160,
+        2.178812830,
+        2.160368656,
+        2.144786688,
+        2.131449546,
+        2.119905299,
+        2.109815578,
+        2.100922040,
+        2.093024054,
+        2.085963447,
+        2.079613845,
+        2.073873068,
+        2.068657610,
+        2.063898562,
+        2.059538553,
+        2.055529439,
+        2.051830516,
+        2.048407142,
+        2.045229642,
+        2.042272456,
+    ];
     if df == 0 {
         return f64::INFINITY;
     }
-    if df <= 3 {
-        return SMALL[df - 1];
+    if df <= TABLE.len() {
+        return TABLE[df - 1];
     }
     let z: f64 = 1.959963984540054;
     let d = df as f64;
@@ -109,7 +140,7 @@ mod tests {
             (29, 2.0452296),
             (99, 1.9842169),
         ] {
-            assert!((t975(df) - t).abs() < 2e-3, "df {df}: {} vs {t}", t975(df));
+            assert!((t975(df) - t).abs() < 1e-4, "df {df}: {} vs {t}", t975(df));
         }
     }
 

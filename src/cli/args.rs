@@ -69,17 +69,24 @@ impl PhysicsArgs {
     }
 }
 
-fn parse_layers(s: &str) -> Result<Vec<usize>, String> {
-    if s.trim().is_empty() || s.trim() == "none" {
-        return Ok(vec![]);
-    }
-    s.split(',')
-        .map(|x| {
-            x.trim().parse::<usize>().map_err(|_| {
+/// Hidden layer sizes on the command line: `200`, `64,64`, or `none`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layers(pub Vec<usize>);
+
+impl std::str::FromStr for Layers {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.trim().is_empty() || s.trim() == "none" {
+            return Ok(Layers(vec![]));
+        }
+        s.split(',')
+            .map(|x| x.trim().parse::<usize>())
+            .collect::<Result<Vec<_>, _>>()
+            .map(Layers)
+            .map_err(|_| {
                 format!("`{s}` is not a comma-separated list of layer sizes, e.g. 200 or 64,64")
             })
-        })
-        .collect()
+    }
 }
 
 /// Every field of the training config as a flag.
@@ -128,11 +135,11 @@ pub struct TrainArgs {
     #[arg(long)]
     pub init_std: Option<f64>,
     /// Actor hidden layers, e.g. 200 or 64,64.
-    #[arg(long, value_parser = parse_layers)]
-    pub actor_hidden: Option<Vec<usize>>,
+    #[arg(long)]
+    pub actor_hidden: Option<Layers>,
     /// Critic hidden layers, e.g. 100.
-    #[arg(long, value_parser = parse_layers)]
-    pub critic_hidden: Option<Vec<usize>>,
+    #[arg(long)]
+    pub critic_hidden: Option<Layers>,
     /// relu6 | relu | tanh.
     #[arg(long)]
     pub activation: Option<Activation>,
@@ -172,10 +179,15 @@ pub struct TrainArgs {
 impl TrainArgs {
     pub fn apply(&self, c: &mut TrainConfig) {
         apply!(self, c; algo, env, seed, episodes, workers, t_max, gamma, entropy_beta, actor_lr,
-            critic_lr, rmsprop_decay, rmsprop_eps, max_grad_norm, init_std, actor_hidden,
-            critic_hidden, activation, reward_offset, reward_scale, truncation, schedule,
+            critic_lr, rmsprop_decay, rmsprop_eps, max_grad_norm, init_std, activation, reward_offset, reward_scale, truncation, schedule,
             alternate_every, difficulty, curriculum, difficulty_start, difficulty_levels,
             checkpoint_every);
+        if let Some(Layers(l)) = &self.actor_hidden {
+            c.actor_hidden = l.clone();
+        }
+        if let Some(Layers(l)) = &self.critic_hidden {
+            c.critic_hidden = l.clone();
+        }
         self.physics.apply(&mut c.physics);
     }
 }

@@ -78,7 +78,7 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
     let mut physics = run_cfg
         .as_ref()
         .map(|c| c.physics.clone())
-        .unwrap_or_else(PendulumConfig::default);
+        .unwrap_or_default();
     args.physics.apply(&mut physics);
     let opponent = match args.adversary.as_str() {
         "none" => Opponent::None,

@@ -1,0 +1,311 @@
+//! The command line end to end: the README's commands in reduced form, and bad input that must
+//! give one clear line and a non-zero exit, never a panic.
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn ara3c(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(args)
+        .output()
+        .expect("run ara3c")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A failure: non-zero exit, an `error:` line naming `needle`, no panic or backtrace.
+fn assert_clear_error(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "should fail: {err}");
+    assert!(
+        err.contains("error") && err.contains(needle),
+        "should name {needle}: {err}"
+    );
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "panic: {err}"
+    );
+}
+
+fn golden(file: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/golden")
+        .join(file)
+        .display()
+        .to_string()
+}
+
+#[test]
+fn replay_check_passes_on_golden_data_and_fails_on_corrupted_data() {
+    for file in ["pendulum-v1.jsonl", "pendulum-v0.jsonl"] {
+        let o = ara3c(&["env", "replay", "--input", &golden(file), "--check"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stdout(&o).contains("within tolerance"));
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(golden("pendulum-v0.jsonl")).unwrap();
+    let mut case: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let r0 = case["rewards"][3].as_f64().unwrap();
+    case["rewards"][3] = serde_json::json!(r0 + 1e-6);
+    let bad = tmp.path().join("bad.jsonl");
+    std::fs::write(&bad, format!("{case}\n")).unwrap();
+    let o = ara3c(&["env", "replay", "--input", bad.to_str().unwrap(), "--check"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stdout(&o).contains("1.000e-6"), "{}", stdout(&o));
+}
+
+#[test]
+fn replay_output_has_the_golden_format() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out.jsonl");
+    let o = ara3c(&[
+        "env",
+        "replay",
+        "--input",
+        &golden("pendulum-v1.jsonl"),
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Checking our own output against itself must pass, and it must match the golden file.
+    let o = ara3c(&["env", "replay", "--input", out.to_str().unwrap(), "--check"]);
+    assert!(o.status.success());
+    let ours: Vec<serde_json::Value> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let theirs: Vec<serde_json::Value> = std::fs::read_to_string(golden("pendulum-v1.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(ours.len(), theirs.len());
+    for (a, b) in ours.iter().zip(&theirs) {
+        assert_eq!(a["name"], b["name"]);
+        assert_eq!(a["states"], b["states"]);
+        assert_eq!(
+            a["obs"].as_array().unwrap().len(),
+            b["obs"].as_array().unwrap().len()
+        );
+    }
+}
+
+#[test]
+fn env_list_names_environments_and_parameters() {
+    let o = ara3c(&["env", "list"]);
+    let s = stdout(&o);
+    for word in [
+        "pendulum-v1",
+        "pendulum-v0",
+        "end_mass",
+        "actuator_noise",
+        "single-actuator",
+        "impact",
+    ] {
+        assert!(s.contains(word), "{word} missing from:\n{s}");
+    }
+}
+
+/// The README's main job (training with the defaults), reduced, then evaluation of its result.
+#[test]
+fn readme_train_then_eval() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "60", "--out", d]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("done: 60 episodes"), "{}", stderr(&o));
+    for f in [
+        "config.toml",
+        "progress.csv",
+        "policy.safetensors",
+        "checkpoint.safetensors",
+        "summary.json",
+    ] {
+        assert!(dir.join(f).exists(), "{f}");
+    }
+    let o = ara3c(&["eval", "--policy", d, "--episodes", "5", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["returns"].as_array().unwrap().len(), 5);
+    let mean = v["stats"]["mean"].as_f64().unwrap();
+    assert!((-2000.0..=0.0).contains(&mean), "{mean}");
+    let o = ara3c(&[
+        "eval",
+        "--policy",
+        d,
+        "--episodes",
+        "5",
+        "--adversary",
+        d,
+        "--end-mass",
+        "0.04",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("adversary: trained, D = 0.2") && stdout(&o).contains("end_mass=0.04"),
+        "{}",
+        stdout(&o)
+    );
+}
+
+#[test]
+fn print_config_round_trips_and_flags_override() {
+    let o = ara3c(&[
+        "train",
+        "--print-config",
+        "--gamma",
+        "0.95",
+        "--actor-hidden",
+        "64,64",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = ara3c::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    assert_eq!(cfg.gamma, 0.95);
+    assert_eq!(cfg.actor_hidden, vec![64, 64]);
+    assert_eq!(cfg.critic_lr, 1e-3);
+}
+
+#[test]
+fn bad_input_is_one_clear_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("bad.toml");
+    std::fs::write(&cfg, "episodes = 10\nlearning_rate = 3\n").unwrap();
+    assert_clear_error(
+        &ara3c(&["train", "--config", cfg.to_str().unwrap()]),
+        "learning_rate",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--actor-lr", "nan", "--print-config"]),
+        "actor_lr",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--workers", "0", "--print-config"]),
+        "workers",
+    );
+    assert_clear_error(&ara3c(&["train", "--m=-1", "--print-config"]), "`m`");
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", "/nonexistent/run"]),
+        "/nonexistent/run",
+    );
+    let junk = tmp.path().join("junk.safetensors");
+    std::fs::write(&junk, b"not a policy at all").unwrap();
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", junk.to_str().unwrap()]),
+        "junk.safetensors",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--resume", tmp.path().to_str().unwrap()]),
+        "not a run directory",
+    );
+    let empty = tmp.path().join("empty.jsonl");
+    std::fs::write(&empty, "{\"name\": 1}\n").unwrap();
+    assert_clear_error(
+        &ara3c(&[
+            "env",
+            "replay",
+            "--input",
+            empty.to_str().unwrap(),
+            "--check",
+        ]),
+        "empty.jsonl:1",
+    );
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", "/x", "--impact", "3@x"]),
+        "impact",
+    );
+}
+
+fn wait_for(path: &Path, timeout: Duration) {
+    let start = Instant::now();
+    while !path.exists() {
+        assert!(
+            start.elapsed() < timeout,
+            "{} never appeared",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// SIGTERM saves a checkpoint and exits 130; kill -9 loses at most one checkpoint interval;
+/// both resume.
+#[test]
+fn signals_save_and_kill_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (signal, name) in [("-TERM", "term"), ("-KILL", "kill")] {
+        let dir = tmp.path().join(name);
+        let d = dir.to_str().unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args([
+                "train",
+                "--episodes",
+                "100000000",
+                "--checkpoint-every",
+                "50",
+                "--quiet",
+                "--out",
+                d,
+            ])
+            .spawn()
+            .unwrap();
+        wait_for(&dir.join("checkpoint.safetensors"), Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(200));
+        let pid = child.id().to_string();
+        assert!(Command::new("kill")
+            .args([signal, &pid])
+            .status()
+            .unwrap()
+            .success());
+        let status = child.wait().unwrap();
+        if name == "term" {
+            assert_eq!(status.code(), Some(130));
+        } else {
+            assert!(!status.success());
+        }
+        // Resume to a few episodes past the checkpoint.
+        let rows = std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .count();
+        assert!(rows > 50, "episodes were recorded");
+        let cfg_text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+        assert!(cfg_text.contains("episodes = 100000000"));
+        let o = ara3c(&[
+            "train",
+            "--resume",
+            d,
+            "--episodes",
+            &(rows + 100).to_string(),
+            "--quiet",
+        ]);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let text = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+        let episodes: Vec<usize> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        let mut sorted = episodes.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(
+            sorted.len(),
+            episodes.len(),
+            "{name}: an episode was recorded twice"
+        );
+        assert_eq!(
+            sorted,
+            (0..rows + 100).collect::<Vec<_>>(),
+            "{name}: every episode exactly once"
+        );
+    }
+}
