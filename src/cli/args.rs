@@ -1,73 +1,10 @@
 //! Flags shared by several commands: the physics of the environment and the training config.
 
+use ara3c::apply_flags;
 use ara3c::config::{Algo, Curriculum, Schedule, TrainConfig, Truncation};
-use ara3c::env::pendulum::{ActuatorModel, Impact, PendulumConfig};
 use ara3c::nn::Activation;
+use ara3c::options::PhysicsArgs;
 use clap::Args;
-
-/// Sets `target.field` from every flag that was given.
-macro_rules! apply {
-    ($src:expr, $dst:expr; $($f:ident),+ $(,)?) => {
-        $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
-    };
-}
-
-/// Physical variations of the environment (each overrides the config / the run's value).
-#[derive(Args, Clone, Debug, Default)]
-pub struct PhysicsArgs {
-    /// Gravity (m/s^2).
-    #[arg(long, help_heading = "Physics")]
-    pub g: Option<f64>,
-    /// Rod mass (kg).
-    #[arg(long, help_heading = "Physics")]
-    pub m: Option<f64>,
-    /// Rod length (m).
-    #[arg(long = "length", help_heading = "Physics")]
-    pub l: Option<f64>,
-    /// Integration step (s).
-    #[arg(long, help_heading = "Physics")]
-    pub dt: Option<f64>,
-    /// Speed limit (rad/s).
-    #[arg(long, help_heading = "Physics")]
-    pub max_speed: Option<f64>,
-    /// Actuator limit (N m).
-    #[arg(long, help_heading = "Physics")]
-    pub max_torque: Option<f64>,
-    /// Episode length (steps).
-    #[arg(long, help_heading = "Physics")]
-    pub time_limit: Option<usize>,
-    /// single-actuator | two-motors.
-    #[arg(long, help_heading = "Physics")]
-    pub actuator: Option<ActuatorModel>,
-    /// Point mass at the rod's end (kg).
-    #[arg(long, help_heading = "Physics")]
-    pub end_mass: Option<f64>,
-    /// Viscous damping (N m s/rad).
-    #[arg(long, help_heading = "Physics")]
-    pub damping: Option<f64>,
-    /// Coulomb friction torque (N m).
-    #[arg(long, help_heading = "Physics")]
-    pub friction: Option<f64>,
-    /// Std of Gaussian noise on the protagonist's torque.
-    #[arg(long, help_heading = "Physics")]
-    pub actuator_noise: Option<f64>,
-    /// Std of Gaussian noise on each observation value.
-    #[arg(long, help_heading = "Physics")]
-    pub obs_noise: Option<f64>,
-    /// External torque TORQUE@STEP:STEPS, e.g. 6@100:5.
-    #[arg(long, help_heading = "Physics")]
-    pub impact: Option<Impact>,
-}
-
-impl PhysicsArgs {
-    pub fn apply(&self, p: &mut PendulumConfig) {
-        apply!(self, p; g, m, l, dt, max_speed, max_torque, time_limit, actuator, end_mass,
-            damping, friction, actuator_noise, obs_noise);
-        if let Some(i) = self.impact {
-            p.impact = Some(i);
-        }
-    }
-}
 
 /// Hidden layer sizes on the command line: `200`, `64,64`, or `none`.
 #[derive(Clone, Debug, PartialEq)]
@@ -178,7 +115,7 @@ pub struct TrainArgs {
 
 impl TrainArgs {
     pub fn apply(&self, c: &mut TrainConfig) {
-        apply!(self, c; algo, env, seed, episodes, workers, t_max, gamma, entropy_beta, actor_lr,
+        apply_flags!(self, c; algo, env, seed, episodes, workers, t_max, gamma, entropy_beta, actor_lr,
             critic_lr, rmsprop_decay, rmsprop_eps, max_grad_norm, init_std, activation, reward_offset, reward_scale, truncation, schedule,
             alternate_every, difficulty, curriculum, difficulty_start, difficulty_levels,
             checkpoint_every);

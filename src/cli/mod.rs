@@ -4,6 +4,7 @@ mod args;
 mod attack_cmd;
 mod env_cmd;
 mod eval_cmd;
+mod experiment_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -32,6 +33,12 @@ enum Command {
     Eval(Box<eval_cmd::EvalCmd>),
     /// Train a best-response adversary against a frozen protagonist and report its return.
     Attack(attack_cmd::AttackCmd),
+    /// Return of one or several policies as a parameter of the world changes (CSV + PNG).
+    Sweep(Box<experiment_cmd::SweepCmd>),
+    /// Reward after an external impact and the time to recover (CSV + PNG).
+    Recover(Box<experiment_cmd::RecoverCmd>),
+    /// Training curves across seeds, or an episode trace with a phase portrait (PNG + CSV).
+    Plot(Box<experiment_cmd::PlotCmd>),
 }
 
 /// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
@@ -51,5 +58,8 @@ pub fn run() -> Result<ExitCode> {
         Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
         Command::Eval(cmd) => eval_cmd::run(*cmd),
         Command::Attack(cmd) => attack_cmd::run(cmd, &STOP),
+        Command::Sweep(cmd) => experiment_cmd::run_sweep(*cmd),
+        Command::Recover(cmd) => experiment_cmd::run_recover(*cmd),
+        Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
     }
 }

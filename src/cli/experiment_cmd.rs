@@ -1,0 +1,289 @@
+//! `ara3c sweep`, `ara3c recover`, `ara3c plot`: the robustness experiments one at a time.
+
+use anyhow::{bail, Context, Result};
+use ara3c::env::pendulum::Impact;
+use ara3c::eval;
+use ara3c::figures;
+use ara3c::options::{prepare, EvalArgs};
+use ara3c::plot::{self, Chart, Series};
+use ara3c::policy::write_atomic;
+use ara3c::recover;
+use ara3c::run;
+use ara3c::sweep::{self, SweepSpec};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+fn split_runs(list: &str) -> Vec<PathBuf> {
+    list.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(PathBuf::from)
+        .collect()
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    write_atomic(path, text.as_bytes())
+}
+
+#[derive(Args)]
+pub struct SweepCmd {
+    /// Run directories (or policy files), comma-separated.
+    #[arg(long)]
+    policy: String,
+    /// NAME=FROM:TO:POINTS, e.g. difficulty=0:1:11 or end_mass=0:0.08:5.
+    #[arg(long)]
+    param: SweepSpec,
+    /// One line per algorithm (mean over its runs, 95% CI across runs) instead of per run.
+    #[arg(long)]
+    by_algo: bool,
+    /// Output folder for sweep.csv, sweep-groups.csv and sweep.png.
+    #[arg(long, default_value = "sweep")]
+    out: PathBuf,
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    eval: EvalArgs,
+}
+
+/// Prepares sweep entries for a list of runs.
+fn entries(runs: &[PathBuf], args: &EvalArgs, by_algo: bool) -> Result<Vec<sweep::Entry>> {
+    runs.iter()
+        .map(|r| {
+            let (actor, settings, opponent) = prepare(r, args)?;
+            let label = r.display().to_string();
+            let group = if by_algo {
+                run::read_run_config(r)
+                    .map(|c| c.algo.to_string())
+                    .unwrap_or_else(|_| label.clone())
+            } else {
+                label.clone()
+            };
+            Ok(sweep::Entry {
+                label,
+                group,
+                actor,
+                settings,
+                opponent,
+            })
+        })
+        .collect()
+}
+
+pub fn run_sweep(cmd: SweepCmd) -> Result<ExitCode> {
+    sweep::check_points(&cmd.param)?;
+    let runs = split_runs(&cmd.policy);
+    if runs.is_empty() {
+        bail!("--policy names no run");
+    }
+    if cmd.param.param == "difficulty" && cmd.eval.adversary == "none" {
+        bail!("sweeping difficulty with --adversary none changes nothing: choose --adversary own, random, inverse or a run");
+    }
+    let mut entries = entries(&runs, &cmd.eval, cmd.by_algo)?;
+    let bar = if cmd.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} evaluations | ETA {eta}")
+            .expect("template"),
+    );
+    let points = sweep::run(&mut entries, &cmd.param, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    let groups = sweep::aggregate(&points);
+    let name = &cmd.param.param;
+    write(
+        &cmd.out.join("sweep.csv"),
+        &sweep::points_csv(name, &points),
+    )?;
+    write(
+        &cmd.out.join("sweep-groups.csv"),
+        &sweep::groups_csv(name, &groups),
+    )?;
+    let chart = Chart {
+        title: format!("return vs {name} (adversary: {})", cmd.eval.adversary),
+        x_label: name.clone(),
+        y_label: "episode return".into(),
+        series: sweep::group_series(&groups),
+    };
+    plot::line_chart(&cmd.out.join("sweep.png"), &chart)?;
+    println!(
+        "{:<40} {:>10} {:>10} {:>22}",
+        "group", name, "mean", "95% CI"
+    );
+    for g in &groups {
+        println!(
+            "{:<40} {:>10.4} {:>10.1} [{:>9.1}, {:>9.1}]",
+            g.group, g.value, g.mean, g.ci95_low, g.ci95_high
+        );
+    }
+    println!(
+        "wrote {}/sweep.csv, sweep-groups.csv, sweep.png",
+        cmd.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct RecoverCmd {
+    /// Run directory or policy file.
+    #[arg(long)]
+    policy: PathBuf,
+    /// Steps per episode.
+    #[arg(long, default_value_t = 1000)]
+    steps: usize,
+    /// Output folder for recover.csv and recover.png.
+    #[arg(long, default_value = "recover")]
+    out: PathBuf,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    eval: EvalArgs,
+}
+
+/// The impact of `ara3c recover` when `--impact` is not given.
+const DEFAULT_IMPACT: Impact = Impact {
+    torque: 6.0,
+    start: 300,
+    steps: 5,
+};
+
+pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
+    let (mut actor, settings, mut opponent) = prepare(&cmd.policy, &cmd.eval)?;
+    // `--impact TORQUE@STEP:STEPS` (a physics flag) says which impact; it defaults to 6@300:5.
+    let impact = cmd.eval.physics.impact.unwrap_or(DEFAULT_IMPACT);
+    let r = recover::recover(&mut actor, &mut opponent, &settings, impact, cmd.steps)?;
+    let mut csv = String::from("step,mean_reward,ci95_low,ci95_high\n");
+    for s in &r.per_step {
+        csv.push_str(&format!(
+            "{},{:.6},{:.6},{:.6}\n",
+            s.step, s.mean_reward, s.ci95_low, s.ci95_high
+        ));
+    }
+    write(&cmd.out.join("recover.csv"), &csv)?;
+    let chart = Chart {
+        title: format!(
+            "reward after an impact of {} N m at step {}",
+            r.impact.torque, r.impact.start
+        ),
+        x_label: "step".into(),
+        y_label: "reward".into(),
+        series: vec![Series {
+            label: cmd.policy.display().to_string(),
+            x: r.per_step.iter().map(|s| s.step as f64).collect(),
+            y: r.per_step.iter().map(|s| s.mean_reward).collect(),
+            band: Some((
+                r.per_step.iter().map(|s| s.ci95_low).collect(),
+                r.per_step.iter().map(|s| s.ci95_high).collect(),
+            )),
+        }],
+    };
+    plot::line_chart(&cmd.out.join("recover.png"), &chart)?;
+    if cmd.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "impact {} over {} episodes of {} steps: recovered in {} of {}",
+        r.impact, r.episodes, r.steps, r.recovered, r.episodes
+    );
+    if let Some(t) = &r.recovery {
+        println!(
+            "time to recover (|theta| < {} rad for {} s after the impact ends): mean {:.2} s (95% CI [{:.2}, {:.2}]), median {:.2} s, max {:.2} s",
+            recover::UPRIGHT_TOLERANCE, recover::SETTLE_SECONDS, t.mean, t.ci95_low, t.ci95_high, t.median, t.max
+        );
+    }
+    println!(
+        "return: mean {:.1} (95% CI [{:.1}, {:.1}])",
+        r.returns.mean, r.returns.ci95_low, r.returns.ci95_high
+    );
+    println!("wrote {}/recover.csv, recover.png", cmd.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct PlotCmd {
+    /// Training curves of these runs (comma-separated): one line per algorithm, band across seeds.
+    #[arg(long, conflicts_with = "trace")]
+    runs: Option<String>,
+    /// An episode trace of this run: torques and angular velocity against time, and a phase portrait.
+    #[arg(long)]
+    trace: Option<PathBuf>,
+    /// Output PNG (a CSV of the data is written beside it).
+    #[arg(long, default_value = "plot.png")]
+    out: PathBuf,
+    /// Plot every Nth episode of long training curves.
+    #[arg(long, default_value_t = 10)]
+    stride: usize,
+    #[command(flatten)]
+    eval: EvalArgs,
+}
+
+pub fn run_plot(cmd: PlotCmd) -> Result<ExitCode> {
+    let csv_path = cmd.out.with_extension("csv");
+    match (&cmd.runs, &cmd.trace) {
+        (Some(list), None) => {
+            let runs = split_runs(list);
+            let (series, csv) = figures::training_curves(&runs, cmd.stride)?;
+            let chart = Chart {
+                title: "training: moving average of the return".into(),
+                x_label: "episode".into(),
+                y_label: "moving average return".into(),
+                series,
+            };
+            plot::line_chart(&cmd.out, &chart)?;
+            write(&csv_path, &csv)?;
+            println!("wrote {} and {}", cmd.out.display(), csv_path.display());
+        }
+        (None, Some(run_dir)) => {
+            let (mut actor, mut settings, mut opponent) = prepare(run_dir, &cmd.eval)?;
+            settings.episodes = 1;
+            let mut env = eval::make_env(&settings, &actor)?;
+            let mut trace = vec![];
+            eval::play_episode(
+                env.as_mut(),
+                &mut actor,
+                &mut opponent,
+                &settings,
+                0,
+                Some(&mut trace),
+            )?;
+            let dt = settings.physics.dt;
+            let title = format!(
+                "{} vs {} (D = {})",
+                run_dir.display(),
+                opponent.describe(),
+                settings.difficulty
+            );
+            let (panels, phase) = figures::trace_charts(&trace, dt, &title);
+            plot::stacked_charts(&cmd.out, &panels)?;
+            let phase_path = cmd.out.with_file_name(format!(
+                "{}-phase.png",
+                cmd.out
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "plot".into())
+            ));
+            plot::line_chart(&phase_path, &phase)?;
+            write(&csv_path, &figures::trace_csv(&trace, dt))?;
+            println!(
+                "wrote {}, {} and {}",
+                cmd.out.display(),
+                phase_path.display(),
+                csv_path.display()
+            );
+        }
+        _ => bail!(
+            "give --runs RUN[,RUN...] for training curves or --trace RUN for an episode trace"
+        ),
+    }
+    Ok(ExitCode::SUCCESS)
+}

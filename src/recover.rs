@@ -1,0 +1,166 @@
+//! Recovery after an external impact (the paper's figure 7): the per-step reward around an
+//! impact, and how long the pendulum takes to settle upright again.
+
+use crate::env::pendulum::{angle_normalize, Impact};
+use crate::eval::{self, EvalSettings, Opponent, TraceStep};
+use crate::policy::Actor;
+use crate::stats::Stats;
+use anyhow::{bail, Result};
+use serde::Serialize;
+
+/// Upright means |θ| below this (rad) ...
+pub const UPRIGHT_TOLERANCE: f64 = 0.1;
+/// ... for this long (s).
+pub const SETTLE_SECONDS: f64 = 1.0;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StepStats {
+    pub step: usize,
+    pub mean_reward: f64,
+    pub ci95_low: f64,
+    pub ci95_high: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RecoverReport {
+    pub impact: Impact,
+    pub episodes: usize,
+    pub steps: usize,
+    pub per_step: Vec<StepStats>,
+    /// Seconds from the impact's end to the first step from which the pendulum stays upright
+    /// for `SETTLE_SECONDS`, per episode; None when it never did.
+    pub recovery_seconds: Vec<Option<f64>>,
+    pub recovered: usize,
+    /// Statistics of the recovery time over the episodes that recovered.
+    pub recovery: Option<Stats>,
+    /// Episode returns.
+    pub returns: Stats,
+}
+
+/// First step ≥ `from` from which |θ| < tolerance for `window` steps in a row.
+pub fn settle_step(trace: &[TraceStep], from: usize, window: usize) -> Option<usize> {
+    let upright: Vec<bool> = trace
+        .iter()
+        .map(|t| angle_normalize(t.theta).abs() < UPRIGHT_TOLERANCE)
+        .collect();
+    let mut run = 0;
+    for (i, &u) in upright.iter().enumerate().skip(from) {
+        run = if u { run + 1 } else { 0 };
+        if run >= window {
+            return Some(i + 1 - window);
+        }
+    }
+    None
+}
+
+/// Plays `settings.episodes` episodes of `steps` steps with `impact`, and measures recovery.
+pub fn recover(
+    actor: &mut Actor,
+    opponent: &mut Opponent,
+    settings: &EvalSettings,
+    impact: Impact,
+    steps: usize,
+) -> Result<RecoverReport> {
+    if steps == 0 || settings.episodes == 0 {
+        bail!("--steps and --episodes must be at least 1");
+    }
+    if impact.start >= steps {
+        bail!(
+            "the impact starts at step {} but episodes last {steps} steps",
+            impact.start
+        );
+    }
+    let mut s = settings.clone();
+    s.physics.time_limit = steps;
+    s.physics.impact = Some(impact);
+    let dt = s.physics.dt;
+    let window = ((SETTLE_SECONDS / dt).round() as usize).max(1);
+    let mut env = eval::make_env(&s, actor)?;
+    let mut rewards = vec![Vec::with_capacity(s.episodes); steps];
+    let mut recovery_seconds = vec![];
+    let mut returns = vec![];
+    for ep in 0..s.episodes {
+        let mut trace = Vec::with_capacity(steps);
+        returns.push(eval::play_episode(
+            env.as_mut(),
+            actor,
+            opponent,
+            &s,
+            ep,
+            Some(&mut trace),
+        )?);
+        for (r, t) in rewards.iter_mut().zip(&trace) {
+            r.push(t.reward);
+        }
+        let end = impact.start + impact.steps;
+        recovery_seconds
+            .push(settle_step(&trace, end, window).map(|k| (k - end.min(k)) as f64 * dt));
+    }
+    let per_step = rewards
+        .iter()
+        .enumerate()
+        .filter_map(|(step, r)| {
+            Stats::of(r).map(|st| StepStats {
+                step,
+                mean_reward: st.mean,
+                ci95_low: st.ci95_low,
+                ci95_high: st.ci95_high,
+            })
+        })
+        .collect();
+    let times: Vec<f64> = recovery_seconds.iter().flatten().copied().collect();
+    Ok(RecoverReport {
+        impact,
+        episodes: s.episodes,
+        steps,
+        per_step,
+        recovered: times.len(),
+        recovery: Stats::of(&times),
+        recovery_seconds,
+        returns: Stats::of(&returns)
+            .ok_or_else(|| anyhow::anyhow!("an episode's return is not finite"))?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trace(thetas: &[f64]) -> Vec<TraceStep> {
+        thetas
+            .iter()
+            .enumerate()
+            .map(|(step, &theta)| TraceStep {
+                step,
+                theta,
+                thetadot: 0.0,
+                protagonist_torque: 0.0,
+                adversary_torque: 0.0,
+                reward: 0.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn settles_at_the_first_long_enough_upright_run() {
+        let t = trace(&[
+            0.0,
+            0.5,
+            0.05,
+            0.05,
+            0.3,
+            0.01,
+            0.02,
+            2.0 * std::f64::consts::PI,
+            0.0,
+        ]);
+        assert_eq!(
+            settle_step(&t, 0, 3),
+            Some(5),
+            "a full turn is upright again"
+        );
+        assert_eq!(settle_step(&t, 0, 2), Some(2));
+        assert_eq!(settle_step(&t, 0, 5), None);
+        assert_eq!(settle_step(&t, 6, 2), Some(6));
+    }
+}

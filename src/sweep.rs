@@ -1,0 +1,272 @@
+//! Sweeps: the return of one or several policies as one parameter of the world changes — the
+//! adversary's difficulty (figure 2b), the end mass (figure 5), length, friction, noise …
+//! Each point is an evaluation with the same seeds, so the curves differ by the policies only.
+
+use crate::eval::{self, EvalSettings, Opponent};
+use crate::policy::Actor;
+use crate::stats::{t975, Stats};
+use anyhow::{bail, Result};
+use serde::Serialize;
+use std::fmt;
+use std::str::FromStr;
+
+/// The parameters a sweep can move.
+pub const PARAMETERS: &[&str] = &[
+    "difficulty",
+    "end_mass",
+    "length",
+    "m",
+    "g",
+    "damping",
+    "friction",
+    "actuator_noise",
+    "obs_noise",
+];
+
+/// `NAME=FROM:TO:POINTS`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SweepSpec {
+    pub param: String,
+    pub from: f64,
+    pub to: f64,
+    pub points: usize,
+}
+
+impl FromStr for SweepSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad =
+            || format!("invalid sweep `{s}`: expected NAME=FROM:TO:POINTS, e.g. difficulty=0:1:11");
+        let (name, range) = s.split_once('=').ok_or_else(bad)?;
+        let parts: Vec<&str> = range.split(':').collect();
+        let [from, to, points] = parts[..] else {
+            return Err(bad());
+        };
+        let name = name.trim().to_string();
+        if !PARAMETERS.contains(&name.as_str()) {
+            return Err(format!(
+                "cannot sweep `{name}`: choose one of {}",
+                PARAMETERS.join(", ")
+            ));
+        }
+        let spec = SweepSpec {
+            param: name,
+            from: from.trim().parse().map_err(|_| bad())?,
+            to: to.trim().parse().map_err(|_| bad())?,
+            points: points.trim().parse().map_err(|_| bad())?,
+        };
+        if spec.points == 0 || !spec.from.is_finite() || !spec.to.is_finite() {
+            return Err(bad());
+        }
+        Ok(spec)
+    }
+}
+
+impl fmt::Display for SweepSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}={}:{}:{}",
+            self.param, self.from, self.to, self.points
+        )
+    }
+}
+
+impl SweepSpec {
+    pub fn values(&self) -> Vec<f64> {
+        if self.points == 1 {
+            return vec![self.from];
+        }
+        (0..self.points)
+            .map(|i| self.from + (self.to - self.from) * i as f64 / (self.points - 1) as f64)
+            .collect()
+    }
+
+    /// Settings with the parameter set to `value`.
+    pub fn apply(&self, base: &EvalSettings, value: f64) -> EvalSettings {
+        let mut s = base.clone();
+        let p = &mut s.physics;
+        match self.param.as_str() {
+            "difficulty" => s.difficulty = value,
+            "end_mass" => p.end_mass = value,
+            "length" => p.l = value,
+            "m" => p.m = value,
+            "g" => p.g = value,
+            "damping" => p.damping = value,
+            "friction" => p.friction = value,
+            "actuator_noise" => p.actuator_noise = value,
+            "obs_noise" => p.obs_noise = value,
+            _ => unreachable!("checked when parsed"),
+        }
+        s
+    }
+}
+
+/// One policy to sweep: a label (the run), a group (its algorithm), and how to evaluate it.
+pub struct Entry {
+    pub label: String,
+    pub group: String,
+    pub actor: Actor,
+    pub settings: EvalSettings,
+    pub opponent: Opponent,
+}
+
+/// One point of one policy's curve.
+#[derive(Clone, Debug, Serialize)]
+pub struct Point {
+    pub label: String,
+    pub group: String,
+    pub value: f64,
+    pub stats: Stats,
+}
+
+/// Evaluates every entry at every value; `progress` is called after each point.
+pub fn run(
+    entries: &mut [Entry],
+    spec: &SweepSpec,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<Point>> {
+    let values = spec.values();
+    let total = values.len() * entries.len();
+    let mut out = Vec::with_capacity(total);
+    for e in entries.iter_mut() {
+        for &v in &values {
+            let settings = spec.apply(&e.settings, v);
+            let report = eval::evaluate(&mut e.actor, &mut e.opponent, &settings)?;
+            out.push(Point {
+                label: e.label.clone(),
+                group: e.group.clone(),
+                value: v,
+                stats: report.stats,
+            });
+            progress(out.len(), total);
+        }
+    }
+    Ok(out)
+}
+
+/// A group's curve across seeds: at each value the mean of the policies' means, with a 95 %
+/// t-interval across policies (seeds), which is what a claim about an algorithm needs. With one
+/// policy the interval is that policy's own (across episodes).
+#[derive(Clone, Debug, Serialize)]
+pub struct GroupPoint {
+    pub group: String,
+    pub value: f64,
+    pub policies: usize,
+    pub mean: f64,
+    pub ci95_low: f64,
+    pub ci95_high: f64,
+}
+
+pub fn aggregate(points: &[Point]) -> Vec<GroupPoint> {
+    let mut groups: Vec<String> = points.iter().map(|p| p.group.clone()).collect();
+    groups.dedup();
+    let mut seen = std::collections::HashSet::new();
+    groups.retain(|g| seen.insert(g.clone()));
+    let mut out = vec![];
+    for g in groups {
+        let mut values: Vec<f64> = points
+            .iter()
+            .filter(|p| p.group == g)
+            .map(|p| p.value)
+            .collect();
+        values.dedup();
+        for v in values {
+            let pts: Vec<&Point> = points
+                .iter()
+                .filter(|p| p.group == g && p.value == v)
+                .collect();
+            let means: Vec<f64> = pts.iter().map(|p| p.stats.mean).collect();
+            let n = means.len();
+            let mean = means.iter().sum::<f64>() / n as f64;
+            let (lo, hi) = if n > 1 {
+                let sd =
+                    (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+                let half = t975(n - 1) * sd / (n as f64).sqrt();
+                (mean - half, mean + half)
+            } else {
+                (pts[0].stats.ci95_low, pts[0].stats.ci95_high)
+            };
+            out.push(GroupPoint {
+                group: g.clone(),
+                value: v,
+                policies: n,
+                mean,
+                ci95_low: lo,
+                ci95_high: hi,
+            });
+        }
+    }
+    out
+}
+
+/// CSV of the points, one row per policy and value.
+pub fn points_csv(param: &str, points: &[Point]) -> String {
+    let mut s = format!("policy,group,{param},n,mean,std,ci95_low,ci95_high,min,q05,median,max\n");
+    for p in points {
+        let t = &p.stats;
+        s.push_str(&format!(
+            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+            p.label,
+            p.group,
+            p.value,
+            t.n,
+            t.mean,
+            t.std,
+            t.ci95_low,
+            t.ci95_high,
+            t.min,
+            t.q05,
+            t.median,
+            t.max
+        ));
+    }
+    s
+}
+
+/// CSV of the group curves.
+pub fn groups_csv(param: &str, groups: &[GroupPoint]) -> String {
+    let mut s = format!("group,{param},policies,mean,ci95_low,ci95_high\n");
+    for g in groups {
+        s.push_str(&format!(
+            "{},{},{},{:.4},{:.4},{:.4}\n",
+            g.group, g.value, g.policies, g.mean, g.ci95_low, g.ci95_high
+        ));
+    }
+    s
+}
+
+/// Chart series: one per group (mean with its CI band).
+pub fn group_series(groups: &[GroupPoint]) -> Vec<crate::plot::Series> {
+    let mut names: Vec<String> = vec![];
+    for g in groups {
+        if !names.contains(&g.group) {
+            names.push(g.group.clone());
+        }
+    }
+    names
+        .into_iter()
+        .map(|name| {
+            let pts: Vec<&GroupPoint> = groups.iter().filter(|g| g.group == name).collect();
+            crate::plot::Series {
+                label: name,
+                x: pts.iter().map(|p| p.value).collect(),
+                y: pts.iter().map(|p| p.mean).collect(),
+                band: Some((
+                    pts.iter().map(|p| p.ci95_low).collect(),
+                    pts.iter().map(|p| p.ci95_high).collect(),
+                )),
+            }
+        })
+        .collect()
+}
+
+pub fn check_points(spec: &SweepSpec) -> Result<()> {
+    if spec.points > 1000 {
+        bail!(
+            "{} points is too many for one sweep (at most 1000)",
+            spec.points
+        );
+    }
+    Ok(())
+}
