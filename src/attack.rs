@@ -34,7 +34,7 @@ pub struct AttackSettings {
 
 /// Returns of the protagonist without an adversary, against its own co-trained adversary (if it
 /// has one) and against the best response.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct AttackReport {
     pub run: String,
     pub difficulty: f64,

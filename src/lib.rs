@@ -16,6 +16,7 @@ pub mod options;
 pub mod plot;
 pub mod policy;
 pub mod recover;
+pub mod reproduce;
 pub mod run;
 pub mod stats;
 pub mod sweep;

@@ -112,7 +112,7 @@ pub struct Entry {
 }
 
 /// One point of one policy's curve.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Point {
     pub label: String,
     pub group: String,

@@ -5,6 +5,7 @@ mod attack_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+mod reproduce_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -39,6 +40,10 @@ enum Command {
     Recover(Box<experiment_cmd::RecoverCmd>),
     /// Training curves across seeds, or an episode trace with a phase portrait (PNG + CSV).
     Plot(Box<experiment_cmd::PlotCmd>),
+    /// Regenerate the paper's figures with several seeds: PNGs, CSVs and REPORT.md.
+    Reproduce(reproduce_cmd::ReproduceCmd),
+    /// Measure training throughput (environment steps per second).
+    Bench(reproduce_cmd::BenchCmd),
 }
 
 /// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
@@ -61,5 +66,7 @@ pub fn run() -> Result<ExitCode> {
         Command::Sweep(cmd) => experiment_cmd::run_sweep(*cmd),
         Command::Recover(cmd) => experiment_cmd::run_recover(*cmd),
         Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
+        Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, &STOP),
+        Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
     }
 }

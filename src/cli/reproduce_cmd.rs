@@ -1,0 +1,110 @@
+//! `ara3c reproduce …` and `ara3c bench`.
+
+use anyhow::Result;
+use ara3c::ar_a3c::{self, TrainState};
+use ara3c::config::{Algo, TrainConfig};
+use ara3c::env::registry;
+use ara3c::reproduce::{self, ReproduceSettings};
+use ara3c::run::human_rate;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct ReproduceCmd {
+    /// Output folder: figures (PNG), their data (CSV), REPORT.md, and the runs.
+    #[arg(long, default_value = "paper")]
+    out: PathBuf,
+    /// Seeds per algorithm.
+    #[arg(long, default_value_t = 5)]
+    seeds: usize,
+    /// Reduced episodes everywhere (for CI: a few minutes on 2 cores).
+    #[arg(long)]
+    quick: bool,
+    /// Training episodes per run (default 10000, or 3000 with --quick).
+    #[arg(long)]
+    episodes: Option<usize>,
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run_reproduce(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    let mut s = if cmd.quick {
+        ReproduceSettings::quick(cmd.out.clone(), cmd.seeds)
+    } else {
+        ReproduceSettings::full(cmd.out.clone(), cmd.seeds)
+    };
+    if let Some(e) = cmd.episodes {
+        s.episodes = e;
+    }
+    s.quiet = cmd.quiet;
+    let started = Instant::now();
+    let path = reproduce::reproduce(&s, stop)?;
+    println!(
+        "wrote {} in {:.1} s",
+        path.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+pub struct BenchCmd {
+    /// ar-a3c (both agents learning) or a3c.
+    #[arg(long, default_value = "ar-a3c")]
+    algo: Algo,
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    #[arg(long, default_value_t = 5000)]
+    episodes: usize,
+    /// Repetitions; the best and the median are printed.
+    #[arg(long, default_value_t = 3)]
+    repeat: usize,
+}
+
+/// Training throughput without the run directory's I/O: environment steps per second.
+pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
+    let cfg = TrainConfig {
+        algo: cmd.algo,
+        workers: cmd.workers,
+        episodes: cmd.episodes,
+        ..TrainConfig::default()
+    };
+    cfg.validate()?;
+    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let mut rates = vec![];
+    for i in 0..cmd.repeat.max(1) {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let drain = std::thread::spawn(move || rx.into_iter().count());
+        let start = Instant::now();
+        let state = ar_a3c::train(
+            &cfg,
+            TrainState::new(&cfg, &spec),
+            &AtomicBool::new(false),
+            tx,
+        )?;
+        let secs = start.elapsed().as_secs_f64();
+        drain.join().ok();
+        let rate = state.global_steps as f64 / secs;
+        println!(
+            "run {}: {} steps in {:.3} s = {}",
+            i + 1,
+            state.global_steps,
+            secs,
+            human_rate(rate)
+        );
+        rates.push(rate);
+    }
+    rates.sort_by(f64::total_cmp);
+    println!(
+        "{} with {} workers on {}: best {}, median {}",
+        cfg.algo,
+        cfg.workers,
+        cfg.env,
+        human_rate(rates[rates.len() - 1]),
+        human_rate(rates[rates.len() / 2])
+    );
+    Ok(ExitCode::SUCCESS)
+}
