@@ -96,7 +96,7 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Episodes to train, over all workers. The paper trained 1500 in simulation [paper §4.4],
     /// but with the paper's learning rates 1500 episodes leave a deterministic policy near −220
-    /// (measured over 5 seeds); 10 000 reach ≥ −200 reliably, in about 1.5 s on 2 cores.
+    /// (measured over 5 seeds); 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
     pub episodes: usize,
     /// Worker threads. Two, to match the rig's two pendulums [paper §4.1, code].
     pub workers: usize,

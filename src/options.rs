@@ -23,46 +23,50 @@ macro_rules! apply_flags {
 #[derive(Args, Clone, Debug, Default)]
 pub struct PhysicsArgs {
     /// Gravity (m/s^2).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub g: Option<f64>,
     /// Rod mass (kg).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub m: Option<f64>,
     /// Rod length (m).
-    #[arg(long = "length", help_heading = "Physics")]
+    #[arg(
+        long = "length",
+        help_heading = "Physics",
+        allow_negative_numbers = true
+    )]
     pub l: Option<f64>,
     /// Integration step (s).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub dt: Option<f64>,
     /// Speed limit (rad/s).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub max_speed: Option<f64>,
     /// Actuator limit (N m).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub max_torque: Option<f64>,
     /// Episode length (steps).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub time_limit: Option<usize>,
     /// single-actuator | two-motors.
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub actuator: Option<ActuatorModel>,
     /// Point mass at the rod's end (kg).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub end_mass: Option<f64>,
     /// Viscous damping (N m s/rad).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub damping: Option<f64>,
     /// Coulomb friction torque (N m).
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub friction: Option<f64>,
     /// Std of Gaussian noise on the protagonist's torque.
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub actuator_noise: Option<f64>,
     /// Std of Gaussian noise on each observation value.
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
     pub obs_noise: Option<f64>,
     /// External torque TORQUE@STEP:STEPS, e.g. 6@100:5.
-    #[arg(long, help_heading = "Physics")]
+    #[arg(long, help_heading = "Physics", allow_hyphen_values = true)]
     pub impact: Option<Impact>,
 }
 
@@ -89,7 +93,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub env: Option<String>,
     /// Difficulty D bounding the adversary (default: the run's when an adversary plays, else 0).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub difficulty: Option<f64>,
     /// The adversary: `none`, `random`, `inverse` (−k × protagonist torque), `own` (the
     /// policy's own co-trained adversary), or a run directory / policy file with an adversary.

@@ -191,7 +191,7 @@ fn bad_input_is_one_clear_line() {
         &ara3c(&["train", "--workers", "0", "--print-config"]),
         "workers",
     );
-    assert_clear_error(&ara3c(&["train", "--m=-1", "--print-config"]), "`m`");
+    assert_clear_error(&ara3c(&["train", "--m", "-1", "--print-config"]), "`m`");
     assert_clear_error(
         &ara3c(&["eval", "--policy", "/nonexistent/run"]),
         "/nonexistent/run",

@@ -30,84 +30,84 @@ impl std::str::FromStr for Layers {
 #[derive(Args, Clone, Debug, Default)]
 pub struct TrainArgs {
     /// ar-a3c (protagonist + adversary) or a3c (no adversary).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub algo: Option<Algo>,
     /// Environment (see `ara3c env list`).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub env: Option<String>,
     /// Seed of every random stream.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub seed: Option<u64>,
     /// Episodes to train, over all workers.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub episodes: Option<usize>,
     /// Worker threads.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub workers: Option<usize>,
     /// Steps between global updates (n-step return).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub t_max: Option<usize>,
     /// Discount factor.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub gamma: Option<f64>,
     /// Entropy bonus beta.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub entropy_beta: Option<f64>,
     /// Actor learning rate.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub actor_lr: Option<f64>,
     /// Critic learning rate.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub critic_lr: Option<f64>,
     /// RMSProp decay.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rmsprop_decay: Option<f64>,
     /// RMSProp epsilon.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rmsprop_eps: Option<f64>,
     /// Clip gradients to this L2 norm (0 = off).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub max_grad_norm: Option<f64>,
     /// Std of the initial weights.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub init_std: Option<f64>,
     /// Actor hidden layers, e.g. 200 or 64,64.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub actor_hidden: Option<Layers>,
     /// Critic hidden layers, e.g. 100.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub critic_hidden: Option<Layers>,
     /// relu6 | relu | tanh.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub activation: Option<Activation>,
     /// Learning reward = (r + offset) / scale.
     #[arg(long, allow_negative_numbers = true)]
     pub reward_offset: Option<f64>,
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub reward_scale: Option<f64>,
     /// bootstrap (correct) | terminal (the original code).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub truncation: Option<Truncation>,
     /// simultaneous (the paper) | alternating (the original code).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub schedule: Option<Schedule>,
     /// Episodes per turn of the alternating schedule.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub alternate_every: Option<usize>,
     /// Difficulty D (final D of a curriculum).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub difficulty: Option<f64>,
     /// constant | linear | steps.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub curriculum: Option<Curriculum>,
     /// Starting difficulty of a curriculum.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub difficulty_start: Option<f64>,
     /// Levels of the steps curriculum.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub difficulty_levels: Option<usize>,
     /// Episodes between checkpoints.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub checkpoint_every: Option<usize>,
     #[command(flatten)]
     pub physics: PhysicsArgs,

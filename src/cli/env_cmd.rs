@@ -38,7 +38,9 @@ pub fn run(args: EnvArgs) -> Result<ExitCode> {
             for e in registry::ENVIRONMENTS {
                 println!("  {:<13} {}", e.name, e.description);
             }
-            println!("\nparameters (all environments; set in [env] of a config file or by flags):");
+            println!(
+                "\nparameters (all environments; set in [physics] of a config file or by flags):"
+            );
             for (name, default, meaning) in registry::parameter_table() {
                 println!("  {name:<15} {default:<22} {meaning}");
             }

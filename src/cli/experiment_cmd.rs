@@ -229,6 +229,9 @@ pub struct PlotCmd {
 
 pub fn run_plot(cmd: PlotCmd) -> Result<ExitCode> {
     let csv_path = cmd.out.with_extension("csv");
+    if let Some(dir) = cmd.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     match (&cmd.runs, &cmd.trace) {
         (Some(list), None) => {
             let runs = split_runs(list);

@@ -6,7 +6,10 @@
 //! reproduces the reference implementations bit for bit (`../shared/golden/`):
 //! - `v1`: Gymnasium receives a float32 action and NumPy 2 treats Python-float scalars as "weak",
 //!   so the torque term `3/(m l²)·u` and the action cost `0.001·u²` are float32, the rest float64.
-//!   The observation is float32 (stored here as the exactly representable f64).
+//!   The observation is float32 (stored here as the exactly representable f64). One exception:
+//!   NumPy computes the float32 `u**2` with a pow routine that is one ulp off the correctly
+//!   rounded square for some u (one step in the golden data), so a v1 reward can differ by about
+//!   1e-11; states and observations are bit-exact. We keep the correctly rounded `u*u`.
 //! - `v0`: all float64, gravity written `-3g/(2l)·sin(θ + π)`, and the angle is integrated with
 //!   the velocity *before* the velocity is clipped.
 //!

@@ -1,0 +1,287 @@
+//! The robustness commands end to end on small trained runs: attack, sweep, recover, plot, and
+//! the one-command reproduction in its quick form.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn ara3c(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(args)
+        .output()
+        .expect("run ara3c")
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = ara3c(args);
+    assert!(
+        o.status.success(),
+        "ara3c {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Two small runs (A3C and AR-A3C), trained once for all tests of this file.
+fn runs() -> (&'static Path, &'static Path) {
+    static RUNS: OnceLock<(tempfile::TempDir, PathBuf, PathBuf)> = OnceLock::new();
+    let r = RUNS.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let (a, r) = (tmp.path().join("a3c"), tmp.path().join("ar"));
+        ok(&[
+            "train",
+            "--algo",
+            "a3c",
+            "--episodes",
+            "300",
+            "--quiet",
+            "--out",
+            a.to_str().unwrap(),
+        ]);
+        ok(&[
+            "train",
+            "--episodes",
+            "300",
+            "--quiet",
+            "--out",
+            r.to_str().unwrap(),
+        ]);
+        (tmp, a, r)
+    });
+    (&r.1, &r.2)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn attack_reports_clean_own_and_best_response() {
+    let (_, ar) = runs();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("attack");
+    let text = ok(&[
+        "attack",
+        "--policy",
+        s(ar),
+        "--episodes",
+        "200",
+        "--eval-episodes",
+        "5",
+        "--out",
+        s(&out),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for k in ["clean", "own_adversary", "best_response"] {
+        assert_eq!(v[k]["n"], 5, "{k}: {text}");
+    }
+    assert_eq!(v["attacker_training"]["episodes_finished"], 200);
+    // The attacker's run froze the protagonist: its policy is unchanged.
+    let original = ara3c::policy::load_policy(ar).unwrap().protagonist;
+    let attacked = ara3c::policy::load_policy(&out).unwrap().protagonist;
+    assert_eq!(original.params, attacked.params);
+    assert!(out.join("progress.csv").exists() && out.join("attack.json").exists());
+}
+
+#[test]
+fn sweep_writes_csv_and_png_with_one_row_per_point() {
+    let (a, ar) = runs();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("sweep");
+    let list = format!("{},{}", s(a), s(ar));
+    ok(&[
+        "sweep",
+        "--policy",
+        &list,
+        "--param",
+        "end_mass=0:0.08:3",
+        "--episodes",
+        "4",
+        "--quiet",
+        "--out",
+        s(&out),
+    ]);
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 3, "{csv}");
+    assert!(csv.starts_with("policy,group,end_mass,n,mean"));
+    assert!(std::fs::read(out.join("sweep.png"))
+        .unwrap()
+        .starts_with(b"\x89PNG"));
+    // Grouped by algorithm: one line per algorithm.
+    let out2 = tmp.path().join("by-algo");
+    ok(&[
+        "sweep",
+        "--policy",
+        &list,
+        "--param",
+        "difficulty=0:1:2",
+        "--adversary",
+        "inverse",
+        "--episodes",
+        "4",
+        "--by-algo",
+        "--quiet",
+        "--out",
+        s(&out2),
+    ]);
+    let groups = std::fs::read_to_string(out2.join("sweep-groups.csv")).unwrap();
+    assert!(
+        groups.contains("\na3c,0,") && groups.contains("\nar-a3c,1,"),
+        "{groups}"
+    );
+    // A difficulty sweep with no adversary is refused, and so is an unknown parameter.
+    let o = ara3c(&["sweep", "--policy", s(a), "--param", "difficulty=0:1:3"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--adversary"));
+    let o = ara3c(&["sweep", "--policy", s(a), "--param", "mass=0:1:3"]);
+    assert!(
+        !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("cannot sweep `mass`")
+    );
+}
+
+#[test]
+fn recover_reports_per_step_rewards_and_recovery() {
+    let (_, ar) = runs();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("rec");
+    let text = ok(&[
+        "recover",
+        "--policy",
+        s(ar),
+        "--impact",
+        "4@100:5",
+        "--steps",
+        "300",
+        "--episodes",
+        "3",
+        "--json",
+        "--out",
+        s(&out),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["per_step"].as_array().unwrap().len(), 300);
+    assert_eq!(v["recovery_seconds"].as_array().unwrap().len(), 3);
+    let csv = std::fs::read_to_string(out.join("recover.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 301);
+    assert!(out.join("recover.png").exists());
+    let o = ara3c(&[
+        "recover",
+        "--policy",
+        s(ar),
+        "--impact",
+        "4@500:5",
+        "--steps",
+        "300",
+    ]);
+    assert!(
+        !o.status.success()
+            && String::from_utf8_lossy(&o.stderr).contains("impact starts at step 500")
+    );
+}
+
+#[test]
+fn plot_draws_curves_and_traces() {
+    let (a, ar) = runs();
+    let tmp = tempfile::tempdir().unwrap();
+    let curves = tmp.path().join("curves.png");
+    ok(&[
+        "plot",
+        "--runs",
+        &format!("{},{}", s(a), s(ar)),
+        "--out",
+        s(&curves),
+    ]);
+    let csv = std::fs::read_to_string(tmp.path().join("curves.csv")).unwrap();
+    assert!(
+        csv.contains("\na3c,0,1,") && csv.contains("\nar-a3c,0,1,"),
+        "{}",
+        &csv[..200.min(csv.len())]
+    );
+    let trace = tmp.path().join("trace.png");
+    ok(&[
+        "plot",
+        "--trace",
+        s(ar),
+        "--adversary",
+        "own",
+        "--out",
+        s(&trace),
+    ]);
+    assert!(tmp.path().join("trace-phase.png").exists());
+    let rows = std::fs::read_to_string(tmp.path().join("trace.csv")).unwrap();
+    assert_eq!(rows.lines().count(), 201);
+    // The trained adversary acted: some adversary torque is non-zero and within ±D·max_torque.
+    let adv: Vec<f64> = rows
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
+        .collect();
+    assert!(adv.iter().any(|&x| x != 0.0) && adv.iter().all(|x| x.abs() <= 0.4 + 1e-9));
+}
+
+#[test]
+fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("paper");
+    let start = std::time::Instant::now();
+    ok(&[
+        "reproduce",
+        "--out",
+        s(&out),
+        "--quick",
+        "--seeds",
+        "2",
+        "--episodes",
+        "400",
+        "--quiet",
+    ]);
+    let first = start.elapsed();
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    for needle in [
+        "## Figure 2b",
+        "## Figure 5",
+        "## Figure 7",
+        "## Figure 8",
+        "## Best-response attack",
+        "## The paper's claims, here",
+    ] {
+        assert!(report.contains(needle), "{needle} missing");
+    }
+    assert_eq!(
+        report.matches("\n- **").count(),
+        5,
+        "one sentence per claim"
+    );
+    for f in [
+        "fig2a-training.png",
+        "fig2b-inverse.png",
+        "fig2b-trained.png",
+        "fig5-mass.png",
+        "fig7-impact.png",
+        "fig8-trace.png",
+        "fig5-mass.csv",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    // Run again: everything is reused, so the report is the same.
+    let start = std::time::Instant::now();
+    ok(&[
+        "reproduce",
+        "--out",
+        s(&out),
+        "--quick",
+        "--seeds",
+        "2",
+        "--episodes",
+        "400",
+        "--quiet",
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(out.join("REPORT.md")).unwrap(),
+        report
+    );
+    assert!(
+        start.elapsed() < first,
+        "the second run should reuse the first one's work"
+    );
+}
