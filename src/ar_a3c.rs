@@ -197,8 +197,14 @@ struct Global {
 struct Learner {
     nets: AgentNets,
     local: AgentParams,
+    /// The batch's rows: filled while acting, reused by the update (same weights).
     actor_ws: Workspace<f32>,
     critic_ws: Workspace<f32>,
+    /// V(s') of the bootstrap, one row (kept apart so the batch workspace never resizes).
+    bootstrap_ws: Workspace<f32>,
+    /// Rows of the current batch.
+    rows: usize,
+    t_max: usize,
     actor_grads: Vec<f32>,
     critic_grads: Vec<f32>,
     returns: Vec<f32>,
@@ -216,8 +222,15 @@ impl Learner {
     fn new(nets: AgentNets, global: &GlobalAgent, cfg: &TrainConfig) -> Self {
         let dim = nets.actor.action_dim;
         Learner {
-            actor_ws: Workspace::new(&nets.actor.mlp),
+            actor_ws: {
+                let mut ws = Workspace::new(&nets.actor.mlp);
+                ws.set_batch(&nets.actor.mlp, cfg.t_max);
+                ws
+            },
             critic_ws: Workspace::new(&nets.critic.mlp),
+            bootstrap_ws: Workspace::new(&nets.critic.mlp),
+            rows: 0,
+            t_max: cfg.t_max,
             actor_grads: vec![0.0; global.params.actor.len()],
             critic_grads: vec![0.0; global.params.critic.len()],
             returns: Vec::with_capacity(cfg.t_max),
@@ -235,18 +248,31 @@ impl Learner {
     /// Samples an action a ~ N(μ, σ), clipped to the bound (as the original code did), or plays μ
     /// when `rng` is None; appends it to the batch and writes it to `out` (in the agent's units).
     fn act(&mut self, obs: &[f32], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
-        self.nets.actor.act(
+        if self.rows == self.actor_ws.batch_size() {
+            // Only after a short last batch shrank the workspace.
+            self.actor_ws
+                .set_batch(&self.nets.actor.mlp, self.t_max.max(self.rows + 1));
+        }
+        self.nets.actor.act_row(
             &self.local.actor,
             obs,
+            self.rows,
             &mut self.actor_ws,
             &mut self.mu,
             &mut self.sigma,
         );
+        self.rows += 1;
         let first = self.actions.len();
         sample_actions(&self.mu, &self.sigma, self.bound, rng, &mut self.actions);
         for (o, &a) in out.iter_mut().zip(&self.actions[first..]) {
             *o = a as f64;
         }
+    }
+
+    /// Forgets the batch without learning from it (an agent whose turn it is not).
+    fn skip_batch(&mut self) {
+        self.actions.clear();
+        self.rows = 0;
     }
 
     /// One A3C update from a batch: n-step returns, advantages, gradients of both losses,
@@ -265,7 +291,7 @@ impl Learner {
             Some(next) => self
                 .nets
                 .critic
-                .value(&self.local.critic, next, &mut self.critic_ws),
+                .value(&self.local.critic, next, &mut self.bootstrap_ws),
             None => 0.0,
         };
         self.returns.clear();
@@ -290,9 +316,12 @@ impl Learner {
         self.advantages
             .extend(self.returns.iter().zip(&self.values).map(|(r, v)| r - v));
         self.actor_grads.fill(0.0);
-        let stats = self.nets.actor.loss_and_grad(
+        if self.actor_ws.batch_size() != n {
+            // A short last batch: keep its rows, drop the unused ones.
+            self.actor_ws.set_batch(&self.nets.actor.mlp, n);
+        }
+        let stats = self.nets.actor.loss_and_grad_cached(
             &self.local.actor,
-            obs,
             &self.actions,
             &self.advantages,
             n,
@@ -300,7 +329,7 @@ impl Learner {
             &mut self.actor_ws,
             &mut self.actor_grads,
         );
-        self.actions.clear();
+        self.skip_batch();
         if !(critic_loss.is_finite() && stats.loss.is_finite()) {
             bail!(
                 "training diverged (actor loss {}, critic loss {critic_loss}): lower actor_lr / critic_lr or set max_grad_norm",
@@ -319,10 +348,12 @@ impl Learner {
             actor_opt,
             critic_opt,
         } = &mut *g;
-        actor_opt.step(&mut params.actor, &self.actor_grads);
-        critic_opt.step(&mut params.critic, &self.critic_grads);
-        self.local.actor.copy_from_slice(&params.actor);
-        self.local.critic.copy_from_slice(&params.critic);
+        actor_opt.step_into(&mut params.actor, &self.actor_grads, &mut self.local.actor);
+        critic_opt.step_into(
+            &mut params.critic,
+            &self.critic_grads,
+            &mut self.local.critic,
+        );
         Ok(())
     }
 
@@ -513,7 +544,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                         &shared.global.protagonist,
                     )?;
                 } else {
-                    protagonist.actions.clear();
+                    protagonist.skip_batch();
                 }
                 if let (Some(adv), Some(global)) = (adversary.as_mut(), &shared.global.adversary) {
                     if a_learns {
@@ -522,7 +553,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                         }
                         adv.update(&batch_obs, &rewards, bootstrap, cfg, global)?;
                     } else {
-                        adv.actions.clear();
+                        adv.skip_batch();
                     }
                 }
                 batch_obs.clear();

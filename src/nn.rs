@@ -440,6 +440,97 @@ impl Mlp {
         self.forward_impl(params, inputs, n, ws)
     }
 
+    /// Forwards one input into row `row` of a workspace sized by [`Workspace::set_batch`];
+    /// the other rows are left as they are. Row for row the same numbers as [`Mlp::forward`].
+    pub fn forward_row<T: Scalar>(
+        &self,
+        params: &[T],
+        input: &[T],
+        row: usize,
+        ws: &mut Workspace<T>,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.forward_row_avx2(params, input, row, ws) };
+        }
+        self.forward_row_impl(params, input, row, ws)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn forward_row_avx2<T: Scalar>(
+        &self,
+        params: &[T],
+        input: &[T],
+        row: usize,
+        ws: &mut Workspace<T>,
+    ) {
+        self.forward_row_impl(params, input, row, ws)
+    }
+
+    #[inline(always)]
+    fn forward_row_impl<T: Scalar>(
+        &self,
+        params: &[T],
+        input: &[T],
+        row: usize,
+        ws: &mut Workspace<T>,
+    ) {
+        assert_eq!(params.len(), self.param_count, "parameter count");
+        assert_eq!(input.len(), self.input, "input must be [input_dim]");
+        ws.check(self);
+        assert!(row < ws.n, "row {row} of a workspace of {} rows", ws.n);
+        let ni = self.input;
+        ws.input[row * ni..(row + 1) * ni].copy_from_slice(input);
+        let nh = self.hidden.len();
+        let Workspace {
+            input: inp,
+            z,
+            a,
+            out,
+            ..
+        } = ws;
+        for l in 0..nh {
+            let li = &self.layers[l];
+            let (prev, rest) = a.split_at_mut(l);
+            let x: &[T] = if l == 0 {
+                &inp[row * ni..(row + 1) * ni]
+            } else {
+                &prev[l - 1][row * li.in_dim..(row + 1) * li.in_dim]
+            };
+            let zr = &mut z[l][row * li.out_dim..(row + 1) * li.out_dim];
+            linear_forward(
+                li.weight(params),
+                li.bias(params),
+                x,
+                zr,
+                li.in_dim,
+                li.out_dim,
+            );
+            self.activation
+                .apply_slice(zr, &mut rest[0][row * li.out_dim..(row + 1) * li.out_dim]);
+        }
+        let x: &[T] = if nh == 0 {
+            &inp[row * ni..(row + 1) * ni]
+        } else {
+            let h = self.hidden[nh - 1];
+            &a[nh - 1][row * h..(row + 1) * h]
+        };
+        for (k, y) in out.iter_mut().enumerate() {
+            let li = &self.layers[nh + k];
+            let yr = &mut y[row * li.out_dim..(row + 1) * li.out_dim];
+            linear_forward(
+                li.weight(params),
+                li.bias(params),
+                x,
+                yr,
+                li.in_dim,
+                li.out_dim,
+            );
+        }
+    }
+
     #[inline(always)]
     fn forward_impl<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
         assert_eq!(params.len(), self.param_count, "parameter count");
@@ -609,6 +700,13 @@ impl<T: Scalar> Workspace<T> {
             out: vec![Vec::new(); nk],
             dhead: vec![Vec::new(); nk],
         }
+    }
+
+    /// Sizes the workspace for a batch of `n` rows to be filled by [`Mlp::forward_row`].
+    /// Growing zero-fills the new space; keeping the size costs nothing.
+    pub fn set_batch(&mut self, mlp: &Mlp, n: usize) {
+        self.check(mlp);
+        self.prepare(n);
     }
 
     /// Batch size of the last forward pass.
@@ -860,6 +958,40 @@ impl GaussianActor {
         grads: &mut [T],
     ) -> ActorStats<T> {
         self.mlp.forward(params, obs, n, ws);
+        self.loss_and_grad_cached(params, actions, advantages, n, beta, ws, grads)
+    }
+
+    /// Forwards one observation into row `row` of a batch workspace (see
+    /// [`Workspace::set_batch`]) and writes μ and σ: the acting pass of a worker, whose
+    /// activations the update then reuses ([`GaussianActor::loss_and_grad_cached`]) instead of
+    /// running the same forward pass again. Same numbers as [`GaussianActor::act`].
+    pub fn act_row<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        row: usize,
+        ws: &mut Workspace<T>,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        self.mlp.forward_row(params, obs, row, ws);
+        self.mu_sigma_from_ws(ws, row, mu, sigma);
+    }
+
+    /// [`GaussianActor::loss_and_grad`] on the `n` rows already forwarded into `ws` (by
+    /// `act_row` with the same `params`, or a batch forward).
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad_cached<T: Scalar>(
+        &self,
+        params: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+    ) -> ActorStats<T> {
+        assert_eq!(ws.n, n, "the workspace holds {} rows, not {n}", ws.n);
         let mut dmu = std::mem::take(&mut ws.dhead[0]);
         let mut dsig = std::mem::take(&mut ws.dhead[1]);
         let stats = self.loss_terms(

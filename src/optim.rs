@@ -60,6 +60,45 @@ impl<T: Scalar> RmsProp<T> {
         self.step_impl(params, grads)
     }
 
+    /// [`RmsProp::step`], also copying the new parameters into `copy` (a worker's local
+    /// network) in the same pass over memory.
+    pub fn step_into(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.step_into_avx2(params, grads, copy) };
+        }
+        self.step_into_impl(params, grads, copy)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn step_into_avx2(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
+        self.step_into_impl(params, grads, copy)
+    }
+
+    #[inline(always)]
+    fn step_into_impl(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
+        assert_eq!(params.len(), self.ms.len(), "parameter count");
+        assert_eq!(grads.len(), self.ms.len(), "gradient count");
+        assert_eq!(copy.len(), self.ms.len(), "copy length");
+        let lr = T::from_f64(self.lr);
+        let decay = T::from_f64(self.decay);
+        let one_minus = T::from_f64(1.0 - self.decay);
+        let eps = T::from_f64(self.eps);
+        for (((p, &g), m), c) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(self.ms.iter_mut())
+            .zip(copy.iter_mut())
+        {
+            let ms = decay * *m + one_minus * g * g;
+            *m = ms;
+            *p = *p - lr * g / (ms + eps).sqrt();
+            *c = *p;
+        }
+    }
+
     #[inline(always)]
     fn step_impl(&mut self, params: &mut [T], grads: &[T]) {
         assert_eq!(params.len(), self.ms.len(), "parameter count");

@@ -477,3 +477,85 @@ fn actor_learns_one_step_bandit() {
         sigma[0]
     );
 }
+
+/// The worker's fast path — forward each observation into its row while acting, then the update
+/// without a second forward pass — gives the same gradients, bit for bit, as the batch path.
+#[test]
+fn row_forward_then_cached_update_equals_batch_update() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for hidden in [vec![200], vec![7, 5]] {
+        let actor = GaussianActor::new(3, 1, &hidden, Activation::Relu6, 2.0);
+        let params: Vec<f32> = actor.mlp.init_params(&mut rng, 0.3);
+        let n = 10;
+        let obs: Vec<f32> = (0..n * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let actions: Vec<f32> = (0..n).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let adv: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut batch_ws = Workspace::new(&actor.mlp);
+        let mut batch_grads = vec![0.0f32; params.len()];
+        let batch = actor.loss_and_grad(
+            &params,
+            &obs,
+            &actions,
+            &adv,
+            n,
+            0.01,
+            &mut batch_ws,
+            &mut batch_grads,
+        );
+        let mut row_ws = Workspace::new(&actor.mlp);
+        row_ws.set_batch(&actor.mlp, n);
+        let (mut mu, mut sigma) = ([0.0f32], [0.0f32]);
+        let (mut mu1, mut sigma1) = ([0.0f32], [0.0f32]);
+        let mut single = Workspace::new(&actor.mlp);
+        for i in 0..n {
+            actor.act_row(
+                &params,
+                &obs[i * 3..i * 3 + 3],
+                i,
+                &mut row_ws,
+                &mut mu,
+                &mut sigma,
+            );
+            actor.act(
+                &params,
+                &obs[i * 3..i * 3 + 3],
+                &mut single,
+                &mut mu1,
+                &mut sigma1,
+            );
+            assert_eq!((mu, sigma), (mu1, sigma1));
+        }
+        let mut row_grads = vec![0.0f32; params.len()];
+        let cached = actor.loss_and_grad_cached(
+            &params,
+            &actions,
+            &adv,
+            n,
+            0.01,
+            &mut row_ws,
+            &mut row_grads,
+        );
+        assert_eq!(batch.loss.to_bits(), cached.loss.to_bits());
+        assert_eq!(batch_grads, row_grads);
+    }
+}
+
+#[test]
+fn fused_rmsprop_step_equals_step_then_copy() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let grads: Vec<f32> = (0..1000).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut p1: Vec<f32> = (0..1000).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut p2 = p1.clone();
+    let (mut o1, mut o2) = (
+        RmsProp::<f32>::new(1000, 1e-3, 0.9, 1e-10),
+        RmsProp::<f32>::new(1000, 1e-3, 0.9, 1e-10),
+    );
+    let mut local = vec![0.0f32; 1000];
+    for _ in 0..3 {
+        o1.step(&mut p1, &grads);
+        o2.step_into(&mut p2, &grads, &mut local);
+    }
+    assert_eq!(p1, p2);
+    assert_eq!(p2, local);
+    assert_eq!(o1.ms, o2.ms);
+}
