@@ -9,8 +9,11 @@ use crate::stats::t975;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
-/// One run's moving-average return by episode (rows sorted by episode).
-pub fn read_curve(run_dir: &Path) -> Result<Vec<(usize, f64)>> {
+/// (episode, moving-average return) rows of one run, sorted by episode.
+pub type Curve = Vec<(usize, f64)>;
+
+/// One run's moving-average return by episode.
+pub fn read_curve(run_dir: &Path) -> Result<Curve> {
     let path = run_dir.join(PROGRESS_FILE);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
@@ -35,7 +38,7 @@ pub fn read_curve(run_dir: &Path) -> Result<Vec<(usize, f64)>> {
 /// moving averages with a 95 % band across runs (seeds); a single run is drawn without a band.
 /// Also returns the CSV of the plotted data.
 pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, String)> {
-    let mut groups: Vec<(String, Vec<Vec<(usize, f64)>>)> = vec![];
+    let mut groups: Vec<(String, Vec<Curve>)> = vec![];
     for r in runs {
         let algo = run::read_run_config(r)?.algo.to_string();
         let curve = read_curve(r)?;
