@@ -223,8 +223,7 @@ fn plot_draws_curves_and_traces() {
 fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("paper");
-    let start = std::time::Instant::now();
-    ok(&[
+    let args = [
         "reproduce",
         "--out",
         s(&out),
@@ -234,7 +233,9 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
         "--episodes",
         "400",
         "--quiet",
-    ]);
+    ];
+    let start = std::time::Instant::now();
+    ok(&args);
     let first = start.elapsed();
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     for needle in [
@@ -265,17 +266,7 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
     }
     // Run again: everything is reused, so the report is the same.
     let start = std::time::Instant::now();
-    ok(&[
-        "reproduce",
-        "--out",
-        s(&out),
-        "--quick",
-        "--seeds",
-        "2",
-        "--episodes",
-        "400",
-        "--quiet",
-    ]);
+    ok(&args);
     assert_eq!(
         std::fs::read_to_string(out.join("REPORT.md")).unwrap(),
         report

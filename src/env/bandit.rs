@@ -4,7 +4,7 @@
 //! the best action is `target`; with one, the adversary's best reply to μ is to push away from
 //! the target by its whole bound, and the protagonist's best action is still `target`.
 
-use super::{check_action, Env, EnvError, EnvSpec, Step};
+use super::{check_step, Env, EnvError, EnvSpec, Step};
 
 pub const TARGET: f64 = 1.3;
 
@@ -50,16 +50,7 @@ impl Env for Bandit {
     }
 
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
-        check_action("protagonist", protagonist, 1)?;
-        if !adversary.is_empty() {
-            check_action("adversary", adversary, 1)?;
-        }
-        if !self.started {
-            return Err(EnvError::NotReset);
-        }
-        if self.done {
-            return Err(EnvError::EpisodeOver);
-        }
+        check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let a = protagonist[0].clamp(-2.0, 2.0);
         let bound = self.spec.adversary_bound;
         let b = adversary.first().map_or(0.0, |b| b.clamp(-bound, bound));

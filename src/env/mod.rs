@@ -120,3 +120,25 @@ pub fn check_action(who: &'static str, action: &[f64], expected: usize) -> Resul
     }
     Ok(())
 }
+
+/// The checks every `step` starts with: both actions' lengths and finiteness (an empty
+/// adversary action means "no adversary"), then that an episode is running.
+pub fn check_step(
+    spec: &EnvSpec,
+    protagonist: &[f64],
+    adversary: &[f64],
+    started: bool,
+    done: bool,
+) -> Result<(), EnvError> {
+    check_action("protagonist", protagonist, spec.action_dim)?;
+    if !adversary.is_empty() {
+        check_action("adversary", adversary, spec.adversary_dim)?;
+    }
+    if !started {
+        return Err(EnvError::NotReset);
+    }
+    if done {
+        return Err(EnvError::EpisodeOver);
+    }
+    Ok(())
+}

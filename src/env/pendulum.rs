@@ -29,7 +29,7 @@
 //! results were produced that way (its code sent the sum to gym, which clipped it to ±2);
 //! `two-motors` models the dual-motor rig of section 4.4.
 
-use super::{check_action, Env, EnvError, EnvSpec, Step};
+use super::{check_step, Env, EnvError, EnvSpec, Step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -417,16 +417,7 @@ impl Env for Pendulum {
     }
 
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
-        check_action("protagonist", protagonist, 1)?;
-        if !adversary.is_empty() {
-            check_action("adversary", adversary, 1)?;
-        }
-        if !self.started {
-            return Err(EnvError::NotReset);
-        }
-        if self.done {
-            return Err(EnvError::EpisodeOver);
-        }
+        check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let max_t = self.cfg.max_torque;
         let mut a_p = protagonist[0];
         if self.cfg.actuator_noise > 0.0 {
