@@ -2,6 +2,24 @@
 //!
 //! The library holds everything; the `ara3c` binary only parses the command line and calls it.
 //! See `ARCHITECTURE.md` for the map.
+//!
+//! A two-player step on the pendulum: the adversary's torque is bounded by the difficulty.
+//!
+//! ```
+//! use ara3c::env::{pendulum::PendulumConfig, registry};
+//!
+//! let mut env = registry::make("pendulum-v1", &PendulumConfig::default(), 0.2)?;
+//! env.reset(Some(0))?;
+//! let step = env.step(&[1.5], &[3.0])?;
+//! assert!(step.reward <= 0.0);
+//! // The adversary asked for 3 N m but D = 0.2 bounds it to 0.2 × 2 N m, and the single
+//! // actuator clips the sum to 2 N m.
+//! assert!(step.applied_adversary[0] <= 0.4 + 1e-12);
+//! assert!(step.applied_protagonist[0] + step.applied_adversary[0] <= 2.0);
+//! // NaN actions are errors, not panics.
+//! assert!(env.step(&[f64::NAN], &[]).is_err());
+//! # Ok::<(), ara3c::env::EnvError>(())
+//! ```
 
 pub mod ar_a3c;
 pub mod attack;
