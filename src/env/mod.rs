@@ -107,6 +107,7 @@ pub trait Env: Send {
 
 /// Checks an action slice: length and finiteness. Shared by every environment so that the
 /// error messages are the same everywhere.
+#[inline]
 pub fn check_action(who: &'static str, action: &[f64], expected: usize) -> Result<(), EnvError> {
     if action.len() != expected {
         return Err(EnvError::ActionLength {
@@ -121,6 +122,7 @@ pub fn check_action(who: &'static str, action: &[f64], expected: usize) -> Resul
     Ok(())
 }
 
+#[inline]
 /// The checks every `step` starts with: both actions' lengths and finiteness (an empty
 /// adversary action means "no adversary"), then that an episode is running.
 pub fn check_step(
