@@ -273,9 +273,11 @@ fn converges_on_a_problem_with_a_known_optimum() {
         ),
         (
             "a3c-2-workers",
+            // Asynchronous, so not deterministic: twice the episodes for a margin.
             TrainConfig {
                 algo: Algo::A3c,
                 workers: 2,
+                episodes: 6000,
                 ..base.clone()
             },
         ),
