@@ -234,9 +234,7 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
         "400",
         "--quiet",
     ];
-    let start = std::time::Instant::now();
     ok(&args);
-    let first = start.elapsed();
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     for needle in [
         "## Figure 2b",
@@ -264,15 +262,21 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
     ] {
         assert!(out.join(f).exists(), "{f}");
     }
-    // Run again: everything is reused, so the report is the same.
-    let start = std::time::Instant::now();
+    // Run again: finished runs and cached stages are reused (their files are not rewritten),
+    // so the report is the same.
+    let stamp = |p: PathBuf| std::fs::metadata(&p).and_then(|m| m.modified()).unwrap();
+    let reused = [
+        out.join("runs/a3c-seed0/policy.safetensors"),
+        out.join("runs/ar-a3c-seed1/summary.json"),
+        out.join("fig2b-trained.json"),
+        out.join("attack-ar-a3c-seed0.json"),
+    ];
+    let before: Vec<_> = reused.iter().cloned().map(stamp).collect();
     ok(&args);
     assert_eq!(
         std::fs::read_to_string(out.join("REPORT.md")).unwrap(),
         report
     );
-    assert!(
-        start.elapsed() < first,
-        "the second run should reuse the first one's work"
-    );
+    let after: Vec<_> = reused.iter().cloned().map(stamp).collect();
+    assert_eq!(before, after, "finished work was redone");
 }
