@@ -214,6 +214,31 @@ impl TrainConfig {
         })
     }
 
+    /// Reads a TOML file as changes to `base` (not to the defaults): keys it sets replace
+    /// `base`'s, tables merge key by key; unknown keys are still errors.
+    pub fn from_toml_file_over(base: &TrainConfig, path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        // Checked on its own first, so that errors name the file's own lines.
+        Self::from_toml_str(&text).with_context(|| format!("config {}", path.display()))?;
+        let overlay: toml::Table = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("config {}: {}", path.display(), e.message()))?;
+        let mut merged = toml::Table::try_from(base).expect("a TrainConfig always serialises");
+        fn merge(into: &mut toml::Table, from: toml::Table) {
+            for (k, v) in from {
+                match (into.get_mut(&k), v) {
+                    (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+                    (_, v) => {
+                        into.insert(k, v);
+                    }
+                }
+            }
+        }
+        merge(&mut merged, overlay);
+        Self::from_toml_str(&toml::to_string(&merged)?)
+            .with_context(|| format!("config {}", path.display()))
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a TrainConfig always serialises")
     }
@@ -373,6 +398,30 @@ mod tests {
         cfg.validate().unwrap();
         let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn a_file_over_a_base_changes_only_what_it_sets() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("over.toml");
+        std::fs::write(&path, "difficulty = 0.4\n[physics]\nend_mass = 0.02\n").unwrap();
+        let base = TrainConfig {
+            env: "pendulum-v0".into(),
+            gamma: 0.8,
+            ..Default::default()
+        };
+        let cfg = TrainConfig::from_toml_file_over(&base, &path).unwrap();
+        assert_eq!(
+            (cfg.env.as_str(), cfg.gamma, cfg.difficulty),
+            ("pendulum-v0", 0.8, 0.4)
+        );
+        assert_eq!((cfg.physics.end_mass, cfg.physics.m), (0.02, 1.0));
+        std::fs::write(&path, "\nbogus = 1\n").unwrap();
+        let err = format!(
+            "{:#}",
+            TrainConfig::from_toml_file_over(&base, &path).unwrap_err()
+        );
+        assert!(err.contains("line 2") && err.contains("bogus"), "{err}");
     }
 
     #[test]

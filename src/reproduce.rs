@@ -34,6 +34,9 @@ pub struct ReproduceSettings {
     pub eval_episodes: usize,
     /// Training episodes of each best-response attacker.
     pub attack_episodes: usize,
+    /// Training settings shared by both algorithms (`algo`, `seed` and `episodes` are set per
+    /// run); [`paper_config`] by default.
+    pub training: TrainConfig,
     pub quiet: bool,
 }
 
@@ -46,6 +49,7 @@ impl ReproduceSettings {
             episodes: TrainConfig::default().episodes,
             eval_episodes: 100,
             attack_episodes: 3000,
+            training: paper_config(Algo::ArA3c, 0, TrainConfig::default().episodes),
             quiet: false,
         }
     }
@@ -86,6 +90,16 @@ pub fn paper_config(algo: Algo, seed: u64, episodes: usize) -> TrainConfig {
 fn say(s: &ReproduceSettings, msg: &str) {
     if !s.quiet {
         eprintln!("{msg}");
+    }
+}
+
+/// The config of one training run of the reproduction.
+fn run_config(s: &ReproduceSettings, algo: Algo, seed: usize) -> TrainConfig {
+    TrainConfig {
+        algo,
+        seed: seed as u64,
+        episodes: s.episodes,
+        ..s.training.clone()
     }
 }
 
@@ -293,17 +307,29 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
         .with_context(|| format!("cannot create {}", s.out.display()))?;
     let stages = 8;
     let mut report = String::new();
-    let base = paper_config(Algo::ArA3c, 0, s.episodes);
+    let base = run_config(s, Algo::ArA3c, 0);
     let _ = writeln!(
         report,
         "# AR-A3C reproduction\n\nara3c {}; {} seeds per algorithm; {} training episodes per run on `{}` \
-         (the paper's Pendulum-v0) with the original code's settings (γ = 0.9, actor lr 1e-4, critic lr 1e-3, \
-         t_max = 10, β = 0.01, 2 workers, AR-A3C at D = {DIFFICULTY}); {} evaluation episodes per point, \
-         deterministic protagonist. Intervals are 95% t-intervals across seeds (the seeds' means).\n",
+         with γ = {}, actor lr {}, critic lr {}, t_max = {}, β = {}, {} workers; AR-A3C trained at D = {} \
+         ({} schedule, {} curriculum from {}), actuator {}; {} evaluation episodes per point, \
+         deterministic protagonist. Attacks and traces use D = {DIFFICULTY}. Intervals are 95% t-intervals \
+         across seeds (the seeds' means). Each run's full config is in runs/*/config.toml.\n",
         env!("CARGO_PKG_VERSION"),
         s.seeds,
         s.episodes,
         base.env,
+        base.gamma,
+        base.actor_lr,
+        base.critic_lr,
+        base.t_max,
+        base.entropy_beta,
+        base.workers,
+        base.difficulty,
+        base.schedule,
+        base.curriculum,
+        base.difficulty_start,
+        base.physics.actuator,
         s.eval_episodes
     );
 
@@ -321,7 +347,7 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
             let dir = run_dir(s, algo, seed);
             summaries.push((
                 algo,
-                ensure_trained(s, paper_config(algo, seed as u64, s.episodes), &dir, stop)?,
+                ensure_trained(s, run_config(s, algo, seed), &dir, stop)?,
             ));
         }
     }

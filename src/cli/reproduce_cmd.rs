@@ -26,6 +26,10 @@ pub struct ReproduceCmd {
     /// Training episodes per run (default 10000, or 3000 with --quick).
     #[arg(long)]
     episodes: Option<usize>,
+    /// TOML changes to the paper's training settings, for both algorithms (algo, seed and
+    /// episodes are set per run), e.g. `difficulty = 0.4` or `schedule = "alternating"`.
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
 }
@@ -38,6 +42,10 @@ pub fn run_reproduce(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
     };
     if let Some(e) = cmd.episodes {
         s.episodes = e;
+    }
+    if let Some(path) = &cmd.config {
+        s.training = TrainConfig::from_toml_file_over(&s.training, path)?;
+        s.training.validate()?;
     }
     s.quiet = cmd.quiet;
     let started = Instant::now();
