@@ -114,6 +114,15 @@ fn ensure_trained(
     dir: &Path,
     stop: &AtomicBool,
 ) -> Result<Summary> {
+    if dir.join(run::CONFIG_FILE).exists() {
+        let saved = run::read_run_config(dir)?;
+        crate::config::check_resume_compatible(&saved, &cfg).with_context(|| {
+            format!(
+                "{} was trained with other settings: choose another --out",
+                dir.display()
+            )
+        })?;
+    }
     if let Ok(text) = std::fs::read_to_string(dir.join(SUMMARY_FILE)) {
         if let Ok(summary) = serde_json::from_str::<Summary>(&text) {
             if !summary.interrupted && summary.episodes_finished >= cfg.episodes {

@@ -279,4 +279,12 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
     );
     let after: Vec<_> = reused.iter().cloned().map(stamp).collect();
     assert_eq!(before, after, "finished work was redone");
+    // Other training settings into the same folder are refused, not mixed in.
+    let cfg = tmp.path().join("d04.toml");
+    std::fs::write(&cfg, "difficulty = 0.4\n").unwrap();
+    let mut other = args.to_vec();
+    other.extend(["--config", s(&cfg)]);
+    let o = ara3c(&other);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("trained with other settings"));
 }
