@@ -660,3 +660,25 @@ pub fn train(
     drop(l);
     shared.snapshot(watermark, steps, ma)
 }
+
+/// Throughput of one training run without any run-directory I/O: (environment steps,
+/// seconds). What `ara3c bench` repeats.
+pub fn measure_throughput(cfg: &TrainConfig) -> Result<(u64, f64)> {
+    cfg.validate()?;
+    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let (tx, rx) = std::sync::mpsc::channel();
+    // Drain the events as the run directory's writer would, so the workers never block.
+    let drain = std::thread::spawn(move || rx.into_iter().count());
+    let start = Instant::now();
+    let state = train(
+        cfg,
+        TrainState::new(cfg, &spec),
+        &AtomicBool::new(false),
+        tx,
+    )?;
+    let secs = start.elapsed().as_secs_f64();
+    drain
+        .join()
+        .map_err(|_| anyhow!("the event drain panicked"))?;
+    Ok((state.global_steps, secs))
+}

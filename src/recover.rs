@@ -122,6 +122,20 @@ pub fn recover(
     })
 }
 
+impl RecoverReport {
+    /// `recover.csv`: the mean reward of each step with its 95 % interval.
+    pub fn per_step_csv(&self) -> String {
+        let mut csv = String::from("step,mean_reward,ci95_low,ci95_high\n");
+        for s in &self.per_step {
+            csv.push_str(&format!(
+                "{},{:.6},{:.6},{:.6}\n",
+                s.step, s.mean_reward, s.ci95_low, s.ci95_high
+            ));
+        }
+        csv
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

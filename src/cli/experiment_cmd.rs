@@ -161,13 +161,7 @@ pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
     // `--impact TORQUE@STEP:STEPS` (a physics flag) says which impact; it defaults to 6@300:5.
     let impact = cmd.eval.physics.impact.unwrap_or(DEFAULT_IMPACT);
     let r = recover::recover(&mut actor, &mut opponent, &settings, impact, cmd.steps)?;
-    let mut csv = String::from("step,mean_reward,ci95_low,ci95_high\n");
-    for s in &r.per_step {
-        csv.push_str(&format!(
-            "{},{:.6},{:.6},{:.6}\n",
-            s.step, s.mean_reward, s.ci95_low, s.ci95_high
-        ));
-    }
+    let csv = r.per_step_csv();
     write(&cmd.out.join("recover.csv"), &csv)?;
     let chart = Chart {
         title: format!(

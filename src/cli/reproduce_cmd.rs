@@ -1,9 +1,8 @@
 //! `ara3c reproduce …` and `ara3c bench`.
 
 use anyhow::Result;
-use ara3c::ar_a3c::{self, TrainState};
+use ara3c::ar_a3c;
 use ara3c::config::{Algo, TrainConfig};
-use ara3c::env::registry;
 use ara3c::reproduce::{self, ReproduceSettings};
 use ara3c::run::human_rate;
 use clap::Args;
@@ -80,26 +79,14 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
         episodes: cmd.episodes,
         ..TrainConfig::default()
     };
-    cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
     let mut rates = vec![];
     for i in 0..cmd.repeat.max(1) {
-        let (tx, rx) = std::sync::mpsc::channel();
-        let drain = std::thread::spawn(move || rx.into_iter().count());
-        let start = Instant::now();
-        let state = ar_a3c::train(
-            &cfg,
-            TrainState::new(&cfg, &spec),
-            &AtomicBool::new(false),
-            tx,
-        )?;
-        let secs = start.elapsed().as_secs_f64();
-        drain.join().ok();
-        let rate = state.global_steps as f64 / secs;
+        let (steps, secs) = ar_a3c::measure_throughput(&cfg)?;
+        let rate = steps as f64 / secs;
         println!(
             "run {}: {} steps in {:.3} s = {}",
             i + 1,
-            state.global_steps,
+            steps,
             secs,
             human_rate(rate)
         );
