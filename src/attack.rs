@@ -91,6 +91,26 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         );
     }
 
+    // The attack's training curve: the frozen protagonist's return as the attacker learns.
+    let (mut series, csv) = crate::figures::training_curves(std::slice::from_ref(&s.out), 10)?;
+    for ser in &mut series {
+        ser.label = "protagonist under the learning attacker".into();
+    }
+    policy::write_atomic(&s.out.join("attack-curve.csv"), csv.as_bytes())?;
+    crate::plot::line_chart(
+        &s.out.join("attack-curve.png"),
+        &crate::plot::Chart {
+            title: format!(
+                "best-response attack on {} (D = {})",
+                s.run.display(),
+                s.difficulty
+            ),
+            x_label: "attacker training episode".into(),
+            y_label: "moving average of the protagonist's return".into(),
+            series,
+        },
+    )?;
+
     let settings = EvalSettings {
         env: run_cfg.env.clone(),
         physics: run_cfg.physics.clone(),

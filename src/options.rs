@@ -68,12 +68,28 @@ pub struct PhysicsArgs {
     /// External torque TORQUE@STEP:STEPS, e.g. 6@100:5.
     #[arg(long, help_heading = "Physics", allow_hyphen_values = true)]
     pub impact: Option<Impact>,
+    /// Reset range of θ, LOW,HIGH (0 = upright), e.g. -0.1,0.1 to start near the top.
+    #[arg(long, help_heading = "Physics", allow_hyphen_values = true, value_parser = parse_range)]
+    pub init_theta: Option<[f64; 2]>,
+    /// Reset range of θ̇, LOW,HIGH.
+    #[arg(long, help_heading = "Physics", allow_hyphen_values = true, value_parser = parse_range)]
+    pub init_thetadot: Option<[f64; 2]>,
+}
+
+/// `LOW,HIGH` as two numbers (the physics validation checks their order).
+fn parse_range(s: &str) -> Result<[f64; 2], String> {
+    let bad = || format!("`{s}` is not a range LOW,HIGH, e.g. -0.1,0.1");
+    let (lo, hi) = s.split_once(',').ok_or_else(bad)?;
+    Ok([
+        lo.trim().parse().map_err(|_| bad())?,
+        hi.trim().parse().map_err(|_| bad())?,
+    ])
 }
 
 impl PhysicsArgs {
     pub fn apply(&self, p: &mut PendulumConfig) {
         apply_flags!(self, p; g, m, l, dt, max_speed, max_torque, time_limit, actuator, end_mass,
-            damping, friction, actuator_noise, obs_noise);
+            damping, friction, actuator_noise, obs_noise, init_theta, init_thetadot);
         if let Some(i) = self.impact {
             p.impact = Some(i);
         }

@@ -81,7 +81,14 @@ fn attack_reports_clean_own_and_best_response() {
     let original = ara3c::policy::load_policy(ar).unwrap().protagonist;
     let attacked = ara3c::policy::load_policy(&out).unwrap().protagonist;
     assert_eq!(original.params, attacked.params);
-    assert!(out.join("progress.csv").exists() && out.join("attack.json").exists());
+    for f in [
+        "progress.csv",
+        "attack.json",
+        "attack-curve.png",
+        "attack-curve.csv",
+    ] {
+        assert!(out.join(f).exists(), "{f}");
+    }
 }
 
 #[test]

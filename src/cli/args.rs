@@ -109,6 +109,10 @@ pub struct TrainArgs {
     /// Episodes between checkpoints.
     #[arg(long, allow_negative_numbers = true)]
     pub checkpoint_every: Option<usize>,
+    /// Train only the adversary against a fixed protagonist playing its mean (`ara3c attack`
+    /// does this for you).
+    #[arg(long)]
+    pub freeze_protagonist: bool,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -119,6 +123,9 @@ impl TrainArgs {
             critic_lr, rmsprop_decay, rmsprop_eps, max_grad_norm, init_std, activation, reward_offset, reward_scale, truncation, schedule,
             alternate_every, difficulty, curriculum, difficulty_start, difficulty_levels,
             checkpoint_every);
+        if self.freeze_protagonist {
+            c.freeze_protagonist = true;
+        }
         if let Some(Layers(l)) = &self.actor_hidden {
             c.actor_hidden = l.clone();
         }

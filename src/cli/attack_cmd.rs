@@ -79,7 +79,7 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
     }
     line("best-response attacker", &r.best_response);
     println!(
-        "attacker's training curve: {}/progress.csv (drop in return under attack: {:.1})",
+        "attacker's training curve: {}/attack-curve.png and progress.csv (drop in return under attack: {:.1})",
         r.attacker_run,
         r.clean.mean - r.best_response.mean
     );
