@@ -34,6 +34,20 @@ use std::str::FromStr;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
+/// Whether the AVX2 builds of the kernels run: the CPU has AVX2 and `ARA3C_NO_SIMD` is not set.
+/// The variable exists to prove (in a test) that both builds give the same numbers.
+#[inline]
+pub fn use_avx2() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        let has = std::arch::is_x86_feature_detected!("avx2");
+        #[cfg(not(target_arch = "x86_64"))]
+        let has = false;
+        has && std::env::var_os("ARA3C_NO_SIMD").is_none()
+    })
+}
+
 /// Floating-point element type of parameters and activations (`f32` or `f64`).
 ///
 /// Note: `num_traits::ToPrimitive` (a supertrait of `Float`) also has a method
@@ -436,7 +450,7 @@ impl Mlp {
     /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
     pub fn forward<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if use_avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.forward_avx2(params, inputs, n, ws) };
         }
@@ -467,7 +481,7 @@ impl Mlp {
         ws: &mut Workspace<T>,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if use_avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.forward_row_avx2(params, input, row, ws) };
         }
@@ -607,7 +621,7 @@ impl Mlp {
         grads: &mut [T],
     ) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if use_avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.backward_avx2(params, ws, d_heads, grads) };
         }

@@ -46,7 +46,7 @@ impl<T: Scalar> RmsProp<T> {
     /// One update of `params` from `grads` (both of length `ms.len()`).
     pub fn step(&mut self, params: &mut [T], grads: &[T]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::nn::use_avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.step_avx2(params, grads) };
         }
@@ -64,7 +64,7 @@ impl<T: Scalar> RmsProp<T> {
     /// network) in the same pass over memory.
     pub fn step_into(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if crate::nn::use_avx2() {
             // SAFETY: the CPU supports AVX2 (checked just above).
             return unsafe { self.step_into_avx2(params, grads, copy) };
         }

@@ -309,3 +309,34 @@ fn signals_save_and_kill_resumes() {
         );
     }
 }
+
+/// The AVX2 builds of the kernels give the same numbers as the portable ones: the same
+/// one-worker run trained both ways produces the same policy file, byte for byte.
+#[test]
+fn simd_and_portable_kernels_train_the_same_policy() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut files = vec![];
+    for (name, no_simd) in [("simd", false), ("portable", true)] {
+        let dir = tmp.path().join(name);
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_ara3c"));
+        cmd.args([
+            "train",
+            "--episodes",
+            "20",
+            "--workers",
+            "1",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        if no_simd {
+            cmd.env("ARA3C_NO_SIMD", "1");
+        } else {
+            cmd.env_remove("ARA3C_NO_SIMD");
+        }
+        let o = cmd.output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        files.push(std::fs::read(dir.join("policy.safetensors")).unwrap());
+    }
+    assert_eq!(files[0], files[1]);
+}
