@@ -1,0 +1,59 @@
+//! A pendulum step allocates nothing (the environment hands out borrowed buffers): counted with
+//! a global allocator that tallies every allocation in this test binary.
+
+use ara3c::env::pendulum::{Pendulum, PendulumConfig, Version};
+use ara3c::env::Env;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn stepping_allocates_nothing() {
+    // The counter counts: one allocation is seen.
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let v = std::hint::black_box(vec![1u8; 10]);
+    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before && v.len() == 10);
+
+    for version in [Version::V0, Version::V1] {
+        let cfg = PendulumConfig {
+            actuator_noise: 0.1,
+            obs_noise: 0.1,
+            time_limit: 100_000,
+            ..Default::default()
+        };
+        let mut env = Pendulum::new(version, cfg, "pendulum").unwrap();
+        env.set_difficulty(0.3).unwrap();
+        env.reset(Some(1)).unwrap();
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let mut total = 0.0;
+        for t in 0..10_000 {
+            let a = ((t as f64) * 0.1).sin() * 2.5;
+            let s = env.step(&[a], &[-a]).unwrap();
+            total += s.reward + s.applied_protagonist[0] + s.obs[2];
+        }
+        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        assert!(total.is_finite());
+        assert_eq!(
+            after - before,
+            0,
+            "{version:?}: {} allocations in 10 000 steps",
+            after - before
+        );
+    }
+}
