@@ -48,6 +48,41 @@ pub fn use_avx2() -> bool {
     })
 }
 
+/// Defines a method `$name` that runs `$imp` compiled for AVX2 (as `$avx`) when [`use_avx2`]
+/// allows, else the portable build of the same `$imp`. Only the vector width differs: no FMA is
+/// enabled and every reduction has a fixed order (`dot`), so both give the same numbers.
+macro_rules! avx2_dispatch {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $imp:ident
+        $(<$T:ident: $bound:path>)? (&mut $s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
+        avx2_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $imp [$(<$T: $bound>)?]
+            [&mut $s] $s [$($arg: $ty),*]);
+    };
+    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $imp:ident
+        $(<$T:ident: $bound:path>)? (&$s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
+        avx2_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $imp [$(<$T: $bound>)?]
+            [&$s] $s [$($arg: $ty),*]);
+    };
+    (@emit [$($doc:tt)*] [$($vis:tt)*] $name:ident $avx:ident $imp:ident [$($gen:tt)*]
+        [$($recv:tt)*] $s:ident [$($arg:ident: $ty:ty),*]) => {
+        $($doc)*
+        $($vis)* fn $name $($gen)* ($($recv)* $(, $arg: $ty)*) {
+            #[cfg(target_arch = "x86_64")]
+            if $crate::nn::use_avx2() {
+                // SAFETY: use_avx2() checked that the CPU supports AVX2.
+                return unsafe { $s.$avx($($arg),*) };
+            }
+            $s.$imp($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn $avx $($gen)* ($($recv)* $(, $arg: $ty)*) {
+            $s.$imp($($arg),*)
+        }
+    };
+}
+pub(crate) use avx2_dispatch;
+
 /// Floating-point element type of parameters and activations (`f32` or `f64`).
 ///
 /// Note: `num_traits::ToPrimitive` (a supertrait of `Float`) also has a method
@@ -446,58 +481,18 @@ impl Mlp {
         params
     }
 
-    /// Forward a batch of `n` inputs (row-major `[n][input]`); outputs are read
-    /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
-    pub fn forward<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.forward_avx2(params, inputs, n, ws) };
-        }
-        self.forward_impl(params, inputs, n, ws)
+    avx2_dispatch! {
+        /// Forward a batch of `n` inputs (row-major `[n][input]`); outputs are read
+        /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
+        pub fn forward / forward_avx2 / forward_impl <T: Scalar>
+            (&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>)
     }
 
-    /// [`Mlp::forward`] compiled for AVX2. Only wider vectors: no FMA, and every reduction has a
-    /// fixed order (`dot`), so the numbers are bit-identical to the baseline build.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn forward_avx2<T: Scalar>(
-        &self,
-        params: &[T],
-        inputs: &[T],
-        n: usize,
-        ws: &mut Workspace<T>,
-    ) {
-        self.forward_impl(params, inputs, n, ws)
-    }
-
-    /// Forwards one input into row `row` of a workspace sized by [`Workspace::set_batch`];
-    /// the other rows are left as they are. Row for row the same numbers as [`Mlp::forward`].
-    pub fn forward_row<T: Scalar>(
-        &self,
-        params: &[T],
-        input: &[T],
-        row: usize,
-        ws: &mut Workspace<T>,
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.forward_row_avx2(params, input, row, ws) };
-        }
-        self.forward_row_impl(params, input, row, ws)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn forward_row_avx2<T: Scalar>(
-        &self,
-        params: &[T],
-        input: &[T],
-        row: usize,
-        ws: &mut Workspace<T>,
-    ) {
-        self.forward_row_impl(params, input, row, ws)
+    avx2_dispatch! {
+        /// Forwards one input into row `row` of a workspace sized by [`Workspace::set_batch`];
+        /// the other rows are left as they are. Row for row the same numbers as [`Mlp::forward`].
+        pub fn forward_row / forward_row_avx2 / forward_row_impl <T: Scalar>
+            (&self, params: &[T], input: &[T], row: usize, ws: &mut Workspace<T>)
     }
 
     #[inline(always)]
@@ -610,35 +605,12 @@ impl Mlp {
         &ws.out[head]
     }
 
-    /// Backward from d(loss)/d(head outputs) (one slice per head, each
-    /// `[n][head_dim]`); ACCUMULATES (`+=`) into `grads` (length
-    /// `param_count`). Uses the cache from the last forward pass.
-    pub fn backward<T: Scalar>(
-        &self,
-        params: &[T],
-        ws: &mut Workspace<T>,
-        d_heads: &[&[T]],
-        grads: &mut [T],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if use_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.backward_avx2(params, ws, d_heads, grads) };
-        }
-        self.backward_impl(params, ws, d_heads, grads)
-    }
-
-    /// [`Mlp::backward`] compiled for AVX2, bit-identical to the baseline (see `forward_avx2`).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn backward_avx2<T: Scalar>(
-        &self,
-        params: &[T],
-        ws: &mut Workspace<T>,
-        d_heads: &[&[T]],
-        grads: &mut [T],
-    ) {
-        self.backward_impl(params, ws, d_heads, grads)
+    avx2_dispatch! {
+        /// Backward from d(loss)/d(head outputs) (one slice per head, each
+        /// `[n][head_dim]`); ACCUMULATES (`+=`) into `grads` (length
+        /// `param_count`). Uses the cache from the last forward pass.
+        pub fn backward / backward_avx2 / backward_impl <T: Scalar>
+            (&self, params: &[T], ws: &mut Workspace<T>, d_heads: &[&[T]], grads: &mut [T])
     }
 
     #[inline(always)]

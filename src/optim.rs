@@ -1,6 +1,6 @@
 //! Optimisers and gradient utilities over flat parameter vectors.
 
-use crate::nn::Scalar;
+use crate::nn::{avx2_dispatch, Scalar};
 
 /// Default RMSProp decay (TF1 `RMSPropOptimizer`).
 pub const DEFAULT_DECAY: f64 = 0.9;
@@ -43,38 +43,16 @@ impl<T: Scalar> RmsProp<T> {
         self.ms.fill(T::one());
     }
 
-    /// One update of `params` from `grads` (both of length `ms.len()`).
-    pub fn step(&mut self, params: &mut [T], grads: &[T]) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::nn::use_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.step_avx2(params, grads) };
-        }
-        self.step_impl(params, grads)
+    avx2_dispatch! {
+        /// One update of `params` from `grads` (both of length `ms.len()`).
+        pub fn step / step_avx2 / step_impl (&mut self, params: &mut [T], grads: &[T])
     }
 
-    /// [`RmsProp::step`] compiled for AVX2: element-wise, so bit-identical to the baseline.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn step_avx2(&mut self, params: &mut [T], grads: &[T]) {
-        self.step_impl(params, grads)
-    }
-
-    /// [`RmsProp::step`], also copying the new parameters into `copy` (a worker's local
-    /// network) in the same pass over memory.
-    pub fn step_into(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::nn::use_avx2() {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.step_into_avx2(params, grads, copy) };
-        }
-        self.step_into_impl(params, grads, copy)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn step_into_avx2(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
-        self.step_into_impl(params, grads, copy)
+    avx2_dispatch! {
+        /// [`RmsProp::step`], also copying the new parameters into `copy` (a worker's local
+        /// network) in the same pass over memory.
+        pub fn step_into / step_into_avx2 / step_into_impl
+            (&mut self, params: &mut [T], grads: &[T], copy: &mut [T])
     }
 
     #[inline(always)]
