@@ -6,6 +6,7 @@
 //! [code] = the authors' repository guzhaoyuan/epos2 (2017); [A3C] = Mnih et al. 2016;
 //! [TF1] = TensorFlow 1 defaults the code relied on. See `../shared/PAPER.md`.
 
+use crate::checks;
 use crate::env::pendulum::PendulumConfig;
 use crate::env::registry;
 use crate::nn::Activation;
@@ -272,13 +273,8 @@ impl TrainConfig {
             ("reward_scale", self.reward_scale),
             ("rmsprop_eps", self.rmsprop_eps),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(field_error(
-                    name,
-                    format!("must be a positive number, got {v}"),
-                ));
-            }
+        if let Some((name, why)) = checks::first_not_positive(&positive) {
+            return Err(field_error(name, why));
         }
         let non_negative = [
             ("entropy_beta", self.entropy_beta),
@@ -286,13 +282,8 @@ impl TrainConfig {
             ("difficulty", self.difficulty),
             ("difficulty_start", self.difficulty_start),
         ];
-        for (name, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(field_error(
-                    name,
-                    format!("must be zero or positive, got {v}"),
-                ));
-            }
+        if let Some((name, why)) = checks::first_negative(&non_negative) {
+            return Err(field_error(name, why));
         }
         if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
             return Err(field_error(

@@ -23,6 +23,7 @@
 
 pub mod ar_a3c;
 pub mod attack;
+pub mod checks;
 pub mod config;
 pub mod env;
 pub mod eval;

@@ -4,7 +4,7 @@
 //! the best action is `target`; with one, the adversary's best reply to μ is to push away from
 //! the target by its whole bound, and the protagonist's best action is still `target`.
 
-use super::{check_step, Env, EnvError, EnvSpec, Step};
+use super::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
 
 pub const TARGET: f64 = 1.3;
 
@@ -81,12 +81,7 @@ impl Env for Bandit {
     }
 
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        if !(difficulty.is_finite() && difficulty >= 0.0) {
-            return Err(EnvError::InvalidParameter {
-                name: "difficulty".into(),
-                reason: format!("must be zero or positive, got {difficulty}"),
-            });
-        }
+        check_difficulty(difficulty)?;
         self.spec.adversary_bound = difficulty * 2.0;
         Ok(())
     }

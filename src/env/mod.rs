@@ -144,3 +144,14 @@ pub fn check_step(
     }
     Ok(())
 }
+
+/// The check every `set_difficulty` starts with: D must be a finite number ≥ 0.
+pub fn check_difficulty(difficulty: f64) -> Result<(), EnvError> {
+    match crate::checks::first_negative(&[("difficulty", difficulty)]) {
+        Some((name, reason)) => Err(EnvError::InvalidParameter {
+            name: name.into(),
+            reason,
+        }),
+        None => Ok(()),
+    }
+}

@@ -29,7 +29,8 @@
 //! results were produced that way (its code sent the sum to gym, which clipped it to ±2);
 //! `two-motors` models the dual-motor rig of section 4.4.
 
-use super::{check_step, Env, EnvError, EnvSpec, Step};
+use super::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
+use crate::checks;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -201,10 +202,8 @@ impl PendulumConfig {
             ("max_speed", self.max_speed),
             ("max_torque", self.max_torque),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(invalid(name, format!("must be a positive number, got {v}")));
-            }
+        if let Some((name, why)) = checks::first_not_positive(&positive) {
+            return Err(invalid(name, why));
         }
         let non_negative = [
             ("end_mass", self.end_mass),
@@ -213,10 +212,8 @@ impl PendulumConfig {
             ("actuator_noise", self.actuator_noise),
             ("obs_noise", self.obs_noise),
         ];
-        for (name, v) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(name, format!("must be zero or positive, got {v}")));
-            }
+        if let Some((name, why)) = checks::first_negative(&non_negative) {
+            return Err(invalid(name, why));
         }
         if !self.g.is_finite() {
             return Err(invalid(
@@ -524,12 +521,7 @@ impl Env for Pendulum {
     }
 
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        if !(difficulty.is_finite() && difficulty >= 0.0) {
-            return Err(invalid(
-                "difficulty",
-                format!("must be zero or positive, got {difficulty}"),
-            ));
-        }
+        check_difficulty(difficulty)?;
         self.spec.adversary_bound = difficulty * self.cfg.max_torque;
         Ok(())
     }
