@@ -255,41 +255,48 @@ fn bandit_mu(dir: &Path) -> f64 {
 #[test]
 fn converges_on_a_problem_with_a_known_optimum() {
     let tmp = tempfile::tempdir().unwrap();
+    // Raw rewards (no (r + 8)/8 scaling) and 20 000 one-step episodes: measured over 12 seeds,
+    // μ then ends within 0.05 of the optimum for A3C and within 0.08 with an adversary; with
+    // the pendulum's scaling and 3000 episodes it was still ±0.2 away for some seeds.
     let base = TrainConfig {
         env: "bandit".into(),
-        episodes: 3000,
+        episodes: 20_000,
         t_max: 1,
         actor_lr: 1e-3,
+        reward_offset: 0.0,
+        reward_scale: 1.0,
         workers: 1,
         ..Default::default()
     };
-    for (name, cfg) in [
-        (
-            "a3c",
+    let mut cases = vec![];
+    for seed in 0..3 {
+        cases.push((
+            format!("a3c-seed{seed}"),
             TrainConfig {
                 algo: Algo::A3c,
+                seed,
                 ..base.clone()
             },
-        ),
-        (
-            "a3c-2-workers",
-            // Asynchronous, so not deterministic: twice the episodes for a margin.
-            TrainConfig {
-                algo: Algo::A3c,
-                workers: 2,
-                episodes: 6000,
-                ..base.clone()
-            },
-        ),
-        (
-            "ar-a3c",
+        ));
+        cases.push((
+            format!("ar-a3c-seed{seed}"),
             TrainConfig {
                 difficulty: 0.1,
+                seed,
                 ..base.clone()
             },
-        ),
-    ] {
-        let dir = tmp.path().join(name);
+        ));
+    }
+    cases.push((
+        "a3c-2-workers".into(),
+        TrainConfig {
+            algo: Algo::A3c,
+            workers: 2,
+            ..base.clone()
+        },
+    ));
+    for (name, cfg) in cases {
+        let dir = tmp.path().join(&name);
         train(&cfg, &dir);
         let mu = bandit_mu(&dir);
         assert!(

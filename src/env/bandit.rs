@@ -6,7 +6,8 @@
 
 use super::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
 
-pub const TARGET: f64 = 1.3;
+/// The best action; far enough inside ±2 that clipping the sampled actions biases nothing.
+pub const TARGET: f64 = 0.5;
 
 pub struct Bandit {
     spec: EnvSpec,

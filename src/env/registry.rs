@@ -22,7 +22,7 @@ pub const ENVIRONMENTS: &[EnvEntry] = &[
     },
     EnvEntry {
         name: "bandit",
-        description: "one-step game with a known optimum (best action 1.3), for testing learners; ignores the physics",
+        description: "one-step game with a known optimum (best action 0.5), for testing learners; ignores the physics",
     },
 ];
 
