@@ -5,8 +5,8 @@
 
 use std::hint::black_box;
 
+use ara3c::nn::optim::RmsProp;
 use ara3c::nn::{Activation, Critic, GaussianActor, Workspace};
-use ara3c::optim::RmsProp;
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -21,21 +21,9 @@
 //! # Ok::<(), ara3c::env::EnvError>(())
 //! ```
 
-pub mod ar_a3c;
-pub mod attack;
+pub mod algo;
 pub mod checks;
-pub mod config;
 pub mod env;
-pub mod eval;
-pub mod figures;
-pub mod golden;
+pub mod experiments;
 pub mod nn;
-pub mod optim;
-pub mod options;
-pub mod plot;
-pub mod policy;
-pub mod recover;
-pub mod reproduce;
 pub mod run;
-pub mod stats;
-pub mod sweep;

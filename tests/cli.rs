@@ -168,7 +168,7 @@ fn print_config_round_trips_and_flags_override() {
         "64,64",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let cfg = ara3c::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
     assert_eq!(cfg.gamma, 0.95);
     assert_eq!(cfg.actor_hidden, vec![64, 64]);
     assert_eq!(cfg.critic_lr, 1e-3);

@@ -78,8 +78,8 @@ fn attack_reports_clean_own_and_best_response() {
     }
     assert_eq!(v["attacker_training"]["episodes_finished"], 200);
     // The attacker's run froze the protagonist: its policy is unchanged.
-    let original = ara3c::policy::load_policy(ar).unwrap().protagonist;
-    let attacked = ara3c::policy::load_policy(&out).unwrap().protagonist;
+    let original = ara3c::run::policy::load_policy(ar).unwrap().protagonist;
+    let attacked = ara3c::run::policy::load_policy(&out).unwrap().protagonist;
     assert_eq!(original.params, attacked.params);
     for f in [
         "progress.csv",

@@ -1,7 +1,7 @@
 //! The environments reproduce Gymnasium's `Pendulum-v1` and gym's 2017 `Pendulum-v0` step for step
 //! (golden data recorded from those implementations, in `../shared/golden/`).
 
-use ara3c::golden::{self, Case};
+use ara3c::env::golden::{self, Case};
 use std::path::Path;
 
 fn cases(file: &str) -> Vec<Case> {

@@ -1,8 +1,8 @@
 //! Finite-difference checks of the hand-written backward passes in `ara3c::nn`,
 //! plus optimiser and layout tests and a small learning sanity check.
 
+use ara3c::nn::optim::{clip_grad_norm, RmsProp};
 use ara3c::nn::{log_prob_gaussian, Activation, Critic, GaussianActor, Mlp, Workspace};
-use ara3c::optim::{clip_grad_norm, RmsProp};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;

@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use ara3c::plot::{line_chart, stacked_charts, stacked_size, Chart, Series, CHART_SIZE};
+use ara3c::experiments::plot::{
+    line_chart, stacked_charts, stacked_size, Chart, Series, CHART_SIZE,
+};
 
 const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
 

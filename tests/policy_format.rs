@@ -2,9 +2,9 @@
 //! and an independent reader (`tests/policy_reader.py`, Python standard library only) that must
 //! compute the same μ, σ and V as ara3c.
 
-use ara3c::config::{Algo, TrainConfig};
 use ara3c::nn::{Activation, Workspace};
-use ara3c::policy::{self, Actor};
+use ara3c::run::config::{Algo, TrainConfig};
+use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
 use serde_json::Value;
 use std::collections::BTreeMap;

@@ -1,10 +1,10 @@
 //! The trainer: reproducibility, resume, convergence on a problem with a known optimum, and the
 //! files of a run directory.
 
-use ara3c::config::{Algo, Schedule, TrainConfig};
 use ara3c::env::bandit::TARGET;
-use ara3c::eval::{self, EvalSettings, Opponent};
-use ara3c::policy::{self, Actor};
+use ara3c::experiments::eval::{self, EvalSettings, Opponent};
+use ara3c::run::config::{Algo, Schedule, TrainConfig};
+use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
 use std::path::Path;
 use std::sync::atomic::AtomicBool;

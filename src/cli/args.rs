@@ -1,9 +1,9 @@
 //! Flags shared by several commands: the physics of the environment and the training config.
 
-use ara3c::apply_flags;
-use ara3c::config::{Algo, Curriculum, Schedule, TrainConfig, Truncation};
+use super::options::apply_flags;
+use super::options::PhysicsArgs;
 use ara3c::nn::Activation;
-use ara3c::options::PhysicsArgs;
+use ara3c::run::config::{Algo, Curriculum, Schedule, TrainConfig, Truncation};
 use clap::Args;
 
 /// Hidden layer sizes on the command line: `200`, `64,64`, or `none`.

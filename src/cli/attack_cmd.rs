@@ -1,8 +1,8 @@
 //! `ara3c attack …`
 
 use anyhow::Result;
-use ara3c::attack::{self, AttackSettings};
-use ara3c::stats::Stats;
+use ara3c::experiments::attack::{self, AttackSettings};
+use ara3c::experiments::stats::Stats;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;

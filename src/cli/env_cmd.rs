@@ -1,8 +1,8 @@
 //! `ara3c env …`
 
 use anyhow::Result;
+use ara3c::env::golden;
 use ara3c::env::registry;
-use ara3c::golden;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;

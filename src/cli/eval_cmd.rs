@@ -1,8 +1,8 @@
 //! `ara3c eval …`
 
+use super::options::{physics_changes, prepare, EvalArgs};
 use anyhow::Result;
-use ara3c::eval;
-use ara3c::options::{physics_changes, prepare, EvalArgs};
+use ara3c::experiments::eval;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;

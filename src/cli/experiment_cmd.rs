@@ -1,15 +1,15 @@
 //! `ara3c sweep`, `ara3c recover`, `ara3c plot`: the robustness experiments one at a time.
 
+use super::options::{prepare, EvalArgs};
 use anyhow::{bail, Context, Result};
 use ara3c::env::pendulum::Impact;
-use ara3c::eval;
-use ara3c::figures;
-use ara3c::options::{prepare, EvalArgs};
-use ara3c::plot::{self, Chart, Series};
-use ara3c::policy::write_atomic;
-use ara3c::recover;
+use ara3c::experiments::eval;
+use ara3c::experiments::figures;
+use ara3c::experiments::plot::{self, Chart, Series};
+use ara3c::experiments::recover;
+use ara3c::experiments::sweep::{self, SweepSpec};
 use ara3c::run;
-use ara3c::sweep::{self, SweepSpec};
+use ara3c::run::policy::write_atomic;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};

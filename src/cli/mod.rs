@@ -5,6 +5,7 @@ mod attack_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+mod options;
 mod reproduce_cmd;
 mod train_cmd;
 

@@ -1,9 +1,9 @@
 //! `ara3c reproduce …` and `ara3c bench`.
 
 use anyhow::Result;
-use ara3c::ar_a3c;
-use ara3c::config::{Algo, TrainConfig};
-use ara3c::reproduce::{self, ReproduceSettings};
+use ara3c::algo::ar_a3c;
+use ara3c::experiments::reproduce::{self, ReproduceSettings};
+use ara3c::run::config::{Algo, TrainConfig};
 use ara3c::run::human_rate;
 use clap::Args;
 use std::path::PathBuf;

@@ -2,7 +2,7 @@
 
 use super::args::TrainArgs;
 use anyhow::Result;
-use ara3c::config::TrainConfig;
+use ara3c::run::config::TrainConfig;
 use ara3c::run::{self, RunOptions};
 use clap::Args;
 use std::path::PathBuf;

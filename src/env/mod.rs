@@ -14,6 +14,7 @@
 //! A new environment is one new file implementing [`Env`], plus one line in [`registry`].
 
 pub mod bandit;
+pub mod golden;
 pub mod pendulum;
 pub mod registry;
 

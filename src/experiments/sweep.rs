@@ -2,9 +2,9 @@
 //! adversary's difficulty (figure 2b), the end mass (figure 5), length, friction, noise …
 //! Each point is an evaluation with the same seeds, so the curves differ by the policies only.
 
-use crate::eval::{self, EvalSettings, Opponent};
-use crate::policy::Actor;
-use crate::stats::{t975, Stats};
+use crate::experiments::eval::{self, EvalSettings, Opponent};
+use crate::experiments::stats::{t975, Stats};
+use crate::run::policy::Actor;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::fmt;
@@ -237,7 +237,7 @@ pub fn groups_csv(param: &str, groups: &[GroupPoint]) -> String {
 }
 
 /// Chart series: one per group (mean with its CI band).
-pub fn group_series(groups: &[GroupPoint]) -> Vec<crate::plot::Series> {
+pub fn group_series(groups: &[GroupPoint]) -> Vec<crate::experiments::plot::Series> {
     let mut names: Vec<String> = vec![];
     for g in groups {
         if !names.contains(&g.group) {
@@ -248,7 +248,7 @@ pub fn group_series(groups: &[GroupPoint]) -> Vec<crate::plot::Series> {
         .into_iter()
         .map(|name| {
             let pts: Vec<&GroupPoint> = groups.iter().filter(|g| g.group == name).collect();
-            crate::plot::Series {
+            crate::experiments::plot::Series {
                 label: name,
                 x: pts.iter().map(|p| p.value).collect(),
                 y: pts.iter().map(|p| p.mean).collect(),

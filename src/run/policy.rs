@@ -10,10 +10,12 @@
 //! every network plus the run's counters in the metadata. Random streams are derived from
 //! (seed, episode), so the counters are the complete random state.
 
-use crate::ar_a3c::{f32_into, sample_actions, AgentNets, AgentParams, GlobalAgent, TrainState};
-use crate::config::TrainConfig;
+use crate::algo::ar_a3c::{
+    f32_into, sample_actions, AgentNets, AgentParams, GlobalAgent, TrainState,
+};
+use crate::nn::optim::RmsProp;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
-use crate::optim::RmsProp;
+use crate::run::config::TrainConfig;
 use anyhow::{anyhow, bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};

@@ -22,10 +22,10 @@
 //! fully left") while its strength grows; at constant D this is the original code's policy up to
 //! a fixed rescaling.
 
-use crate::config::{TrainConfig, Truncation};
 use crate::env::{registry, Env, EnvSpec};
+use crate::nn::optim::{clip_grad_norm, RmsProp};
 use crate::nn::{Critic, GaussianActor, Workspace};
-use crate::optim::{clip_grad_norm, RmsProp};
+use crate::run::config::{TrainConfig, Truncation};
 use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,11 +1,11 @@
-//! The data behind the paper's figures, shaped for [`crate::plot`]: training curves across
+//! The data behind the paper's figures, shaped for [`crate::experiments::plot`]: training curves across
 //! seeds (figure 2a) and an episode's trace (figure 8). Sweeps (figures 2b, 5) live in
-//! [`crate::sweep`], recovery (figure 7) in [`crate::recover`].
+//! [`crate::experiments::sweep`], recovery (figure 7) in [`crate::experiments::recover`].
 
-use crate::eval::TraceStep;
-use crate::plot::{Chart, Series};
+use crate::experiments::eval::TraceStep;
+use crate::experiments::plot::{Chart, Series};
+use crate::experiments::stats::t975;
 use crate::run::{self, PROGRESS_FILE};
-use crate::stats::t975;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 

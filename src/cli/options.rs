@@ -2,22 +2,23 @@
 //! physics overrides and evaluation settings. They derive clap's `Args` so that the command line
 //! uses them as they are and a sweep or the reproduction builds them in code the same way.
 
-use crate::config::TrainConfig;
-use crate::env::pendulum::{ActuatorModel, Impact, PendulumConfig};
-use crate::eval::{EvalSettings, Opponent};
-use crate::policy::{self, Actor};
-use crate::run;
 use anyhow::{bail, Context, Result};
+use ara3c::env::pendulum::{ActuatorModel, Impact, PendulumConfig};
+use ara3c::experiments::eval::{EvalSettings, Opponent};
+use ara3c::run;
+use ara3c::run::config::TrainConfig;
+use ara3c::run::policy::{self, Actor};
 use clap::Args;
 use std::path::Path;
 
 /// Sets `target.field` from every flag that was given.
-#[macro_export]
+
 macro_rules! apply_flags {
     ($src:expr, $dst:expr; $($f:ident),+ $(,)?) => {
         $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
     };
 }
+pub(crate) use apply_flags;
 
 /// Physical variations of the environment (each overrides the config / the run's value).
 #[derive(Args, Clone, Debug, Default)]

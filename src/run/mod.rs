@@ -8,10 +8,13 @@
 //! - `policy.safetensors`: the trained protagonist and adversary;
 //! - `summary.json`: what the run achieved.
 
-use crate::ar_a3c::{self, AgentNets, EpisodeRecord, Event, TrainState};
-use crate::config::{check_resume_compatible, TrainConfig};
+pub mod config;
+pub mod policy;
+
+use crate::algo::ar_a3c::{self, AgentNets, EpisodeRecord, Event, TrainState};
 use crate::env::registry;
-use crate::policy::{self, write_atomic, CHECKPOINT_FILE, POLICY_FILE};
+use crate::run::config::{check_resume_compatible, TrainConfig};
+use crate::run::policy::{write_atomic, CHECKPOINT_FILE, POLICY_FILE};
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};

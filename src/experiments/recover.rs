@@ -2,9 +2,9 @@
 //! impact, and how long the pendulum takes to settle upright again.
 
 use crate::env::pendulum::{angle_normalize, Impact};
-use crate::eval::{self, EvalSettings, Opponent, TraceStep};
-use crate::policy::Actor;
-use crate::stats::Stats;
+use crate::experiments::eval::{self, EvalSettings, Opponent, TraceStep};
+use crate::experiments::stats::Stats;
+use crate::run::policy::Actor;
 use anyhow::{bail, Result};
 use serde::Serialize;
 

@@ -4,13 +4,13 @@
 //! This is the worst-case test the paper's own adversary cannot give: that adversary co-evolved
 //! with the protagonist it would be judged on, so it may be a weak opponent of the final policy.
 
-use crate::ar_a3c::TrainState;
-use crate::config::{Algo, Curriculum, Schedule, TrainConfig};
+use crate::algo::ar_a3c::TrainState;
 use crate::env::registry;
-use crate::eval::{self, EvalSettings, Opponent};
-use crate::policy::{self, Actor};
+use crate::experiments::eval::{self, EvalSettings, Opponent};
+use crate::experiments::stats::Stats;
+use crate::run::config::{Algo, Curriculum, Schedule, TrainConfig};
+use crate::run::policy::{self, Actor};
 use crate::run::{self, RunOptions, Summary};
-use crate::stats::Stats;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -92,14 +92,15 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     }
 
     // The attack's training curve: the frozen protagonist's return as the attacker learns.
-    let (mut series, csv) = crate::figures::training_curves(std::slice::from_ref(&s.out), 10)?;
+    let (mut series, csv) =
+        crate::experiments::figures::training_curves(std::slice::from_ref(&s.out), 10)?;
     for ser in &mut series {
         ser.label = "protagonist under the learning attacker".into();
     }
     policy::write_atomic(&s.out.join("attack-curve.csv"), csv.as_bytes())?;
-    crate::plot::line_chart(
+    crate::experiments::plot::line_chart(
         &s.out.join("attack-curve.png"),
-        &crate::plot::Chart {
+        &crate::experiments::plot::Chart {
             title: format!(
                 "best-response attack on {} (D = {})",
                 s.run.display(),

@@ -6,17 +6,17 @@
 //! Every stage's output is a file; a stage whose file exists is skipped, and unfinished training
 //! runs resume from their checkpoints, so an interrupted reproduction continues where it stopped.
 
-use crate::attack::{self, AttackReport, AttackSettings};
-use crate::config::{Algo, TrainConfig};
 use crate::env::pendulum::Impact;
-use crate::eval::{self, EvalSettings, Opponent};
-use crate::figures;
-use crate::plot::{self, Chart};
-use crate::policy::{self, write_atomic, Actor};
-use crate::recover;
+use crate::experiments::attack::{self, AttackReport, AttackSettings};
+use crate::experiments::eval::{self, EvalSettings, Opponent};
+use crate::experiments::figures;
+use crate::experiments::plot::{self, Chart};
+use crate::experiments::recover;
+use crate::experiments::stats::{t975, Stats};
+use crate::experiments::sweep::{self, Entry, GroupPoint, SweepSpec};
+use crate::run::config::{Algo, TrainConfig};
+use crate::run::policy::{self, write_atomic, Actor};
 use crate::run::{self, RunOptions, Summary, SUMMARY_FILE};
-use crate::stats::{t975, Stats};
-use crate::sweep::{self, Entry, GroupPoint, SweepSpec};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -116,7 +116,7 @@ fn ensure_trained(
 ) -> Result<Summary> {
     if dir.join(run::CONFIG_FILE).exists() {
         let saved = run::read_run_config(dir)?;
-        crate::config::check_resume_compatible(&saved, &cfg).with_context(|| {
+        crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
             format!(
                 "{} was trained with other settings: choose another --out",
                 dir.display()

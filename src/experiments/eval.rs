@@ -7,8 +7,8 @@
 
 use crate::env::pendulum::PendulumConfig;
 use crate::env::{registry, Env};
-use crate::policy::Actor;
-use crate::stats::Stats;
+use crate::experiments::stats::Stats;
+use crate::run::policy::Actor;
 use anyhow::{bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

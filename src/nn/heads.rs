@@ -1,0 +1,294 @@
+//! The two heads on top of an [`Mlp`]: the Gaussian actor (μ, σ) and the critic (V).
+
+use super::*;
+
+/// Batch statistics returned by [`GaussianActor::loss_and_grad`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActorStats<T> {
+    /// The loss (mean over samples).
+    pub loss: T,
+    /// Policy entropy, summed over action dimensions, mean over samples.
+    pub entropy: T,
+}
+
+/// Diagonal-Gaussian policy network with heads "mu" and "sigma" (each
+/// `action_dim`): μ = bound·tanh(z_μ), σ = softplus(z_σ) + 1e-4.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GaussianActor {
+    pub mlp: Mlp,
+    pub action_dim: usize,
+    pub bound: f64,
+}
+
+impl GaussianActor {
+    pub fn new(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: &[usize],
+        activation: Activation,
+        bound: f64,
+    ) -> Self {
+        GaussianActor {
+            mlp: Mlp::new(
+                obs_dim,
+                hidden,
+                activation,
+                &[("mu", action_dim), ("sigma", action_dim)],
+            ),
+            action_dim,
+            bound,
+        }
+    }
+
+    /// μ and σ for one observation; writes `mu` and `sigma` (each `action_dim`).
+    /// Gives bit-identical numbers to the batch path.
+    pub fn act<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        ws: &mut Workspace<T>,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        self.mlp.forward(params, obs, 1, ws);
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        for (m, &z) in mu.iter_mut().zip(&ws.out[0]) {
+            *m = bound * z.tanh();
+        }
+        for (s, &z) in sigma.iter_mut().zip(&ws.out[1]) {
+            *s = softplus(z) + floor;
+        }
+    }
+
+    /// μ and σ of sample `i` of the last forward pass (batch path), written to `mu`, `sigma`.
+    pub fn mu_sigma_from_ws<T: Scalar>(
+        &self,
+        ws: &Workspace<T>,
+        i: usize,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        let a = self.action_dim;
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        for (m, &z) in mu.iter_mut().zip(&ws.out[0][i * a..(i + 1) * a]) {
+            *m = bound * z.tanh();
+        }
+        for (s, &z) in sigma.iter_mut().zip(&ws.out[1][i * a..(i + 1) * a]) {
+            *s = softplus(z) + floor;
+        }
+    }
+
+    /// Batch of `n`: loss = mean over samples of −(log π(a|s)·A + β·H(π(·|s))),
+    /// with log π and H summed over action dimensions. ACCUMULATES
+    /// d loss/d params into `grads`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+    ) -> ActorStats<T> {
+        self.mlp.forward(params, obs, n, ws);
+        self.loss_and_grad_cached(params, actions, advantages, n, beta, ws, grads)
+    }
+
+    /// Forwards one observation into row `row` of a batch workspace (see
+    /// [`Workspace::set_batch`]) and writes μ and σ: the acting pass of a worker, whose
+    /// activations the update then reuses ([`GaussianActor::loss_and_grad_cached`]) instead of
+    /// running the same forward pass again. Same numbers as [`GaussianActor::act`].
+    pub fn act_row<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        row: usize,
+        ws: &mut Workspace<T>,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        self.mlp.forward_row(params, obs, row, ws);
+        self.mu_sigma_from_ws(ws, row, mu, sigma);
+    }
+
+    /// [`GaussianActor::loss_and_grad`] on the `n` rows already forwarded into `ws` (by
+    /// `act_row` with the same `params`, or a batch forward).
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad_cached<T: Scalar>(
+        &self,
+        params: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+    ) -> ActorStats<T> {
+        assert_eq!(ws.n, n, "the workspace holds {} rows, not {n}", ws.n);
+        let mut dmu = std::mem::take(&mut ws.dhead[0]);
+        let mut dsig = std::mem::take(&mut ws.dhead[1]);
+        let stats = self.loss_terms(
+            ws,
+            actions,
+            advantages,
+            n,
+            beta,
+            Some((&mut dmu, &mut dsig)),
+        );
+        self.mlp.backward(params, ws, &[&dmu, &dsig], grads);
+        ws.dhead[0] = dmu;
+        ws.dhead[1] = dsig;
+        stats
+    }
+
+    /// Same loss as [`GaussianActor::loss_and_grad`], value only.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        ws: &mut Workspace<T>,
+    ) -> T {
+        self.mlp.forward(params, obs, n, ws);
+        self.loss_terms(ws, actions, advantages, n, beta, None).loss
+    }
+
+    /// Loss and (optionally) d loss / d(head pre-outputs) from the cached forward pass.
+    fn loss_terms<T: Scalar>(
+        &self,
+        ws: &Workspace<T>,
+        actions: &[T],
+        advantages: &[T],
+        n: usize,
+        beta: T,
+        mut grads: Option<(&mut [T], &mut [T])>,
+    ) -> ActorStats<T> {
+        let ad = self.action_dim;
+        assert_eq!(actions.len(), n * ad, "actions must be [n][action_dim]");
+        assert_eq!(advantages.len(), n, "one advantage per sample");
+        let bound: T = c(self.bound);
+        let floor: T = c(SIGMA_FLOOR);
+        let half_ln_2pi: T = c(HALF_LN_2PI);
+        let half: T = c(0.5);
+        let inv_n = T::one() / c(n as f64);
+        let one = T::one();
+        let zmu = &ws.out[0];
+        let zsig = &ws.out[1];
+        let mut loss = T::zero();
+        let mut ent = T::zero();
+        for (s, &adv) in advantages.iter().enumerate() {
+            for j in s * ad..(s + 1) * ad {
+                let t = zmu[j].tanh();
+                let mu = bound * t;
+                let zs = zsig[j];
+                // softplus and its derivative (sigmoid) share e^(−|z|).
+                let e = (-zs.abs()).exp();
+                let sigma = zs.max(T::zero()) + e.ln_1p() + floor;
+                let ln_sigma = sigma.ln();
+                let inv_sigma = one / sigma;
+                let u = (actions[j] - mu) * inv_sigma;
+                let log_p = -half * u * u - ln_sigma - half_ln_2pi;
+                let h = half + half_ln_2pi + ln_sigma;
+                loss = loss - (log_p * adv + beta * h);
+                ent = ent + h;
+                if let Some((dmu, dsig)) = grads.as_mut() {
+                    // d logp/dμ = u/σ; d logp/dσ = (u²−1)/σ; dH/dσ = 1/σ.
+                    dmu[j] = -(adv * u * inv_sigma) * inv_n * bound * (one - t * t);
+                    let sig = if zs >= T::zero() {
+                        one / (one + e)
+                    } else {
+                        e / (one + e)
+                    };
+                    dsig[j] = -(adv * (u * u - one) + beta) * inv_sigma * inv_n * sig;
+                }
+            }
+        }
+        ActorStats {
+            loss: loss * inv_n,
+            entropy: ent * inv_n,
+        }
+    }
+}
+
+/// State-value network with one head "value" (1 output).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Critic {
+    pub mlp: Mlp,
+}
+
+impl Critic {
+    pub fn new(obs_dim: usize, hidden: &[usize], activation: Activation) -> Self {
+        Critic {
+            mlp: Mlp::new(obs_dim, hidden, activation, &[("value", 1)]),
+        }
+    }
+
+    /// V(s) of one observation.
+    pub fn value<T: Scalar>(&self, params: &[T], obs: &[T], ws: &mut Workspace<T>) -> T {
+        self.mlp.forward(params, obs, 1, ws);
+        ws.out[0][0]
+    }
+
+    /// loss = mean over samples of (R − V(s))²; ACCUMULATES d loss/d params
+    /// into `grads`; writes V(s_i) into `values_out` (length `n`). Returns the loss.
+    #[allow(clippy::too_many_arguments)]
+    pub fn loss_and_grad<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        returns: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+        grads: &mut [T],
+        values_out: &mut [T],
+    ) -> T {
+        assert_eq!(returns.len(), n, "one return per sample");
+        assert_eq!(values_out.len(), n, "values_out must have length n");
+        self.mlp.forward(params, obs, n, ws);
+        let mut dv = std::mem::take(&mut ws.dhead[0]);
+        let scale: T = c(-2.0 / n as f64);
+        let mut loss = T::zero();
+        for (((d, vo), &v), &r) in dv
+            .iter_mut()
+            .zip(values_out.iter_mut())
+            .zip(&ws.out[0])
+            .zip(returns)
+        {
+            let e = r - v;
+            loss = loss + e * e;
+            *d = scale * e;
+            *vo = v;
+        }
+        self.mlp.backward(params, ws, &[&dv], grads);
+        ws.dhead[0] = dv;
+        loss / c(n as f64)
+    }
+
+    /// Same loss as [`Critic::loss_and_grad`], value only.
+    pub fn loss<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        returns: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+    ) -> T {
+        assert_eq!(returns.len(), n, "one return per sample");
+        self.mlp.forward(params, obs, n, ws);
+        let mut loss = T::zero();
+        for (&v, &r) in ws.out[0].iter().zip(returns) {
+            let e = r - v;
+            loss = loss + e * e;
+        }
+        loss / c(n as f64)
+    }
+}
