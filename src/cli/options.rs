@@ -12,7 +12,6 @@ use clap::Args;
 use std::path::Path;
 
 /// Sets `target.field` from every flag that was given.
-
 macro_rules! apply_flags {
     ($src:expr, $dst:expr; $($f:ident),+ $(,)?) => {
         $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
