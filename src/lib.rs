@@ -25,5 +25,6 @@ pub mod algo;
 pub mod checks;
 pub mod env;
 pub mod experiments;
+pub mod fields;
 pub mod nn;
 pub mod run;

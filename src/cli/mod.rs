@@ -5,6 +5,8 @@ mod attack_cmd;
 mod env_cmd;
 mod eval_cmd;
 mod experiment_cmd;
+#[allow(dead_code)]
+pub(crate) mod fields;
 mod options;
 mod reproduce_cmd;
 mod train_cmd;
