@@ -137,6 +137,44 @@ fn sweep_writes_csv_and_png_with_one_row_per_point() {
         groups.contains("\na3c,0,") && groups.contains("\nar-a3c,1,"),
         "{groups}"
     );
+    // Two policies per algorithm: each group lists each value once, in increasing order (the
+    // groups CSV once repeated every row per policy, and the lines ran back from D = 1 to 0).
+    let out3 = tmp.path().join("by-algo-2");
+    let twice = format!("{a},{a},{ar},{ar}", a = s(a), ar = s(ar));
+    ok(&[
+        "sweep",
+        "--policy",
+        &twice,
+        "--param",
+        "difficulty=0:1:3",
+        "--adversary",
+        "inverse",
+        "--episodes",
+        "2",
+        "--by-algo",
+        "--quiet",
+        "--out",
+        s(&out3),
+    ]);
+    let groups = std::fs::read_to_string(out3.join("sweep-groups.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = groups
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 2 * 3, "{groups}");
+    for algo in ["a3c", "ar-a3c"] {
+        let xs: Vec<f64> = rows
+            .iter()
+            .filter(|r| r[0] == algo)
+            .map(|r| r[1].parse().unwrap())
+            .collect();
+        assert_eq!(xs, vec![0.0, 0.5, 1.0], "{algo}: {groups}");
+        assert!(
+            rows.iter().filter(|r| r[0] == algo).all(|r| r[2] == "2"),
+            "{groups}"
+        );
+    }
     // A difficulty sweep with no adversary is refused, and so is an unknown parameter.
     let o = ara3c(&["sweep", "--policy", s(a), "--param", "difficulty=0:1:3"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--adversary"));

@@ -4,7 +4,7 @@
 
 use crate::experiments::eval::TraceStep;
 use crate::experiments::plot::{Chart, Series};
-use crate::experiments::stats::t975;
+use crate::experiments::stats::mean_ci95;
 use crate::run::{self, PROGRESS_FILE};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -56,14 +56,7 @@ pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, 
         for i in (0..len).step_by(stride) {
             let vals: Vec<f64> = curves.iter().map(|c| c[i].1).collect();
             let n = vals.len();
-            let mean = vals.iter().sum::<f64>() / n as f64;
-            let half = if n > 1 {
-                let sd =
-                    (vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-                t975(n - 1) * sd / (n as f64).sqrt()
-            } else {
-                0.0
-            };
+            let (mean, half) = mean_ci95(&vals);
             x.push(curves[0][i].0 as f64);
             y.push(mean);
             lo.push(mean - half);

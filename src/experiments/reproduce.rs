@@ -12,7 +12,7 @@ use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::figures;
 use crate::experiments::plot::{self, Chart};
 use crate::experiments::recover;
-use crate::experiments::stats::{t975, Stats};
+use crate::experiments::stats::{t975, unique_in_order, Stats};
 use crate::experiments::sweep::{self, Entry, GroupPoint, SweepSpec};
 use crate::run::config::{Algo, TrainConfig};
 use crate::run::policy::{self, write_atomic, Actor};
@@ -276,15 +276,7 @@ fn sweep_table(report: &mut String, param: &str, groups: &[GroupPoint]) {
         report,
         "| {param} | A3C mean [95% CI] | AR-A3C mean [95% CI] |\n|---|---|---|"
     );
-    let mut values: Vec<f64> = groups.iter().map(|g| g.value).collect();
-    values.dedup();
-    let mut seen = vec![];
-    values.retain(|v| {
-        let new = !seen.contains(v);
-        seen.push(*v);
-        new
-    });
-    for v in values {
+    for v in unique_in_order(groups.iter().map(|g| g.value)) {
         let cell = |algo: &str| {
             groups
                 .iter()

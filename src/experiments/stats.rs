@@ -81,6 +81,42 @@ pub fn t975(df: usize) -> f64 {
         + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * d * d * d)
 }
 
+/// The mean of `xs` and the half-width of its 95 % t-interval (0 for fewer than two values).
+/// The one place a "mean ± CI" is computed: evaluation statistics, group curves across seeds
+/// and training-curve bands all use it.
+pub fn mean_ci95(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mean = xs.iter().sum::<f64>() / n as f64;
+    if n < 2 {
+        return (mean, 0.0);
+    }
+    (mean, t975(n - 1) * sample_std(xs, mean) / (n as f64).sqrt())
+}
+
+/// Sample standard deviation (n − 1) around `mean`; 0 for fewer than two values.
+fn sample_std(xs: &[f64], mean: f64) -> f64 {
+    let n = xs.len();
+    if n < 2 {
+        return 0.0;
+    }
+    (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+}
+
+/// Each distinct item once, in the order of first appearance (unlike `Vec::dedup`, which only
+/// removes adjacent repeats: a sweep lists its values once per policy).
+pub fn unique_in_order<T: PartialEq>(items: impl IntoIterator<Item = T>) -> Vec<T> {
+    let mut out: Vec<T> = Vec::new();
+    for item in items {
+        if !out.contains(&item) {
+            out.push(item);
+        }
+    }
+    out
+}
+
 impl Stats {
     /// Statistics of `xs`; None when `xs` is empty or holds a non-finite value.
     pub fn of(xs: &[f64]) -> Option<Stats> {
@@ -88,19 +124,10 @@ impl Stats {
             return None;
         }
         let n = xs.len();
-        let mean = xs.iter().sum::<f64>() / n as f64;
-        let std = if n > 1 {
-            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-        } else {
-            0.0
-        };
+        let (mean, half) = mean_ci95(xs);
+        let std = sample_std(xs, mean);
         let mut sorted = xs.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let half = if n > 1 {
-            t975(n - 1) * std / (n as f64).sqrt()
-        } else {
-            0.0
-        };
         Some(Stats {
             n,
             mean,
@@ -142,6 +169,19 @@ mod tests {
         ] {
             assert!((t975(df) - t).abs() < 1e-4, "df {df}: {} vs {t}", t975(df));
         }
+    }
+
+    #[test]
+    fn unique_in_order_keeps_first_appearances() {
+        assert_eq!(
+            unique_in_order([0.0, 0.5, 1.0, 0.0, 0.5, 1.0]),
+            vec![0.0, 0.5, 1.0]
+        );
+        assert_eq!(unique_in_order(["b", "a", "b"]), vec!["b", "a"]);
+        let (m, h) = mean_ci95(&[1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(m, 3.0);
+        assert!((h - 2.7764451 * 2.5f64.sqrt() / 5f64.sqrt()).abs() < 1e-6);
+        assert_eq!(mean_ci95(&[2.0]), (2.0, 0.0));
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! Each point is an evaluation with the same seeds, so the curves differ by the policies only.
 
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::experiments::stats::{t975, Stats};
+use crate::experiments::stats::{mean_ci95, unique_in_order, Stats};
 use crate::run::policy::Actor;
 use anyhow::{bail, Result};
 use serde::Serialize;
@@ -159,30 +159,18 @@ pub struct GroupPoint {
 }
 
 pub fn aggregate(points: &[Point]) -> Vec<GroupPoint> {
-    let mut groups: Vec<String> = points.iter().map(|p| p.group.clone()).collect();
-    groups.dedup();
-    let mut seen = std::collections::HashSet::new();
-    groups.retain(|g| seen.insert(g.clone()));
     let mut out = vec![];
-    for g in groups {
-        let mut values: Vec<f64> = points
-            .iter()
-            .filter(|p| p.group == g)
-            .map(|p| p.value)
-            .collect();
-        values.dedup();
+    for g in unique_in_order(points.iter().map(|p| &p.group)) {
+        let values = unique_in_order(points.iter().filter(|p| &p.group == g).map(|p| p.value));
         for v in values {
             let pts: Vec<&Point> = points
                 .iter()
-                .filter(|p| p.group == g && p.value == v)
+                .filter(|p| &p.group == g && p.value == v)
                 .collect();
             let means: Vec<f64> = pts.iter().map(|p| p.stats.mean).collect();
             let n = means.len();
-            let mean = means.iter().sum::<f64>() / n as f64;
+            let (mean, half) = mean_ci95(&means);
             let (lo, hi) = if n > 1 {
-                let sd =
-                    (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-                let half = t975(n - 1) * sd / (n as f64).sqrt();
                 (mean - half, mean + half)
             } else {
                 (pts[0].stats.ci95_low, pts[0].stats.ci95_high)
@@ -269,4 +257,47 @@ pub fn check_points(spec: &SweepSpec) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(label: &str, group: &str, value: f64, mean: f64) -> Point {
+        Point {
+            label: label.into(),
+            group: group.into(),
+            value,
+            stats: Stats::of(&[mean]).unwrap(),
+        }
+    }
+
+    #[test]
+    fn groups_of_several_policies_list_each_value_once_in_order() {
+        let mut points = vec![];
+        for (label, group) in [("a0", "a3c"), ("a1", "a3c"), ("r0", "ar"), ("r1", "ar")] {
+            for (i, v) in [0.0, 0.5, 1.0].into_iter().enumerate() {
+                points.push(point(
+                    label,
+                    group,
+                    v,
+                    -100.0 - i as f64 - label.len() as f64,
+                ));
+            }
+        }
+        let groups = aggregate(&points);
+        assert_eq!(groups.len(), 6);
+        assert!(groups.iter().all(|g| g.policies == 2));
+        let series = group_series(&groups);
+        assert_eq!(series.len(), 2);
+        for s in &series {
+            assert!(
+                s.x.windows(2).all(|w| w[0] < w[1]),
+                "{}: {:?}",
+                s.label,
+                s.x
+            );
+            assert_eq!(s.x.len(), 3);
+        }
+    }
 }
