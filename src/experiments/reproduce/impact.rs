@@ -1,0 +1,122 @@
+//! Stages 7 and 8: recovery after an impact (figure 7) and one episode against the trained
+//! adversary (figure 8).
+
+use super::claims::{difference, verdict};
+use super::*;
+
+/// Stage 7, figure 7: reward after an impact and the time to recover.
+pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
+    let (s, base) = (c.s, &c.base);
+    let report = &mut c.report;
+    let claims = &mut c.claims;
+    say(
+        s,
+        &format!("[7/{STAGES}] figure 7: recovery after an impact"),
+    );
+    let mut rec_rows = vec![];
+    let mut rec_series = vec![];
+    for algo in ALGOS {
+        let mut per_step: Vec<Vec<f64>> = vec![];
+        let mut times = vec![];
+        for seed in 0..s.seeds {
+            let file = load(&run_dir(s, algo, seed))?;
+            let mut actor = Actor::new(file.protagonist);
+            let settings = settings_for(base, s.eval_episodes.min(20), 0.0);
+            let r = recover::recover(&mut actor, &mut Opponent::None, &settings, IMPACT, 1000)?;
+            per_step.push(r.per_step.iter().map(|p| p.mean_reward).collect());
+            // An episode that never recovers counts as the rest of the episode.
+            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base.physics.dt;
+            let t: Vec<f64> = r
+                .recovery_seconds
+                .iter()
+                .map(|t| t.unwrap_or(horizon))
+                .collect();
+            times.push(t.iter().sum::<f64>() / t.len() as f64);
+        }
+        let n = per_step.len() as f64;
+        let x: Vec<f64> = (0..per_step[0].len()).map(|i| i as f64).collect();
+        let y: Vec<f64> = x
+            .iter()
+            .map(|&i| per_step.iter().map(|p| p[i as usize]).sum::<f64>() / n)
+            .collect();
+        rec_series.push(plot::Series {
+            label: algo.to_string(),
+            x,
+            y,
+            band: None,
+        });
+        rec_rows.push((algo, times));
+    }
+    plot::line_chart(
+        &s.out.join("fig7-impact.png"),
+        &Chart {
+            title: format!("figure 7: reward after an impact of {} N m at step {} for {} steps (mean over seeds)", IMPACT.torque, IMPACT.start, IMPACT.steps),
+            x_label: "step".into(),
+            y_label: "reward".into(),
+            series: rec_series,
+        },
+    )?;
+    let _ = writeln!(report, "## Figure 7: recovery after an impact ({IMPACT})\n\n![fig7](fig7-impact.png)\n\n| algorithm | time to recover, s (mean [95% CI] across seeds) |\n|---|---|");
+    for (algo, t) in &rec_rows {
+        if let Some(st) = Stats::of(t) {
+            let _ = writeln!(
+                report,
+                "| {algo} | {:.2} [{:.2}, {:.2}] |",
+                st.mean, st.ci95_low, st.ci95_high
+            );
+        }
+    }
+    report.push('\n');
+    let d = difference(&rec_rows[1].1, &rec_rows[0].1);
+    claims.push((
+        "AR-A3C recovers faster than A3C after an external impact".to_string(),
+        d,
+        verdict(&d, false),
+    ));
+    Ok(())
+}
+
+/// Stage 8, figure 8: what the adversary does in one episode.
+pub(super) fn trace(c: &mut Ctx<'_>) -> Result<()> {
+    let (s, base) = (c.s, &c.base);
+    let report = &mut c.report;
+    say(
+        s,
+        &format!("[8/{STAGES}] figure 8: an episode against the trained adversary"),
+    );
+    let file = load(&run_dir(s, Algo::ArA3c, 0))?;
+    let mut actor = Actor::new(file.protagonist);
+    let mut opp = Opponent::Trained(Box::new(Actor::new(
+        file.adversary.context("AR-A3C run without adversary")?,
+    )));
+    let settings = settings_for(base, 1, DIFFICULTY);
+    let mut env = eval::make_env(&settings, &actor)?;
+    let mut trace = vec![];
+    eval::play_episode(
+        env.as_mut(),
+        &mut actor,
+        &mut opp,
+        &settings,
+        0,
+        Some(&mut trace),
+    )?;
+    let (panels, phase) =
+        figures::trace_charts(&trace, base.physics.dt, "AR-A3C seed 0 vs its adversary");
+    plot::stacked_charts(&s.out.join("fig8-trace.png"), &panels)?;
+    plot::line_chart(&s.out.join("fig8-phase.png"), &phase)?;
+    std::fs::write(
+        s.out.join("fig8-trace.csv"),
+        figures::trace_csv(&trace, base.physics.dt),
+    )?;
+    let with = trace
+        .iter()
+        .filter(|t| t.adversary_torque * t.protagonist_torque > 0.0)
+        .count();
+    let _ = writeln!(
+        report,
+        "## Figure 8: an episode against the trained adversary\n\n![fig8](fig8-trace.png)\n![phase](fig8-phase.png)\n\n\
+         The adversary pushed *with* the protagonist on {with} of {} steps (the paper saw it do so to overshoot the top).\n",
+        trace.len()
+    );
+    Ok(())
+}
