@@ -332,4 +332,67 @@ fn reproduce_quick_writes_the_report_and_reuses_finished_work() {
     let o = ara3c(&other);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("trained with other settings"));
+    // The same folder without --quick: every cached evaluation was made with 30 episodes and
+    // 1000 attacker episodes, so each is recomputed with the full settings, not reused.
+    let full = [
+        "reproduce",
+        "--out",
+        s(&out),
+        "--seeds",
+        "2",
+        "--episodes",
+        "400",
+        "--quiet",
+    ];
+    ok(&full);
+    let mass: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("fig5-mass.json")).unwrap())
+            .unwrap();
+    assert!(mass["value"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|p| p["stats"]["n"] == 100));
+    let attack: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("attack-a3c-seed1.json")).unwrap())
+            .unwrap();
+    assert_eq!(attack["value"]["attacker_episodes"], 3000);
+    assert_eq!(attack["value"]["best_response"]["n"], 100);
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(report.contains("100 evaluation episodes per point"));
+    assert!(report.contains("3000 attacker episodes per run"));
+}
+
+#[test]
+fn reproduce_with_one_seed_gives_no_intervals_and_no_verdicts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("one");
+    ok(&[
+        "reproduce",
+        "--out",
+        s(&out),
+        "--quick",
+        "--seeds",
+        "1",
+        "--episodes",
+        "200",
+        "--quiet",
+    ]);
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert_eq!(
+        report.matches("no verdict: fewer than 2 seeds").count(),
+        5,
+        "{report}"
+    );
+    assert!(!report.contains("held"), "{report}");
+    assert!(!report.contains("95% CI"), "{report}");
+    // No degenerate interval such as [17.58, 17.58] anywhere.
+    for line in report.lines() {
+        if let Some(open) = line.find('[') {
+            let inner = &line[open + 1..line[open..].find(']').map_or(line.len(), |c| open + c)];
+            if let Some((a, b)) = inner.split_once(", ") {
+                assert_ne!(a.trim(), b.trim(), "degenerate interval in: {line}");
+            }
+        }
+    }
 }

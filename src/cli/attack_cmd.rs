@@ -19,14 +19,19 @@ pub struct AttackCmd {
     /// Training episodes of the attacker.
     #[arg(long, default_value_t = 3000)]
     episodes: usize,
+    /// Seed of the attacker's training.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Evaluation episodes of each comparison.
     #[arg(long, default_value_t = 100)]
     eval_episodes: usize,
+    /// Seed of the evaluation episodes' initial states (as `ara3c eval --seed`).
+    #[arg(long, default_value_t = 0)]
+    eval_seed: u64,
     /// The attacker's run directory (default RUN/attack-d<D>-seed<S>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// No progress output.
     #[arg(long)]
     quiet: bool,
     /// Print the report as JSON.
@@ -52,6 +57,7 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
         episodes: cmd.episodes,
         seed: cmd.seed,
         eval_episodes: cmd.eval_episodes,
+        eval_seed: cmd.eval_seed,
         out: out.clone(),
         quiet: cmd.quiet || cmd.json,
     };

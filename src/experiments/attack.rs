@@ -27,6 +27,8 @@ pub struct AttackSettings {
     pub seed: u64,
     /// Evaluation episodes for each comparison.
     pub eval_episodes: usize,
+    /// Seed of the evaluation episodes' initial states (the same for the three comparisons).
+    pub eval_seed: u64,
     /// Where the attacker's run goes.
     pub out: PathBuf,
     pub quiet: bool,
@@ -117,7 +119,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         physics: run_cfg.physics.clone(),
         difficulty: s.difficulty,
         episodes: s.eval_episodes,
-        seed: s.seed,
+        seed: s.eval_seed,
         stochastic: false,
     };
     let mut protagonist = Actor::new(file.protagonist.clone());

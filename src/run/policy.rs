@@ -578,3 +578,13 @@ impl Actor {
             .value(&self.agent.params.critic, &self.obs, &mut self.critic_ws) as f64
     }
 }
+
+/// The SHA-256 digest of `bytes` as lowercase hex: policies' checksums and the fingerprints that
+/// key cached results.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}

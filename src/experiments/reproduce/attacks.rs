@@ -1,6 +1,6 @@
 //! Stage 6: a freshly trained best-response attacker against every run.
 
-use super::claims::{difference, verdict};
+use super::claims::difference;
 use super::*;
 
 /// Stage 6: trains a best-response adversary against each run and compares the drops.
@@ -18,7 +18,15 @@ pub(super) fn best_response(c: &mut Ctx<'_>) -> Result<()> {
             let dir = run_dir(s, algo, seed);
             let out = dir.join(format!("attack-d{DIFFICULTY}"));
             let report_path = s.out.join(format!("attack-{algo}-seed{seed}.json"));
-            let r: AttackReport = cached(&report_path, || {
+            let key = serde_json::json!({
+                "attack_episodes": s.attack_episodes,
+                "difficulty": DIFFICULTY,
+                "seed": seed,
+                "eval_episodes": s.eval_episodes,
+                "eval_seed": EVAL_SEED,
+                "policy": fingerprint(&dir)?,
+            });
+            let r: AttackReport = cached(s, &report_path, key, || {
                 if out.exists() {
                     std::fs::remove_dir_all(&out)?;
                 }
@@ -29,6 +37,7 @@ pub(super) fn best_response(c: &mut Ctx<'_>) -> Result<()> {
                         episodes: s.attack_episodes,
                         seed: seed as u64,
                         eval_episodes: s.eval_episodes,
+                        eval_seed: EVAL_SEED,
                         out: out.clone(),
                         quiet: true,
                     },
@@ -52,25 +61,32 @@ pub(super) fn best_response(c: &mut Ctx<'_>) -> Result<()> {
             .map(|a| a.1.clean.mean)
             .collect()
     };
-    let _ = writeln!(report, "## Best-response attack (D = {DIFFICULTY}, {} attacker episodes per run)\n\n| algorithm | clean | under best response | drop |\n|---|---|---|---|", s.attack_episodes);
+    let _ = writeln!(
+        report,
+        "## Best-response attack (D = {DIFFICULTY}, {} attacker episodes per run)\n\n\
+         \"clean\" is the protagonist with no adversary on the same {} evaluation episodes and seeds as the \
+         Clean section; \"under best response\" replays those episodes against the attacker trained on that run.\n\n\
+         | algorithm | clean | under best response | drop |\n|---|---|---|---|",
+        s.attack_episodes, s.eval_episodes
+    );
     for algo in ALGOS {
         let (c, b) = (Stats::of(&clean_of(algo)), Stats::of(&loss(algo)));
         if let (Some(c), Some(b)) = (c, b) {
             let _ = writeln!(
                 report,
-                "| {algo} | {:.1} [{:.1}, {:.1}] | {:.1} [{:.1}, {:.1}] | {:.1} |",
-                c.mean,
-                c.ci95_low,
-                c.ci95_high,
-                b.mean,
-                b.ci95_low,
-                b.ci95_high,
+                "| {algo} | {} | {} | {:.1} |",
+                mean_with_ci(&c, 1),
+                mean_with_ci(&b, 1),
                 c.mean - b.mean
             );
         }
     }
     report.push('\n');
     let d = difference(&loss(Algo::ArA3c), &loss(Algo::A3c));
-    claims.push((format!("AR-A3C keeps a higher return than A3C against a freshly trained best-response attacker (D = {DIFFICULTY})"), d, verdict(&d, true)));
+    claims.push(Claim::new(
+        format!("AR-A3C keeps a higher return than A3C against a freshly trained best-response attacker (D = {DIFFICULTY})"),
+        d,
+        true,
+    ));
     Ok(())
 }

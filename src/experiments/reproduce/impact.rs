@@ -1,7 +1,7 @@
 //! Stages 7 and 8: recovery after an impact (figure 7) and one episode against the trained
 //! adversary (figure 8).
 
-use super::claims::{difference, verdict};
+use super::claims::difference;
 use super::*;
 
 /// Stage 7, figure 7: reward after an impact and the time to recover.
@@ -56,22 +56,18 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
             series: rec_series,
         },
     )?;
-    let _ = writeln!(report, "## Figure 7: recovery after an impact ({IMPACT})\n\n![fig7](fig7-impact.png)\n\n| algorithm | time to recover, s (mean [95% CI] across seeds) |\n|---|---|");
+    let _ = writeln!(report, "## Figure 7: recovery after an impact ({IMPACT})\n\n![fig7](fig7-impact.png)\n\n| algorithm | time to recover, s (mean across seeds{}) |\n|---|---|", if s.seeds >= super::claims::MIN_SEEDS { " [95% CI]" } else { "" });
     for (algo, t) in &rec_rows {
         if let Some(st) = Stats::of(t) {
-            let _ = writeln!(
-                report,
-                "| {algo} | {:.2} [{:.2}, {:.2}] |",
-                st.mean, st.ci95_low, st.ci95_high
-            );
+            let _ = writeln!(report, "| {algo} | {} |", mean_with_ci(&st, 2));
         }
     }
     report.push('\n');
     let d = difference(&rec_rows[1].1, &rec_rows[0].1);
-    claims.push((
-        "AR-A3C recovers faster than A3C after an external impact".to_string(),
+    claims.push(Claim::new(
+        "AR-A3C recovers faster than A3C after an external impact",
         d,
-        verdict(&d, false),
+        false,
     ));
     Ok(())
 }

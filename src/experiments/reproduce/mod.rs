@@ -119,21 +119,61 @@ fn run_dir(s: &ReproduceSettings, algo: Algo, seed: usize) -> PathBuf {
     s.out.join("runs").join(format!("{algo}-seed{seed}"))
 }
 
-/// Trains one run, reusing it when finished and resuming it when interrupted.
-/// Reads a cached JSON result or computes and stores it.
+/// A cached result with everything it was computed from.
+#[derive(Serialize, Deserialize)]
+struct CacheEntry<T> {
+    key: serde_json::Value,
+    value: T,
+}
+
+/// Reads a cached JSON result computed from `key`, or computes and stores it. A result computed
+/// from anything else (other evaluation episodes or seeds, other attacker episodes, retrained
+/// policies, other settings) is recomputed: `key` must hold everything the result depends on.
 fn cached<T: Serialize + for<'de> Deserialize<'de>>(
+    s: &ReproduceSettings,
     path: &Path,
+    key: serde_json::Value,
     compute: impl FnOnce() -> Result<T>,
 ) -> Result<T> {
     if let Ok(text) = std::fs::read_to_string(path) {
-        if let Ok(v) = serde_json::from_str(&text) {
-            return Ok(v);
+        match serde_json::from_str::<CacheEntry<T>>(&text) {
+            Ok(entry) if entry.key == key => return Ok(entry.value),
+            _ => say(
+                s,
+                &format!(
+                    "  {} was computed with other settings or policies: recomputing",
+                    path.display()
+                ),
+            ),
         }
     }
-    let v = compute()?;
-    write_atomic(path, serde_json::to_string_pretty(&v)?.as_bytes())?;
-    Ok(v)
+    let value = compute()?;
+    let entry = CacheEntry { key, value };
+    write_atomic(path, serde_json::to_string_pretty(&entry)?.as_bytes())?;
+    Ok(entry.value)
 }
+
+/// A digest of a run's policy file: cached results name the exact policies they measured.
+fn fingerprint(dir: &Path) -> Result<String> {
+    let path = dir.join(policy::POLICY_FILE);
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok(policy::sha256_hex(&bytes))
+}
+
+/// The fingerprints of every run of the reproduction, in order.
+fn all_fingerprints(s: &ReproduceSettings) -> Result<Vec<String>> {
+    let mut out = vec![];
+    for algo in ALGOS {
+        for seed in 0..s.seeds {
+            out.push(fingerprint(&run_dir(s, algo, seed))?);
+        }
+    }
+    Ok(out)
+}
+
+/// Seed of every evaluation in the report (clean, sweeps, attacks, recovery): the same initial
+/// states everywhere, so the sections' numbers agree with each other.
+const EVAL_SEED: u64 = 1_000;
 
 fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSettings {
     EvalSettings {
@@ -141,8 +181,23 @@ fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSett
         physics: cfg.physics.clone(),
         difficulty,
         episodes,
-        seed: 1_000,
+        seed: EVAL_SEED,
         stochastic: false,
+    }
+}
+
+/// `mean [lo, hi]` across seeds, or the mean alone when one seed gives no interval.
+fn mean_with_ci(st: &Stats, digits: usize) -> String {
+    if st.n >= claims::MIN_SEEDS {
+        format!(
+            "{:.d$} [{:.d$}, {:.d$}]",
+            st.mean,
+            st.ci95_low,
+            st.ci95_high,
+            d = digits
+        )
+    } else {
+        format!("{:.d$} (1 seed: no interval)", st.mean, d = digits)
     }
 }
 
@@ -151,7 +206,23 @@ fn load(dir: &Path) -> Result<policy::PolicyFile> {
 }
 
 /// One claim of the paper: what it says, the measured difference, the verdict.
-type Claim = (String, Difference, &'static str);
+struct Claim {
+    text: String,
+    diff: Difference,
+    verdict: String,
+    higher_is_better: bool,
+}
+
+impl Claim {
+    fn new(text: impl Into<String>, diff: Difference, higher_is_better: bool) -> Self {
+        Claim {
+            text: text.into(),
+            verdict: claims::verdict(&diff, higher_is_better),
+            diff,
+            higher_is_better,
+        }
+    }
+}
 
 /// What the stages share.
 struct Ctx<'a> {
@@ -197,13 +268,19 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
 /// The report's opening paragraph: every setting the numbers depend on.
 fn header(s: &ReproduceSettings, base: &TrainConfig) -> String {
     let mut report = String::new();
+    let intervals = if s.seeds >= claims::MIN_SEEDS {
+        "Intervals are 95% t-intervals across seeds (the seeds' means)."
+    } else {
+        "With one seed per algorithm there are no intervals across seeds and no verdicts: \
+         an algorithm cannot be told from its seed."
+    };
     let _ = writeln!(
         report,
         "# AR-A3C reproduction\n\nara3c {}; {} seeds per algorithm; {} training episodes per run on `{}` \
          with γ = {}, actor lr {}, critic lr {}, t_max = {}, β = {}, {} workers; AR-A3C trained at D = {} \
          ({} schedule, {} curriculum from {}), actuator {}; {} evaluation episodes per point, \
-         deterministic protagonist. Attacks and traces use D = {DIFFICULTY}. Intervals are 95% t-intervals \
-         across seeds (the seeds' means). Each run's full config is in runs/*/config.toml.\n",
+         deterministic protagonist. Attacks and traces use D = {DIFFICULTY}. {intervals} \
+         Each run's full config is in runs/*/config.toml.\n",
         env!("CARGO_PKG_VERSION"),
         s.seeds,
         s.episodes,

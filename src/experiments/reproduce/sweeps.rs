@@ -1,7 +1,7 @@
 //! Stages 3–5: the clean task, figure 2b (an adversary of growing strength) and figure 5 (added
 //! end mass), each a sweep over every run with the same evaluation seeds.
 
-use super::claims::{difference, verdict};
+use super::claims::difference;
 use super::*;
 
 /// The means of each algorithm's runs at each swept value.
@@ -13,7 +13,19 @@ fn sweep_stage(
     base: &TrainConfig,
 ) -> Result<Vec<sweep::Point>> {
     let path = s.out.join(format!("{name}.json"));
-    let points: Vec<sweep::Point> = cached(&path, || {
+    let opponents = (0..s.seeds)
+        .map(|seed| opponent_of(seed).map(|o| o.describe()))
+        .collect::<Result<Vec<_>>>()?;
+    let key = serde_json::json!({
+        "sweep": spec.to_string(),
+        "eval_episodes": s.eval_episodes,
+        "eval_seed": EVAL_SEED,
+        "env": base.env,
+        "physics": base.physics,
+        "opponents": opponents,
+        "policies": all_fingerprints(s)?,
+    });
+    let points: Vec<sweep::Point> = cached(s, &path, key, || {
         let mut entries = vec![];
         for algo in ALGOS {
             for seed in 0..s.seeds {
@@ -50,9 +62,17 @@ fn group_means(points: &[sweep::Point], algo: Algo, value: f64) -> Vec<f64> {
 }
 
 fn sweep_table(report: &mut String, param: &str, groups: &[GroupPoint]) {
+    let ci = if groups
+        .iter()
+        .all(|g| g.policies >= super::claims::MIN_SEEDS)
+    {
+        " [95% CI]"
+    } else {
+        ""
+    };
     let _ = writeln!(
         report,
-        "| {param} | A3C mean [95% CI] | AR-A3C mean [95% CI] |\n|---|---|---|"
+        "| {param} | A3C mean{ci} | AR-A3C mean{ci} |\n|---|---|---|"
     );
     for v in unique_in_order(groups.iter().map(|g| g.value)) {
         let cell = |algo: &str| {
@@ -60,7 +80,11 @@ fn sweep_table(report: &mut String, param: &str, groups: &[GroupPoint]) {
                 .iter()
                 .find(|g| g.group == algo && g.value == v)
                 .map_or("-".to_string(), |g| {
-                    format!("{:.1} [{:.1}, {:.1}]", g.mean, g.ci95_low, g.ci95_high)
+                    if g.policies >= super::claims::MIN_SEEDS {
+                        format!("{:.1} [{:.1}, {:.1}]", g.mean, g.ci95_low, g.ci95_high)
+                    } else {
+                        format!("{:.1} (1 seed)", g.mean)
+                    }
                 })
         };
         let _ = writeln!(report, "| {v:.3} | {} | {} |", cell("a3c"), cell("ar-a3c"));
@@ -94,22 +118,26 @@ pub(super) fn clean(c: &mut Ctx<'_>) -> Result<()> {
         group_means(&clean, Algo::ArA3c, 0.0),
     );
     let d_clean = difference(&cr, &ca);
+    let verdict = match d_clean.ci95 {
+        None => format!(
+            "No verdict: fewer than {} seeds per algorithm",
+            super::claims::MIN_SEEDS
+        ),
+        Some((lo, _)) if lo > -20.0 => {
+            "Held (the interval excludes a loss of more than 20 return points)".to_string()
+        }
+        Some((_, hi)) if hi < 0.0 => "Did not hold: AR-A3C is worse on the clean task".to_string(),
+        Some(_) => {
+            "Not established: the interval allows a loss of more than 20 return points".to_string()
+        }
+    };
     let _ = writeln!(
         report,
-        "## Clean task (no adversary)\n\nA3C {:.1}, AR-A3C {:.1}; AR-A3C − A3C = {:.1} [95% CI {:.1}, {:.1}].\n\n\
-         **Claim: AR-A3C is as good as A3C on the unperturbed task.** {}.\n",
+        "## Clean task (no adversary)\n\nA3C {:.1}, AR-A3C {:.1}; AR-A3C − A3C = {}.\n\n\
+         **Claim: AR-A3C is as good as A3C on the unperturbed task.** {verdict}.\n",
         d_clean.b,
         d_clean.a,
-        d_clean.diff,
-        d_clean.ci95_low,
-        d_clean.ci95_high,
-        if d_clean.ci95_low > -20.0 {
-            "Held (the interval excludes a loss of more than 20 return points)"
-        } else if d_clean.ci95_high < 0.0 {
-            "Did not hold: AR-A3C is worse on the clean task"
-        } else {
-            "Not established: the interval allows a loss of more than 20 return points"
-        }
+        d_clean.describe(1),
     );
     Ok(())
 }
@@ -173,16 +201,18 @@ pub(super) fn growing_adversary(c: &mut Ctx<'_>) -> Result<()> {
                 .collect()
         };
         let d = difference(&per_seed(Algo::ArA3c), &per_seed(Algo::A3c));
-        claims.push((
-            format!("AR-A3C keeps a higher return than A3C under {label} (mean over D = 0.1 … 1)"),
-            d,
-            verdict(&d, true),
-        ));
         let _ = writeln!(
             report,
-            "Mean over D > 0: A3C {:.1}, AR-A3C {:.1}; difference {:.1} [95% CI {:.1}, {:.1}].\n",
-            d.b, d.a, d.diff, d.ci95_low, d.ci95_high
+            "Mean over D > 0: A3C {:.1}, AR-A3C {:.1}; difference {}.\n",
+            d.b,
+            d.a,
+            d.describe(1)
         );
+        claims.push(Claim::new(
+            format!("AR-A3C keeps a higher return than A3C under {label} (mean over D = 0.1 … 1)"),
+            d,
+            true,
+        ));
     }
     Ok(())
 }
@@ -211,10 +241,10 @@ pub(super) fn end_mass(c: &mut Ctx<'_>) -> Result<()> {
     sweep_table(report, "end mass (kg)", &groups);
     let heavy = |algo: Algo| group_means(&points, algo, 0.08);
     let d = difference(&heavy(Algo::ArA3c), &heavy(Algo::A3c));
-    claims.push((
-        "AR-A3C keeps a higher return than A3C with 80 g at the rod's end".to_string(),
+    claims.push(Claim::new(
+        "AR-A3C keeps a higher return than A3C with 80 g at the rod's end",
         d,
-        verdict(&d, true),
+        true,
     ));
     Ok(())
 }
