@@ -283,6 +283,22 @@ fn runs(n: usize, ok: impl Fn(usize) -> bool) -> Vec<std::ops::Range<usize>> {
     out
 }
 
+/// The largest title size from 22 px down to 11 px at which `title` fits the area's width, so a
+/// long title is smaller rather than cut at both ends.
+fn title_size<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+) -> u32 {
+    let room = area.dim_in_pixel().0.saturating_sub(24);
+    (11..=22)
+        .rev()
+        .find(|&size| {
+            area.estimate_text_size(title, &(FAMILY, size).into_text_style(area))
+                .is_ok_and(|(w, _)| w <= room)
+        })
+        .unwrap_or(11)
+}
+
 fn draw_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     chart: &Chart,
@@ -294,7 +310,7 @@ fn draw_chart<DB: DrawingBackend>(
         .x_label_area_size(45)
         .y_label_area_size(70);
     if !chart.title.is_empty() {
-        builder.caption(&chart.title, (FAMILY, 22));
+        builder.caption(&chart.title, (FAMILY, title_size(area, &chart.title)));
     }
     let mut ctx = builder.build_cartesian_2d(x0..x1, y0..y1)?;
     let (x_dec, y_dec) = (tick_decimals(x1 - x0), tick_decimals(y1 - y0));
@@ -337,7 +353,13 @@ fn draw_chart<DB: DrawingBackend>(
                     colour.filled(),
                 )))?;
             } else {
-                ctx.draw_series(LineSeries::new(r.map(|i| (s.x[i], s.y[i])), line))?;
+                // Segment by segment: plotters joins a thick polyline with mitres, which shoot
+                // far past the data (and the frame) where a noisy curve turns sharply.
+                let pts: Vec<(f64, f64)> = r.map(|i| (s.x[i], s.y[i])).collect();
+                ctx.draw_series(
+                    pts.windows(2)
+                        .map(|w| PathElement::new(vec![w[0], w[1]], line)),
+                )?;
             }
         }
         // An empty series carrying only the legend entry.
@@ -355,4 +377,24 @@ fn draw_chart<DB: DrawingBackend>(
             .draw()?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_titles_shrink_to_fit_instead_of_being_cut() {
+        ensure_font().unwrap();
+        let mut buf = vec![0u8; (CHART_SIZE.0 * CHART_SIZE.1 * 3) as usize];
+        let area = BitMapBackend::with_buffer(&mut buf, CHART_SIZE).into_drawing_area();
+        assert_eq!(title_size(&area, "figure 5"), 22);
+        let long = "figure 2b: return vs difficulty, adversary = the adversary trained by the AR-A3C run of the same seed";
+        let size = title_size(&area, long);
+        assert!(size < 22, "{size}");
+        let (w, _) = area
+            .estimate_text_size(long, &(FAMILY, size).into_text_style(&area))
+            .unwrap();
+        assert!(w <= CHART_SIZE.0 - 24, "{w}");
+    }
 }
