@@ -26,5 +26,6 @@ pub mod checks;
 pub mod env;
 pub mod experiments;
 pub mod fields;
+pub mod interrupt;
 pub mod nn;
 pub mod run;

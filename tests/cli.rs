@@ -310,6 +310,36 @@ fn signals_save_and_kill_resumes() {
     }
 }
 
+/// Signals repeated in a burst (`timeout`, a process manager, Ctrl-C pressed twice) still let
+/// the run write its final checkpoint, policy and summary: a later signal never aborts the save.
+#[test]
+fn repeated_signals_do_not_abort_the_final_save() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("burst");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args([
+            "train",
+            "--episodes",
+            "100000000",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .spawn()
+        .unwrap();
+    wait_for(&dir.join("checkpoint.safetensors"), Duration::from_secs(60));
+    let pid = child.id().to_string();
+    for _ in 0..5 {
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    }
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    assert!(dir.join("policy.safetensors").exists(), "no policy written");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
+}
+
 /// The AVX2 builds of the kernels give the same numbers as the portable ones: the same
 /// one-worker run trained both ways produces the same policy file, byte for byte.
 #[test]

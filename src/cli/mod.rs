@@ -14,7 +14,6 @@ mod train_cmd;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Parser)]
 #[command(
@@ -49,27 +48,20 @@ enum Command {
     Bench(reproduce_cmd::BenchCmd),
 }
 
-/// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
-static STOP: AtomicBool = AtomicBool::new(false);
-
 pub fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    // A second signal while stopping exits at once (the last checkpoint is still intact).
-    ctrlc::set_handler(|| {
-        if STOP.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    })
-    .ok();
+    // Ctrl-C / SIGTERM ask long work to stop at a safe point with its partial result saved.
+    ara3c::interrupt::install_handler();
+    let stop = ara3c::interrupt::flag();
     match cli.command {
         Command::Env(args) => env_cmd::run(args),
-        Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
+        Command::Train(cmd) => train_cmd::run(*cmd, stop),
         Command::Eval(cmd) => eval_cmd::run(*cmd),
-        Command::Attack(cmd) => attack_cmd::run(cmd, &STOP),
+        Command::Attack(cmd) => attack_cmd::run(cmd, stop),
         Command::Sweep(cmd) => experiment_cmd::run_sweep(*cmd),
         Command::Recover(cmd) => experiment_cmd::run_recover(*cmd),
         Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
-        Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, &STOP),
+        Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, stop),
         Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
     }
 }
