@@ -6,9 +6,10 @@
 //! A two-player step on the pendulum: the adversary's torque is bounded by the difficulty.
 //!
 //! ```
-//! use ara3c::env::{pendulum::PendulumConfig, registry};
+//! use ara3c::env::{params::EnvParams, perturb::Perturbations, registry};
 //!
-//! let mut env = registry::make("pendulum-v1", &PendulumConfig::default(), 0.2)?;
+//! // Default parameters, no perturbation, difficulty 0.2.
+//! let mut env = registry::make("pendulum-v1", &EnvParams::new(), &Perturbations::default(), 0.2)?;
 //! env.reset(Some(0))?;
 //! let step = env.step(&[1.5], &[3.0])?;
 //! assert!(step.reward <= 0.0);

@@ -475,7 +475,7 @@ impl Shared<'_> {
 /// One worker: claims episodes until the run is done, acting and learning.
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
     let cfg = shared.cfg;
-    let mut env: Box<dyn Env> = registry::make(&cfg.env, &cfg.physics, 0.0)?;
+    let mut env: Box<dyn Env> = registry::make(&cfg.env, &cfg.physics, &cfg.perturb, 0.0)?;
     let poisoned = |_| anyhow!("a worker thread panicked");
     let mut protagonist = {
         let g = shared.global.protagonist.lock().map_err(poisoned)?;
@@ -598,7 +598,7 @@ pub fn train(
     events: Sender<Event>,
 ) -> Result<TrainState> {
     cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let spec = registry::spec(&cfg.env, &cfg.physics)?;
     if state.adversary.is_some() != cfg.has_adversary() {
         bail!(
             "the training state's agents do not match algo = {}",
@@ -665,7 +665,7 @@ pub fn train(
 /// seconds). What `ara3c bench` repeats.
 pub fn measure_throughput(cfg: &TrainConfig) -> Result<(u64, f64)> {
     cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let spec = registry::spec(&cfg.env, &cfg.physics)?;
     let (tx, rx) = std::sync::mpsc::channel();
     // Drain the events as the run directory's writer would, so the workers never block.
     let drain = std::thread::spawn(move || rx.into_iter().count());

@@ -132,6 +132,6 @@ impl TrainArgs {
         if let Some(Layers(l)) = &self.critic_hidden {
             c.critic_hidden = l.clone();
         }
-        self.physics.apply(&mut c.physics);
+        self.physics.apply(&mut c.physics, &mut c.perturb);
     }
 }

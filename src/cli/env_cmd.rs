@@ -2,7 +2,9 @@
 
 use anyhow::Result;
 use ara3c::env::golden;
+use ara3c::env::perturb::Perturbations;
 use ara3c::env::registry;
+use ara3c::fields::Field;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,12 +40,24 @@ pub fn run(args: EnvArgs) -> Result<ExitCode> {
             for e in registry::ENVIRONMENTS {
                 println!("  {:<13} {}", e.name, e.description);
             }
-            println!(
-                "\nparameters (all environments; set in [physics] of a config file or by flags):"
-            );
-            for (name, default, meaning) in registry::parameter_table() {
-                println!("  {name:<15} {default:<22} {meaning}");
+            // Environments that share a table (the two pendulums) are listed together.
+            let mut tables: Vec<(Vec<&str>, Vec<Field>)> = vec![];
+            for e in registry::ENVIRONMENTS {
+                let fields = (e.parameters)();
+                match tables.iter_mut().find(|(_, f)| *f == fields) {
+                    Some((names, _)) => names.push(e.name),
+                    None => tables.push((vec![e.name], fields)),
+                }
             }
+            for (names, fields) in &tables {
+                println!(
+                    "\nparameters of {} (set in [physics] of a config file or by flags):",
+                    names.join(", ")
+                );
+                print_fields(fields);
+            }
+            println!("\nperturbations (all environments; set in [perturb] or by flags):");
+            print_fields(&Perturbations::fields());
             Ok(ExitCode::SUCCESS)
         }
         EnvCommand::Replay {
@@ -51,6 +65,15 @@ pub fn run(args: EnvArgs) -> Result<ExitCode> {
             output,
             check,
         } => replay(&input, output.as_deref(), check),
+    }
+}
+
+fn print_fields(fields: &[Field]) {
+    if fields.is_empty() {
+        println!("  (none)");
+    }
+    for f in fields {
+        println!("  {:<15} {:<40} {}", f.name, f.default, f.help);
     }
 }
 

@@ -33,6 +33,7 @@ pub fn run(cmd: EvalCmd) -> Result<ExitCode> {
             "adversary": opponent.describe(),
             "difficulty": settings.difficulty,
             "physics": settings.physics,
+            "perturb": settings.perturb,
             "stats": s,
             "returns": report.returns,
         });
@@ -54,7 +55,7 @@ pub fn run(cmd: EvalCmd) -> Result<ExitCode> {
             "adversary: {}, D = {}; physics: {}",
             opponent.describe(),
             settings.difficulty,
-            physics_changes(&settings.physics)
+            physics_changes(&settings.physics, &settings.perturb)
         );
         println!(
             "return: mean {:.1} (95% CI [{:.1}, {:.1}]), std {:.1}, min {:.1}, 5% {:.1}, median {:.1}, max {:.1}",

@@ -2,7 +2,8 @@
 
 use super::options::{prepare, EvalArgs};
 use anyhow::{bail, Context, Result};
-use ara3c::env::pendulum::Impact;
+use ara3c::env::perturb::Impact;
+use ara3c::env::registry;
 use ara3c::experiments::eval;
 use ara3c::experiments::figures;
 use ara3c::experiments::plot::{self, Chart, Series};
@@ -158,8 +159,8 @@ const DEFAULT_IMPACT: Impact = Impact {
 
 pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
     let (mut actor, settings, mut opponent) = prepare(&cmd.policy, &cmd.eval)?;
-    // `--impact TORQUE@STEP:STEPS` (a physics flag) says which impact; it defaults to 6@300:5.
-    let impact = cmd.eval.physics.impact.unwrap_or(DEFAULT_IMPACT);
+    // `--impact TORQUE@STEP:STEPS` (a perturbation flag) says which impact; default 6@300:5.
+    let impact = cmd.eval.physics.impact().unwrap_or(DEFAULT_IMPACT);
     let r = recover::recover(&mut actor, &mut opponent, &settings, impact, cmd.steps)?;
     let csv = r.per_step_csv();
     write(&cmd.out.join("recover.csv"), &csv)?;
@@ -253,30 +254,31 @@ pub fn run_plot(cmd: PlotCmd) -> Result<ExitCode> {
                 0,
                 Some(&mut trace),
             )?;
-            let dt = settings.physics.dt;
+            let spec = registry::spec(&settings.env, &settings.physics)?;
             let title = format!(
                 "{} vs {} (D = {})",
                 run_dir.display(),
                 opponent.describe(),
                 settings.difficulty
             );
-            let (panels, phase) = figures::trace_charts(&trace, dt, &title);
+            let (panels, phase) = figures::trace_charts(&trace, &spec, &title);
             plot::stacked_charts(&cmd.out, &panels)?;
-            let phase_path = cmd.out.with_file_name(format!(
-                "{}-phase.png",
-                cmd.out
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_else(|| "plot".into())
-            ));
-            plot::line_chart(&phase_path, &phase)?;
-            write(&csv_path, &figures::trace_csv(&trace, dt))?;
-            println!(
-                "wrote {}, {} and {}",
-                cmd.out.display(),
-                phase_path.display(),
-                csv_path.display()
-            );
+            let mut wrote = vec![cmd.out.display().to_string()];
+            // A phase portrait only where the state has an angle and its rate.
+            if let Some(phase) = &phase {
+                let phase_path = cmd.out.with_file_name(format!(
+                    "{}-phase.png",
+                    cmd.out
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_else(|| "plot".into())
+                ));
+                plot::line_chart(&phase_path, phase)?;
+                wrote.push(phase_path.display().to_string());
+            }
+            write(&csv_path, &figures::trace_csv(&trace, &spec))?;
+            wrote.push(csv_path.display().to_string());
+            println!("wrote {}", wrote.join(", "));
         }
         _ => bail!(
             "give --runs RUN[,RUN...] for training curves or --trace RUN for an episode trace"

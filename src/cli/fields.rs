@@ -108,9 +108,40 @@ pub fn collect(m: &ArgMatches, groups: &[Group]) -> Result<toml::Table, clap::Er
 }
 
 /// Declares a clap `Args` type whose flags are the fields of `$groups` (an expression giving a
-/// `Vec<Group>`), collected into a TOML table of overrides.
+/// `Vec<Group>`), collected into a TOML table of overrides. With `check = f`, `f(&table)`
+/// (returning `Result<(), String>`) vets the values while the command line is parsed, for
+/// tables whose struct is known without context (the perturbations), so a bad value is a usage
+/// error before any work starts.
 #[allow(unused_macros)]
 macro_rules! field_flags {
+    ($(#[$meta:meta])* $name:ident, $groups:expr, check = $check:path) => {
+        $(#[$meta])*
+        #[derive(Clone, Debug, Default)]
+        pub struct $name(pub toml::Table);
+
+        impl clap::FromArgMatches for $name {
+            fn from_arg_matches(m: &clap::ArgMatches) -> Result<Self, clap::Error> {
+                let table = $crate::cli::fields::collect(m, &$groups)?;
+                $check(&table).map_err(|why| {
+                    clap::Error::raw(clap::error::ErrorKind::InvalidValue, format!("{why}\n"))
+                })?;
+                Ok($name(table))
+            }
+            fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> Result<(), clap::Error> {
+                *self = Self::from_arg_matches(m)?;
+                Ok(())
+            }
+        }
+
+        impl clap::Args for $name {
+            fn augment_args(cmd: clap::Command) -> clap::Command {
+                $crate::cli::fields::add_flags(cmd, &$groups)
+            }
+            fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+                Self::augment_args(cmd)
+            }
+        }
+    };
     ($(#[$meta:meta])* $name:ident, $groups:expr) => {
         $(#[$meta])*
         #[derive(Clone, Debug, Default)]

@@ -1,9 +1,11 @@
-//! Options shared by the commands and by the experiment drivers (sweep, recover, reproduce):
-//! physics overrides and evaluation settings. They derive clap's `Args` so that the command line
-//! uses them as they are and a sweep or the reproduction builds them in code the same way.
+//! Options shared by the commands: environment parameters and perturbations (flags derived from
+//! the registry's and the perturbations' field tables) and evaluation settings.
 
+use super::fields::{field_flags, Group};
 use anyhow::{bail, Context, Result};
-use ara3c::env::pendulum::{ActuatorModel, Impact, PendulumConfig};
+use ara3c::env::params::EnvParams;
+use ara3c::env::perturb::{Impact, Perturbations};
+use ara3c::env::registry;
 use ara3c::experiments::eval::{EvalSettings, Opponent};
 use ara3c::run;
 use ara3c::run::config::TrainConfig;
@@ -19,80 +21,68 @@ macro_rules! apply_flags {
 }
 pub(crate) use apply_flags;
 
-/// Physical variations of the environment (each overrides the config / the run's value).
-#[derive(Args, Clone, Debug, Default)]
-pub struct PhysicsArgs {
-    /// Gravity (m/s^2).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub g: Option<f64>,
-    /// Rod mass (kg).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub m: Option<f64>,
-    /// Rod length (m).
-    #[arg(
-        long = "length",
-        help_heading = "Physics",
-        allow_negative_numbers = true
-    )]
-    pub l: Option<f64>,
-    /// Integration step (s).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub dt: Option<f64>,
-    /// Speed limit (rad/s).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub max_speed: Option<f64>,
-    /// Actuator limit (N m).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub max_torque: Option<f64>,
-    /// Episode length (steps).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub time_limit: Option<usize>,
-    /// single-actuator | two-motors.
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub actuator: Option<ActuatorModel>,
-    /// Point mass at the rod's end (kg).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub end_mass: Option<f64>,
-    /// Viscous damping (N m s/rad).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub damping: Option<f64>,
-    /// Coulomb friction torque (N m).
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub friction: Option<f64>,
-    /// Std of Gaussian noise on the protagonist's torque.
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub actuator_noise: Option<f64>,
-    /// Std of Gaussian noise on each observation value.
-    #[arg(long, help_heading = "Physics", allow_negative_numbers = true)]
-    pub obs_noise: Option<f64>,
-    /// External torque TORQUE@STEP:STEPS, e.g. 6@100:5.
-    #[arg(long, help_heading = "Physics", allow_hyphen_values = true)]
-    pub impact: Option<Impact>,
-    /// Reset range of θ, LOW,HIGH (0 = upright), e.g. -0.1,0.1 to start near the top.
-    #[arg(long, help_heading = "Physics", allow_hyphen_values = true, value_parser = parse_range)]
-    pub init_theta: Option<[f64; 2]>,
-    /// Reset range of θ̇, LOW,HIGH.
-    #[arg(long, help_heading = "Physics", allow_hyphen_values = true, value_parser = parse_range)]
-    pub init_thetadot: Option<[f64; 2]>,
+/// The flag groups of every command that builds an environment: the parameters of every
+/// registered environment (each name once; an environment refuses the ones it does not have)
+/// and the perturbations.
+fn environment_groups() -> Vec<Group> {
+    vec![
+        Group {
+            table: Some("physics"),
+            heading: "Environment parameters (see `ara3c env list`)",
+            fields: registry::all_parameters(),
+        },
+        Group {
+            table: Some("perturb"),
+            heading: "Perturbations",
+            fields: Perturbations::fields(),
+        },
+    ]
 }
 
-/// `LOW,HIGH` as two numbers (the physics validation checks their order).
-fn parse_range(s: &str) -> Result<[f64; 2], String> {
-    let bad = || format!("`{s}` is not a range LOW,HIGH, e.g. -0.1,0.1");
-    let (lo, hi) = s.split_once(',').ok_or_else(bad)?;
-    Ok([
-        lo.trim().parse().map_err(|_| bad())?,
-        hi.trim().parse().map_err(|_| bad())?,
-    ])
+/// Vets the perturbation flags while parsing (they are the same for every environment).
+fn check_perturb(table: &toml::Table) -> Result<(), String> {
+    match table.get("perturb").and_then(|v| v.as_table()) {
+        Some(p) => Perturbations::default()
+            .merged(p)
+            .map(|_| ())
+            .map_err(|e| e.to_string()),
+        None => Ok(()),
+    }
 }
+
+field_flags!(
+    /// Environment parameters and perturbations given as flags, derived from the environments'
+    /// and the perturbations' field tables: a TOML table with `physics` and `perturb`
+    /// sub-tables, merged over a config's or a run's.
+    PhysicsArgs,
+    environment_groups(),
+    check = check_perturb
+);
 
 impl PhysicsArgs {
-    pub fn apply(&self, p: &mut PendulumConfig) {
-        apply_flags!(self, p; g, m, l, dt, max_speed, max_torque, time_limit, actuator, end_mass,
-            damping, friction, actuator_noise, obs_noise, init_theta, init_thetadot);
-        if let Some(i) = self.impact {
-            p.impact = Some(i);
+    fn sub(&self, name: &str) -> Option<&toml::Table> {
+        self.0.get(name).and_then(|v| v.as_table())
+    }
+
+    /// Merges the flags given over `physics` and `perturb`.
+    pub fn apply(&self, physics: &mut EnvParams, perturb: &mut Perturbations) {
+        if let Some(p) = self.sub("physics") {
+            physics.merge(p.clone());
         }
+        if let Some(p) = self.sub("perturb") {
+            // Vetted when the flags were parsed (each key alone fits any Perturbations).
+            if let Ok(merged) = perturb.merged(p) {
+                *perturb = merged;
+            }
+        }
+    }
+
+    /// The impact `--impact` asked for, if given.
+    pub fn impact(&self) -> Option<Impact> {
+        let p = self.sub("perturb")?;
+        p.contains_key("impact")
+            .then(|| Perturbations::default().merged(p).ok()?.impact)
+            .flatten()
     }
 }
 
@@ -152,7 +142,11 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
         .as_ref()
         .map(|c| c.physics.clone())
         .unwrap_or_default();
-    args.physics.apply(&mut physics);
+    let mut perturb = run_cfg
+        .as_ref()
+        .map(|c| c.perturb.clone())
+        .unwrap_or_default();
+    args.physics.apply(&mut physics, &mut perturb);
     let opponent = match args.adversary.as_str() {
         "none" => Opponent::None,
         "random" => Opponent::Random,
@@ -191,6 +185,7 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
     let settings = EvalSettings {
         env,
         physics,
+        perturb,
         difficulty: args.difficulty.unwrap_or(default_d),
         episodes: args.episodes,
         seed: args.seed,
@@ -199,16 +194,14 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
     Ok((Actor::new(file.protagonist), settings, opponent))
 }
 
-/// The non-default physics, as `name=value` pairs.
-pub fn physics_changes(p: &PendulumConfig) -> String {
-    let d = serde_json::to_value(PendulumConfig::default()).unwrap_or_default();
-    let v = serde_json::to_value(p).unwrap_or_default();
-    let mut out = vec![];
-    if let (Some(d), Some(v)) = (d.as_object(), v.as_object()) {
-        for (k, val) in v {
-            if d.get(k) != Some(val) {
-                out.push(format!("{k}={val}"));
-            }
+/// The parameters and perturbations that differ from the defaults, as `name=value` pairs.
+pub fn physics_changes(physics: &EnvParams, perturb: &Perturbations) -> String {
+    let mut out: Vec<String> = physics.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let d = toml::Table::try_from(Perturbations::default()).unwrap_or_default();
+    let p = toml::Table::try_from(perturb).unwrap_or_default();
+    for (k, v) in &p {
+        if d.get(k) != Some(v) {
+            out.push(format!("{k}={v}"));
         }
     }
     if out.is_empty() {

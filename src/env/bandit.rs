@@ -4,7 +4,10 @@
 //! the best action is `target`; with one, the adversary's best reply to μ is to push away from
 //! the target by its whole bound, and the protagonist's best action is still `target`.
 
-use super::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
+use super::params::EnvParams;
+use super::registry::EnvEntry;
+use super::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use crate::fields::Field;
 
 /// The best action; far enough inside ±2 that clipping the sampled actions biases nothing.
 pub const TARGET: f64 = 0.5;
@@ -18,18 +21,49 @@ pub struct Bandit {
     done: bool,
 }
 
+/// The bandit has no parameters: its table is empty, so any `[physics]` key is an error.
+pub fn fields() -> Vec<Field> {
+    vec![]
+}
+
+fn spec(name: &str) -> EnvSpec {
+    EnvSpec {
+        name: name.to_string(),
+        obs_dim: 1,
+        action_dim: 1,
+        adversary_dim: 1,
+        action_bound: 2.0,
+        adversary_bound: 0.0,
+        time_limit: 1,
+        seconds_per_step: None,
+        state_names: vec![],
+        action_names: names(&["a"]),
+        adversary_names: names(&["b"]),
+    }
+}
+
+/// Refuses any parameter (the bandit has none), naming it.
+fn check_params(p: &EnvParams) -> Result<(), EnvError> {
+    p.parse::<serde::de::IgnoredAny>("bandit", &fields(), &[])
+        .map(|_| ())
+}
+
+/// The bandit in the registry.
+pub const ENTRY: EnvEntry = EnvEntry {
+    name: "bandit",
+    description: "one-step game with a known optimum (best action 0.5), for testing learners; no parameters",
+    parameters: fields,
+    spec: |p| check_params(p).map(|_| spec("bandit")),
+    make: |p| {
+        check_params(p)?;
+        Ok(Box::new(Bandit::new("bandit")))
+    },
+};
+
 impl Bandit {
     pub fn new(name: &str) -> Self {
         Bandit {
-            spec: EnvSpec {
-                name: name.to_string(),
-                obs_dim: 1,
-                action_dim: 1,
-                adversary_dim: 1,
-                action_bound: 2.0,
-                adversary_bound: 0.0,
-                time_limit: 1,
-            },
+            spec: spec(name),
             obs: [1.0],
             applied_p: [0.0],
             applied_a: [0.0],

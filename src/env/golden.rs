@@ -4,7 +4,9 @@
 //! This is how the environments are proved exact against Gymnasium and gym, and how a user can
 //! check the environment against trajectories recorded from any other implementation.
 
+use crate::env::params::EnvParams;
 use crate::env::pendulum::PendulumConfig;
+use crate::env::perturb::Perturbations;
 use crate::env::registry;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -82,13 +84,19 @@ pub fn replay(case: &Case) -> Result<Case> {
     let physics = PendulumConfig {
         g: case.g,
         m: case.m,
-        l: case.l,
+        length: case.l,
         // The case decides the length, not the default time limit.
         time_limit: case.actions.len().max(1),
         ..PendulumConfig::default()
     };
-    let mut env =
-        registry::make(name, &physics, 0.0).with_context(|| format!("case `{}`", case.name))?;
+    // No perturbation: the environment runs unwrapped, exactly the reference formulas.
+    let mut env = registry::make(
+        name,
+        &EnvParams::of(&physics),
+        &Perturbations::default(),
+        0.0,
+    )
+    .with_context(|| format!("case `{}`", case.name))?;
     env.set_state(&case.init)
         .with_context(|| format!("case `{}`", case.name))?;
     let mut out = Case {

@@ -11,12 +11,19 @@
 //! message. Errors are values ([`EnvError`]), never panics: a NaN action or a dropped connection
 //! must reach the user as one clear line.
 //!
-//! A new environment is one new file implementing [`Env`], plus one line in [`registry`].
+//! A new environment is one new file implementing [`Env`] and exporting its
+//! [`registry::EnvEntry`] (name, parameter table, spec, constructor), plus its `mod` line here
+//! and one line in [`registry::ENVIRONMENTS`]. Perturbations (noise, delays, impacts) are
+//! wrappers ([`wrappers`]) that every environment gets for free.
 
 pub mod bandit;
 pub mod golden;
+pub mod params;
 pub mod pendulum;
+pub mod perturb;
+pub mod point_mass;
 pub mod registry;
+pub mod wrappers;
 
 use thiserror::Error;
 
@@ -45,8 +52,12 @@ pub enum EnvError {
     InvalidState(String),
     #[error("unknown environment `{0}` (run `ara3c env list` to see the environments)")]
     Unknown(String),
+    /// A remote environment lost its connection. No environment produces it yet, but a step
+    /// may return it at any time: callers must treat every step as fallible.
     #[error("environment connection failed: {0}")]
     Connection(String),
+    #[error("{0} takes no external force, so it cannot apply an impact")]
+    NoExternalForce(String),
 }
 
 /// Sizes and bounds of an environment, fixed for its lifetime.
@@ -65,6 +76,42 @@ pub struct EnvSpec {
     pub adversary_bound: f64,
     /// Steps after which an episode is truncated (`truncated = true`, not a termination).
     pub time_limit: usize,
+    /// Simulated seconds per step, for time axes and settling times; `None` when the task has
+    /// no clock (then plots count steps).
+    pub seconds_per_step: Option<f64>,
+    /// Names of the values of [`Env::state`], e.g. `["theta", "thetadot"]`: traces record the
+    /// state under these names, and an experiment that needs an angle asks for `theta` here.
+    pub state_names: Vec<String>,
+    /// Names of the protagonist's action values (`action_dim` of them).
+    pub action_names: Vec<String>,
+    /// Names of the adversary's action values (`adversary_dim` of them).
+    pub adversary_names: Vec<String>,
+}
+
+impl EnvSpec {
+    /// The index of the state value called `name`, if the environment has one.
+    pub fn state_index(&self, name: &str) -> Option<usize> {
+        self.state_names.iter().position(|n| n == name)
+    }
+
+    /// Seconds per step, or 1 when the task has no clock (so time axes count steps).
+    pub fn time_step(&self) -> f64 {
+        self.seconds_per_step.unwrap_or(1.0)
+    }
+
+    /// The label of a time axis in the units of [`EnvSpec::time_step`].
+    pub fn time_label(&self) -> &'static str {
+        if self.seconds_per_step.is_some() {
+            "time (s)"
+        } else {
+            "step"
+        }
+    }
+}
+
+/// Owned names from string literals, for building specs.
+pub fn names(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| s.to_string()).collect()
 }
 
 /// The result of one step. Slices borrow the environment's own buffers.
@@ -104,6 +151,14 @@ pub trait Env: Send {
 
     /// Changes the adversary's bound (difficulty × max torque) between episodes, for schedules.
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError>;
+
+    /// Sets an external force (for the pendulum a torque in N·m, one value) that acts on every
+    /// following step until it is set again; reset and `set_state` clear it. It bypasses the
+    /// actuator: it is not clipped and not in the action cost. The impact wrapper drives it.
+    /// Environments that take no external force keep this default, which refuses clearly.
+    fn set_external_force(&mut self, _force: &[f64]) -> Result<(), EnvError> {
+        Err(EnvError::NoExternalForce(self.spec().name.clone()))
+    }
 }
 
 /// Checks an action slice: length and finiteness. Shared by every environment so that the

@@ -2,7 +2,7 @@
 //! 2017 `Pendulum-v0` (the AR-A3C paper's), plus the physical variations robustness tests need.
 //!
 //! # Exactness
-//! With default physics (no end mass, damping, friction, noise or impact, no adversary) a step
+//! With default physics (no end mass, damping, friction or external force, no adversary) a step
 //! reproduces the reference implementations bit for bit (`../shared/golden/`):
 //! - `v1`: Gymnasium receives a float32 action and NumPy 2 treats Python-float scalars as "weak",
 //!   so the torque term `3/(m l²)·u` and the action cost `0.001·u²` are float32, the rest float64.
@@ -20,8 +20,15 @@
 //! A point mass `m_c` at the rod's end (the paper's clog) gives inertia about the pivot
 //! `I = m l²/3 + m_c l²` and gravity torque `(m/2 + m_c) g l sin θ`; with `m_c = 0` these reduce
 //! to gym's `3g/(2l)` and `3/(m l²)` (and then gym's own expressions are used). Viscous damping
-//! `−b θ̇` and Coulomb friction `−μ sign θ̇` are torques; the external impact is a torque over a step
-//! range that bypasses the actuator (it is not clipped and not in the action cost).
+//! `−b θ̇` and Coulomb friction `−μ sign θ̇` are torques; an external torque
+//! ([`Env::set_external_force`], driven by the impact wrapper) bypasses the actuator (it is not
+//! clipped and not in the action cost). Noise, delays and impacts are perturbations, not physics:
+//! they are wrappers ([`super::wrappers`]) over any environment.
+//!
+//! # Parameters
+//! [`PendulumConfig`] is read from the generic [`EnvParams`] (`[physics]` of a config file) and
+//! declared once in [`PendulumConfig::fields`], from which the flags, `ara3c env list` and the
+//! sweepable names are derived.
 //!
 //! # The two players
 //! The adversary's torque is clipped to ±D·max_torque (D = difficulty). How the torques reach the
@@ -29,11 +36,13 @@
 //! results were produced that way (its code sent the sum to gym, which clipped it to ±2);
 //! `two-motors` models the dual-motor rig of section 4.4.
 
-use super::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
+use super::params::EnvParams;
+use super::registry::EnvEntry;
+use super::{check_action, check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
 use crate::checks;
+use crate::fields::{Field, Kind};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::fmt;
@@ -84,46 +93,6 @@ impl fmt::Display for ActuatorModel {
     }
 }
 
-/// An external torque of `torque` N·m applied on steps `start .. start + steps` of an episode
-/// (steps counted from 0). Written `TORQUE@STEP:STEPS` on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Impact {
-    pub torque: f64,
-    pub start: usize,
-    pub steps: usize,
-}
-
-impl Impact {
-    fn active(&self, step: usize) -> bool {
-        step >= self.start && step - self.start < self.steps
-    }
-}
-
-impl FromStr for Impact {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("invalid impact `{s}`: expected TORQUE@STEP:STEPS, e.g. 6@100:5");
-        let (torque, rest) = s.split_once('@').ok_or_else(bad)?;
-        let (start, steps) = rest.split_once(':').ok_or_else(bad)?;
-        let torque: f64 = torque.trim().parse().map_err(|_| bad())?;
-        if !torque.is_finite() {
-            return Err(bad());
-        }
-        Ok(Impact {
-            torque,
-            start: start.trim().parse().map_err(|_| bad())?,
-            steps: steps.trim().parse().map_err(|_| bad())?,
-        })
-    }
-}
-
-impl fmt::Display for Impact {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}@{}:{}", self.torque, self.start, self.steps)
-    }
-}
-
 /// Physical and game parameters of the pendulum. Defaults are Gymnasium's / gym's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -132,8 +101,9 @@ pub struct PendulumConfig {
     pub g: f64,
     /// Rod mass (kg).
     pub m: f64,
-    /// Rod length (m).
-    pub l: f64,
+    /// Rod length (m). Earlier versions called it `l`, which is still read.
+    #[serde(alias = "l")]
+    pub length: f64,
     /// Integration step (s).
     pub dt: f64,
     /// Angular speed limit (rad/s).
@@ -153,13 +123,6 @@ pub struct PendulumConfig {
     pub damping: f64,
     /// Coulomb friction torque (N·m).
     pub friction: f64,
-    /// Standard deviation of Gaussian noise added to the protagonist's torque before the
-    /// actuator (the paper's "system inherent noise").
-    pub actuator_noise: f64,
-    /// Standard deviation of Gaussian noise added to each observation component.
-    pub obs_noise: f64,
-    /// An external torque over a step range.
-    pub impact: Option<Impact>,
 }
 
 impl Default for PendulumConfig {
@@ -167,7 +130,7 @@ impl Default for PendulumConfig {
         PendulumConfig {
             g: 10.0,
             m: 1.0,
-            l: 1.0,
+            length: 1.0,
             dt: 0.05,
             max_speed: 8.0,
             max_torque: 2.0,
@@ -178,9 +141,6 @@ impl Default for PendulumConfig {
             end_mass: 0.0,
             damping: 0.0,
             friction: 0.0,
-            actuator_noise: 0.0,
-            obs_noise: 0.0,
-            impact: None,
         }
     }
 }
@@ -197,7 +157,7 @@ impl PendulumConfig {
     pub fn validate(&self) -> Result<(), EnvError> {
         let positive = [
             ("m", self.m),
-            ("l", self.l),
+            ("length", self.length),
             ("dt", self.dt),
             ("max_speed", self.max_speed),
             ("max_torque", self.max_torque),
@@ -209,8 +169,6 @@ impl PendulumConfig {
             ("end_mass", self.end_mass),
             ("damping", self.damping),
             ("friction", self.friction),
-            ("actuator_noise", self.actuator_noise),
-            ("obs_noise", self.obs_noise),
         ];
         if let Some((name, why)) = checks::first_negative(&non_negative) {
             return Err(invalid(name, why));
@@ -237,12 +195,102 @@ impl PendulumConfig {
                 ));
             }
         }
-        if let Some(impact) = &self.impact {
-            if !impact.torque.is_finite() {
-                return Err(invalid("impact", "torque must be a finite number"));
+        Ok(())
+    }
+
+    /// The parameter table: one line per field of this struct.
+    pub fn fields() -> Vec<Field> {
+        let d = PendulumConfig::default();
+        let range = |[lo, hi]: [f64; 2]| format!("{lo},{hi}");
+        vec![
+            Field::new("g", Kind::Float, d.g, "gravity (m/s^2)"),
+            Field::new("m", Kind::Float, d.m, "rod mass (kg)"),
+            Field::new("length", Kind::Float, d.length, "rod length (m)"),
+            Field::new("dt", Kind::Float, d.dt, "integration step (s)"),
+            Field::new("max_speed", Kind::Float, d.max_speed, "speed limit (rad/s)"),
+            Field::new(
+                "max_torque",
+                Kind::Float,
+                d.max_torque,
+                "actuator limit = protagonist bound (N m)",
+            ),
+            Field::new(
+                "time_limit",
+                Kind::Int,
+                d.time_limit,
+                "steps before truncation",
+            ),
+            Field::new(
+                "init_theta",
+                Kind::Range,
+                range(d.init_theta),
+                "reset range of theta, LOW,HIGH (0 = upright)",
+            ),
+            Field::new(
+                "init_thetadot",
+                Kind::Range,
+                range(d.init_thetadot),
+                "reset range of theta-dot, LOW,HIGH",
+            ),
+            Field::new(
+                "actuator",
+                Kind::Text,
+                d.actuator,
+                "single-actuator (paper's simulation) | two-motors (rig)",
+            ),
+            Field::new(
+                "end_mass",
+                Kind::Float,
+                d.end_mass,
+                "point mass at the rod's end (kg), the paper's clog",
+            ),
+            Field::new(
+                "damping",
+                Kind::Float,
+                d.damping,
+                "viscous damping (N m s/rad)",
+            ),
+            Field::new(
+                "friction",
+                Kind::Float,
+                d.friction,
+                "Coulomb friction torque (N m)",
+            ),
+        ]
+    }
+
+    /// Reads and validates the pendulum's parameters from the generic table; `env` names the
+    /// environment in errors. Keys that were physics before they became perturbations get an
+    /// error that says where they went.
+    pub fn from_params(params: &EnvParams, env: &str) -> Result<Self, EnvError> {
+        for moved in ["obs_noise", "actuator_noise", "impact"] {
+            if params.get(moved).is_some() {
+                return Err(invalid(
+                    moved,
+                    "is a perturbation now, not physics: set it in [perturb] (or by its flag)",
+                ));
             }
         }
-        Ok(())
+        let cfg: PendulumConfig = params.parse(env, &Self::fields(), &["l"])?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The spec of a pendulum with these parameters.
+    fn spec(&self, name: &str) -> EnvSpec {
+        EnvSpec {
+            name: name.to_string(),
+            obs_dim: 3,
+            action_dim: 1,
+            adversary_dim: 1,
+            action_bound: self.max_torque,
+            adversary_bound: 0.0,
+            time_limit: self.time_limit,
+            seconds_per_step: Some(self.dt),
+            state_names: names(&["theta", "thetadot"]),
+            action_names: names(&["torque"]),
+            adversary_names: names(&["torque"]),
+        }
     }
 
     /// Whether the physics are exactly the reference's (then gym's own formula is used).
@@ -300,12 +348,14 @@ pub struct Pendulum {
     obs: [f64; 3],
     applied_p: [f64; 1],
     applied_a: [f64; 1],
+    /// External torque on the following steps ([`Env::set_external_force`]); 0 = none.
+    external_torque: f64,
 }
 
 impl Pendulum {
     pub fn new(version: Version, cfg: PendulumConfig, name: &str) -> Result<Self, EnvError> {
         cfg.validate()?;
-        let (g, m, l, mc) = (cfg.g, cfg.m, cfg.l, cfg.end_mass);
+        let (g, m, l, mc) = (cfg.g, cfg.m, cfg.length, cfg.end_mass);
         let (grav, torque_coef) = if cfg.is_reference_body() {
             let torque_coef = 3.0 / (m * (l * l));
             match version {
@@ -320,15 +370,7 @@ impl Pendulum {
                 Version::V0 => (-grav, 1.0 / inertia),
             }
         };
-        let spec = EnvSpec {
-            name: name.to_string(),
-            obs_dim: 3,
-            action_dim: 1,
-            adversary_dim: 1,
-            action_bound: cfg.max_torque,
-            adversary_bound: 0.0,
-            time_limit: cfg.time_limit,
-        };
+        let spec = cfg.spec(name);
         Ok(Pendulum {
             version,
             cfg,
@@ -345,6 +387,7 @@ impl Pendulum {
             obs: [0.0; 3],
             applied_p: [0.0],
             applied_a: [0.0],
+            external_torque: 0.0,
         })
     }
 
@@ -361,22 +404,11 @@ impl Pendulum {
         self.steps
     }
 
-    fn noise(&mut self, std: f64) -> f64 {
-        let z: f64 = self.rng.sample(StandardNormal);
-        std * z
-    }
-
     /// Writes the observation of the current state, caching sin θ for the next step.
     fn observe(&mut self) {
         let (s, c) = self.theta.sin_cos();
         self.sin_theta = s;
         let mut obs = [c, s, self.thetadot];
-        if self.cfg.obs_noise > 0.0 {
-            let std = self.cfg.obs_noise;
-            for o in &mut obs {
-                *o += self.noise(std);
-            }
-        }
         if self.version == Version::V1 {
             // Gymnasium returns float32 observations.
             for o in &mut obs {
@@ -390,6 +422,7 @@ impl Pendulum {
         self.steps = 0;
         self.started = true;
         self.done = false;
+        self.external_torque = 0.0;
         self.observe();
         &self.obs
     }
@@ -416,10 +449,7 @@ impl Env for Pendulum {
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let max_t = self.cfg.max_torque;
-        let mut a_p = protagonist[0];
-        if self.cfg.actuator_noise > 0.0 {
-            a_p += self.noise(self.cfg.actuator_noise);
-        }
+        let a_p = protagonist[0];
         let adv_bound = self.spec.adversary_bound;
         let a_a = adversary
             .first()
@@ -461,12 +491,8 @@ impl Env for Pendulum {
             Version::V1 => self.grav * self.sin_theta,
             Version::V0 => self.grav * (th + PI).sin(),
         };
-        let mut external = 0.0;
-        if let Some(impact) = &self.cfg.impact {
-            if impact.active(self.steps) {
-                external += impact.torque;
-            }
-        }
+        // Zero unless an impact pushes; then exactly the old `0.0 + torque`.
+        let mut external = self.external_torque;
         if self.cfg.damping != 0.0 {
             external -= self.cfg.damping * thdot;
         }
@@ -525,7 +551,49 @@ impl Env for Pendulum {
         self.spec.adversary_bound = difficulty * self.cfg.max_torque;
         Ok(())
     }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        check_action("external force", force, 1)?;
+        self.external_torque = force[0];
+        Ok(())
+    }
 }
+
+fn spec_v1(p: &EnvParams) -> Result<EnvSpec, EnvError> {
+    Ok(PendulumConfig::from_params(p, "pendulum-v1")?.spec("pendulum-v1"))
+}
+
+fn make_v1(p: &EnvParams) -> Result<Box<dyn Env>, EnvError> {
+    let cfg = PendulumConfig::from_params(p, "pendulum-v1")?;
+    Ok(Box::new(Pendulum::new(Version::V1, cfg, "pendulum-v1")?))
+}
+
+fn spec_v0(p: &EnvParams) -> Result<EnvSpec, EnvError> {
+    Ok(PendulumConfig::from_params(p, "pendulum-v0")?.spec("pendulum-v0"))
+}
+
+fn make_v0(p: &EnvParams) -> Result<Box<dyn Env>, EnvError> {
+    let cfg = PendulumConfig::from_params(p, "pendulum-v0")?;
+    Ok(Box::new(Pendulum::new(Version::V0, cfg, "pendulum-v0")?))
+}
+
+/// Gymnasium's `Pendulum-v1` in the registry.
+pub const V1: EnvEntry = EnvEntry {
+    name: "pendulum-v1",
+    description: "Gymnasium Pendulum-v1 swing-up as a two-player game (clips the speed before integrating the angle)",
+    parameters: PendulumConfig::fields,
+    spec: spec_v1,
+    make: make_v1,
+};
+
+/// gym's 2017 `Pendulum-v0` (the paper's) in the registry.
+pub const V0: EnvEntry = EnvEntry {
+    name: "pendulum-v0",
+    description: "gym's 2017 Pendulum-v0, the AR-A3C paper's (integrates the angle before clipping the speed)",
+    parameters: PendulumConfig::fields,
+    spec: spec_v0,
+    make: make_v0,
+};
 
 #[cfg(test)]
 mod tests {
@@ -548,16 +616,6 @@ mod tests {
             assert!((-PI..PI).contains(&y), "{x} -> {y}");
             let turns = (x - y) / (2.0 * PI);
             assert!((turns - turns.round()).abs() < 1e-9);
-        }
-    }
-
-    #[test]
-    fn impact_parses_and_rejects() {
-        let i: Impact = "6.5@100:5".parse().unwrap();
-        assert_eq!((i.torque, i.start, i.steps), (6.5, 100, 5));
-        assert!(i.active(100) && i.active(104) && !i.active(105) && !i.active(99));
-        for bad in ["6", "6@1", "x@1:2", "6@-1:2", "nan@1:1"] {
-            assert!(bad.parse::<Impact>().is_err(), "{bad}");
         }
     }
 }

@@ -1,130 +1,84 @@
-//! Environment names → constructors. Adding an environment is one entry here.
+//! The one table of environments: each entry gives a name, its parameter table, its spec and its
+//! constructor. Adding an environment is one file that exports an [`EnvEntry`] plus one line in
+//! [`ENVIRONMENTS`].
+//!
+//! Why the spec is its own function: the learner, the policy file and the run directory need the
+//! spaces and bounds before (or without) stepping, and an environment served over the network may
+//! be slow to build or absent; the spec comes from the parameters alone.
 
-use super::bandit::Bandit;
-use super::pendulum::{Pendulum, PendulumConfig, Version};
-use super::{Env, EnvError};
+use super::params::EnvParams;
+use super::perturb::Perturbations;
+use super::{bandit, pendulum, point_mass};
+use super::{Env, EnvError, EnvSpec};
+use crate::fields::Field;
 
 /// A registered environment.
 pub struct EnvEntry {
     pub name: &'static str,
     pub description: &'static str,
+    /// Its parameters (`[physics]`): names, kinds, defaults, meanings.
+    pub parameters: fn() -> Vec<Field>,
+    /// Its spec from the parameters, without building it (validates the parameters).
+    pub spec: fn(&EnvParams) -> Result<EnvSpec, EnvError>,
+    /// Builds it at difficulty 0, unwrapped.
+    pub make: fn(&EnvParams) -> Result<Box<dyn Env>, EnvError>,
 }
 
-/// Every environment `make` knows, in the order `ara3c env list` shows them.
+/// Every environment, in the order `ara3c env list` shows them.
 pub const ENVIRONMENTS: &[EnvEntry] = &[
-    EnvEntry {
-        name: "pendulum-v1",
-        description: "Gymnasium Pendulum-v1 swing-up as a two-player game (clips the speed before integrating the angle)",
-    },
-    EnvEntry {
-        name: "pendulum-v0",
-        description: "gym's 2017 Pendulum-v0, the AR-A3C paper's (integrates the angle before clipping the speed)",
-    },
-    EnvEntry {
-        name: "bandit",
-        description: "one-step game with a known optimum (best action 0.5), for testing learners; ignores the physics",
-    },
+    pendulum::V1,
+    pendulum::V0,
+    bandit::ENTRY,
+    point_mass::ENTRY,
 ];
 
-/// The pendulum dynamics a registered name stands for.
-pub fn pendulum_version(name: &str) -> Result<Version, EnvError> {
-    match name {
-        "pendulum-v1" => Ok(Version::V1),
-        "pendulum-v0" => Ok(Version::V0),
-        _ => Err(EnvError::Unknown(name.to_string())),
-    }
-}
-
-/// Builds environment `name` with the given physics, its adversary bounded by `difficulty`.
-pub fn make(
-    name: &str,
-    physics: &PendulumConfig,
-    difficulty: f64,
-) -> Result<Box<dyn Env>, EnvError> {
-    let mut env: Box<dyn Env> = match name {
-        "bandit" => Box::new(Bandit::new(name)),
-        _ => Box::new(Pendulum::new(
-            pendulum_version(name)?,
-            physics.clone(),
-            name,
-        )?),
-    };
-    env.set_difficulty(difficulty)?;
-    Ok(env)
+/// The entry called `name`.
+pub fn entry(name: &str) -> Result<&'static EnvEntry, EnvError> {
+    ENVIRONMENTS
+        .iter()
+        .find(|e| e.name == name)
+        .ok_or_else(|| EnvError::Unknown(name.to_string()))
 }
 
 /// Whether `name` is a registered environment.
 pub fn check_name(name: &str) -> Result<(), EnvError> {
-    if ENVIRONMENTS.iter().any(|e| e.name == name) {
-        Ok(())
-    } else {
-        Err(EnvError::Unknown(name.to_string()))
-    }
+    entry(name).map(|_| ())
 }
 
-/// One parameter row for `ara3c env list`: name, default value, meaning.
-pub fn parameter_table() -> Vec<(&'static str, String, &'static str)> {
-    let d = PendulumConfig::default();
-    vec![
-        ("g", d.g.to_string(), "gravity (m/s^2)"),
-        ("m", d.m.to_string(), "rod mass (kg)"),
-        ("l", d.l.to_string(), "rod length (m)"),
-        ("dt", d.dt.to_string(), "integration step (s)"),
-        ("max_speed", d.max_speed.to_string(), "speed limit (rad/s)"),
-        (
-            "max_torque",
-            d.max_torque.to_string(),
-            "actuator limit = protagonist bound (N m)",
-        ),
-        (
-            "time_limit",
-            d.time_limit.to_string(),
-            "steps before truncation",
-        ),
-        (
-            "init_theta",
-            format!("{:?}", d.init_theta),
-            "reset range of theta (0 = upright)",
-        ),
-        (
-            "init_thetadot",
-            format!("{:?}", d.init_thetadot),
-            "reset range of theta-dot",
-        ),
-        (
-            "actuator",
-            d.actuator.to_string(),
-            "single-actuator (paper's simulation) | two-motors (rig)",
-        ),
-        (
-            "end_mass",
-            d.end_mass.to_string(),
-            "point mass at the rod's end (kg), the paper's clog",
-        ),
-        (
-            "damping",
-            d.damping.to_string(),
-            "viscous damping (N m s/rad)",
-        ),
-        (
-            "friction",
-            d.friction.to_string(),
-            "Coulomb friction torque (N m)",
-        ),
-        (
-            "actuator_noise",
-            d.actuator_noise.to_string(),
-            "std of Gaussian noise on the protagonist torque",
-        ),
-        (
-            "obs_noise",
-            d.obs_noise.to_string(),
-            "std of Gaussian noise on each observation value",
-        ),
-        (
-            "impact",
-            "none".to_string(),
-            "external torque TORQUE@STEP:STEPS",
-        ),
-    ]
+/// The spec of environment `name` with `params`, without building it.
+pub fn spec(name: &str, params: &EnvParams) -> Result<EnvSpec, EnvError> {
+    (entry(name)?.spec)(params)
+}
+
+/// The parameter table of environment `name`.
+pub fn parameters(name: &str) -> Result<Vec<Field>, EnvError> {
+    Ok((entry(name)?.parameters)())
+}
+
+/// Builds environment `name` with `params`, wrapped in the active `perturb`ations (none: not
+/// wrapped at all), its adversary bounded by `difficulty`.
+pub fn make(
+    name: &str,
+    params: &EnvParams,
+    perturb: &Perturbations,
+    difficulty: f64,
+) -> Result<Box<dyn Env>, EnvError> {
+    let env = (entry(name)?.make)(params)?;
+    let mut env = perturb.wrap(env)?;
+    env.set_difficulty(difficulty)?;
+    Ok(env)
+}
+
+/// Every environment's parameters, each name once (the first environment's default and help
+/// win): what the command line offers as flags.
+pub fn all_parameters() -> Vec<Field> {
+    let mut out: Vec<Field> = vec![];
+    for e in ENVIRONMENTS {
+        for f in (e.parameters)() {
+            if !out.iter().any(|o| o.name == f.name) {
+                out.push(f);
+            }
+        }
+    }
+    out
 }

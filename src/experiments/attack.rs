@@ -65,7 +65,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     let file = policy::load_policy(&s.run)?;
     let cfg = attack_config(&run_cfg, s);
     cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let spec = registry::spec(&cfg.env, &cfg.physics)?;
     let mut state = TrainState::new(&cfg, &spec);
     let trained = &file.protagonist.params;
     if trained.actor.len() != state.protagonist.params.actor.len()
@@ -115,6 +115,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     let settings = EvalSettings {
         env: run_cfg.env.clone(),
         physics: run_cfg.physics.clone(),
+        perturb: run_cfg.perturb.clone(),
         difficulty: s.difficulty,
         episodes: s.eval_episodes,
         seed: s.seed,

@@ -5,7 +5,8 @@
 //! seed face the same initial states (common random numbers): differences between them are the
 //! policies', not the draws'.
 
-use crate::env::pendulum::PendulumConfig;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
 use crate::env::{registry, Env};
 use crate::experiments::stats::Stats;
 use crate::run::policy::Actor;
@@ -42,7 +43,10 @@ impl Opponent {
 #[derive(Clone, Debug)]
 pub struct EvalSettings {
     pub env: String,
-    pub physics: PendulumConfig,
+    /// The environment's own parameters, passed through unread.
+    pub physics: EnvParams,
+    /// Noise, delays, an impact: wrappers over the environment.
+    pub perturb: Perturbations,
     pub difficulty: f64,
     pub episodes: usize,
     pub seed: u64,
@@ -50,14 +54,17 @@ pub struct EvalSettings {
     pub stochastic: bool,
 }
 
-/// One step of a recorded episode (for traces and recovery curves).
+/// One step of a recorded episode (for traces and recovery curves): the environment's own state
+/// after the step and every value of both players' applied actions, named by the spec
+/// (`state_names`, `action_names`, `adversary_names`), so any environment's trace is whole.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TraceStep {
     pub step: usize,
-    pub theta: f64,
-    pub thetadot: f64,
-    pub protagonist_torque: f64,
-    pub adversary_torque: f64,
+    pub state: Vec<f64>,
+    /// The protagonist's action as it reached the system (after clipping, noise, delay).
+    pub protagonist: Vec<f64>,
+    /// The adversary's action as it reached the system (after clipping).
+    pub adversary: Vec<f64>,
     pub reward: f64,
 }
 
@@ -119,21 +126,19 @@ pub fn play_episode(
         let step = env.step(&a_p, adversary)?;
         total += step.reward;
         let done = step.terminated || step.truncated;
-        let (tp, ta, reward) = (
-            step.applied_protagonist[0],
-            step.applied_adversary[0],
-            step.reward,
-        );
         obs.clear();
         obs.extend_from_slice(step.obs);
         if let Some(trace) = trace.as_deref_mut() {
-            let s = env.state();
+            let (protagonist, adversary, reward) = (
+                step.applied_protagonist.to_vec(),
+                step.applied_adversary.to_vec(),
+                step.reward,
+            );
             trace.push(TraceStep {
                 step: t,
-                theta: s[0],
-                thetadot: s[1],
-                protagonist_torque: tp,
-                adversary_torque: ta,
+                state: env.state(),
+                protagonist,
+                adversary,
                 reward,
             });
         }
@@ -146,7 +151,12 @@ pub fn play_episode(
 
 /// Builds the evaluation environment and checks the policy fits it.
 pub fn make_env(settings: &EvalSettings, protagonist: &Actor) -> Result<Box<dyn Env>> {
-    let env = registry::make(&settings.env, &settings.physics, settings.difficulty)?;
+    let env = registry::make(
+        &settings.env,
+        &settings.physics,
+        &settings.perturb,
+        settings.difficulty,
+    )?;
     let spec = env.spec();
     if protagonist.obs_dim() != spec.obs_dim || protagonist.action_dim() != spec.action_dim {
         bail!(

@@ -2,6 +2,8 @@
 //! seeds (figure 2a) and an episode's trace (figure 8). Sweeps (figures 2b, 5) live in
 //! [`crate::experiments::sweep`], recovery (figure 7) in [`crate::experiments::recover`].
 
+use crate::env::pendulum::angle_normalize;
+use crate::env::EnvSpec;
 use crate::experiments::eval::TraceStep;
 use crate::experiments::plot::{Chart, Series};
 use crate::experiments::stats::t975;
@@ -86,71 +88,88 @@ pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, 
     Ok((series, csv))
 }
 
-/// Figure 8: protagonist torque, adversary torque and angular velocity against time, and the
-/// phase portrait θ–θ̇ (θ wrapped to [−π, π)).
-pub fn trace_charts(trace: &[TraceStep], dt: f64, title: &str) -> (Vec<Chart>, Chart) {
-    let t: Vec<f64> = trace.iter().map(|s| s.step as f64 * dt).collect();
-    let series = |label: &str, y: Vec<f64>| Series {
-        label: label.into(),
-        x: t.clone(),
-        y,
-        band: None,
+/// Every named series of a trace, in order: the state values, then the protagonist's and the
+/// adversary's action values, as (name, values per step). Names come from the spec; a trace
+/// value the spec has no name for is called by its index.
+fn trace_columns(trace: &[TraceStep], spec: &EnvSpec) -> Vec<(String, Vec<f64>)> {
+    let width = |f: fn(&TraceStep) -> &Vec<f64>| trace.iter().map(|s| f(s).len()).max().unwrap_or(0);
+    let name = |names: &[String], prefix: &str, i: usize| match names.get(i) {
+        Some(n) => format!("{prefix}{n}"),
+        None => format!("{prefix}{i}"),
     };
-    let panel = |name: &str, unit: &str, y: Vec<f64>| Chart {
-        title: format!("{title}: {name}"),
-        x_label: "time (s)".into(),
-        y_label: unit.into(),
-        series: vec![series(name, y)],
-    };
-    let panels = vec![
-        panel(
-            "protagonist torque",
-            "N m",
-            trace.iter().map(|s| s.protagonist_torque).collect(),
-        ),
-        panel(
-            "adversary torque",
-            "N m",
-            trace.iter().map(|s| s.adversary_torque).collect(),
-        ),
-        panel(
-            "angular velocity",
-            "rad/s",
-            trace.iter().map(|s| s.thetadot).collect(),
-        ),
+    let mut out = vec![];
+    let groups: [(&[String], &str, fn(&TraceStep) -> &Vec<f64>); 3] = [
+        (&spec.state_names, "", |s| &s.state),
+        (&spec.action_names, "protagonist ", |s| &s.protagonist),
+        (&spec.adversary_names, "adversary ", |s| &s.adversary),
     ];
-    let phase = Chart {
-        title: format!("{title}: phase portrait"),
-        x_label: "theta (rad, 0 = upright)".into(),
-        y_label: "dtheta/dt (rad/s)".into(),
-        series: vec![Series {
-            label: "trajectory".into(),
-            x: trace
+    for (names, prefix, get) in groups {
+        for i in 0..width(get) {
+            let values = trace
                 .iter()
-                .map(|s| crate::env::pendulum::angle_normalize(s.theta))
-                .collect(),
-            y: trace.iter().map(|s| s.thetadot).collect(),
-            band: None,
-        }],
+                .map(|s| get(s).get(i).copied().unwrap_or(f64::NAN))
+                .collect();
+            out.push((name(names, prefix, i), values));
+        }
+    }
+    out
+}
+
+/// Figure 8 for any environment: one panel per state value and per action value of both
+/// players against time, and, where the state has an angle `theta` and its rate `thetadot`,
+/// the phase portrait θ–θ̇ (θ wrapped to [−π, π)). Other environments get no phase portrait.
+pub fn trace_charts(trace: &[TraceStep], spec: &EnvSpec, title: &str) -> (Vec<Chart>, Option<Chart>) {
+    let dt = spec.time_step();
+    let t: Vec<f64> = trace.iter().map(|s| s.step as f64 * dt).collect();
+    let panels = trace_columns(trace, spec)
+        .into_iter()
+        .map(|(name, y)| Chart {
+            title: format!("{title}: {name}"),
+            x_label: spec.time_label().into(),
+            y_label: name.clone(),
+            series: vec![Series {
+                label: name,
+                x: t.clone(),
+                y,
+                band: None,
+            }],
+        })
+        .collect();
+    let phase = match (spec.state_index("theta"), spec.state_index("thetadot")) {
+        (Some(th), Some(thd)) => Some(Chart {
+            title: format!("{title}: phase portrait"),
+            x_label: "theta (rad, 0 = upright)".into(),
+            y_label: "dtheta/dt (rad/s)".into(),
+            series: vec![Series {
+                label: "trajectory".into(),
+                x: trace
+                    .iter()
+                    .map(|s| s.state.get(th).map_or(f64::NAN, |&v| angle_normalize(v)))
+                    .collect(),
+                y: trace
+                    .iter()
+                    .map(|s| s.state.get(thd).copied().unwrap_or(f64::NAN))
+                    .collect(),
+                band: None,
+            }],
+        }),
+        _ => None,
     };
     (panels, phase)
 }
 
-/// CSV of a trace.
-pub fn trace_csv(trace: &[TraceStep], dt: f64) -> String {
-    let mut s =
-        String::from("step,time,theta,thetadot,protagonist_torque,adversary_torque,reward\n");
-    for r in trace {
-        s.push_str(&format!(
-            "{},{:.4},{:?},{:?},{:?},{:?},{:?}\n",
-            r.step,
-            r.step as f64 * dt,
-            r.theta,
-            r.thetadot,
-            r.protagonist_torque,
-            r.adversary_torque,
-            r.reward
-        ));
+/// CSV of a trace: step, time, every state and action value under its spec name, reward.
+pub fn trace_csv(trace: &[TraceStep], spec: &EnvSpec) -> String {
+    let columns = trace_columns(trace, spec);
+    let header: Vec<String> = columns.iter().map(|(n, _)| n.replace(' ', "_")).collect();
+    let mut s = format!("step,time,{}reward\n", header.iter().map(|h| format!("{h},")).collect::<String>());
+    let dt = spec.time_step();
+    for (row, r) in trace.iter().enumerate() {
+        s.push_str(&format!("{},{:.4},", r.step, r.step as f64 * dt));
+        for (_, values) in &columns {
+            s.push_str(&format!("{:?},", values[row]));
+        }
+        s.push_str(&format!("{:?}\n", r.reward));
     }
     s
 }

@@ -1,7 +1,14 @@
 //! Recovery after an external impact (the paper's figure 7): the per-step reward around an
 //! impact, and how long the pendulum takes to settle upright again.
+//!
+//! It needs three things of an environment, all asked through the registry and the spec rather
+//! than assumed: a state value named `theta` (an angle, 0 = upright), a `time_limit` parameter
+//! (episodes here are longer than the task's), and an external force for the impact. An
+//! environment without them gets an error that says which is missing.
 
-use crate::env::pendulum::{angle_normalize, Impact};
+use crate::env::perturb::Impact;
+use crate::env::pendulum::angle_normalize;
+use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent, TraceStep};
 use crate::experiments::stats::Stats;
 use crate::run::policy::Actor;
@@ -37,11 +44,16 @@ pub struct RecoverReport {
     pub returns: Stats,
 }
 
-/// First step ≥ `from` from which |θ| < tolerance for `window` steps in a row.
-pub fn settle_step(trace: &[TraceStep], from: usize, window: usize) -> Option<usize> {
+/// First step ≥ `from` from which |θ| < tolerance for `window` steps in a row; θ is state value
+/// `theta` of each step.
+pub fn settle_step(trace: &[TraceStep], theta: usize, from: usize, window: usize) -> Option<usize> {
     let upright: Vec<bool> = trace
         .iter()
-        .map(|t| angle_normalize(t.theta).abs() < UPRIGHT_TOLERANCE)
+        .map(|t| {
+            t.state
+                .get(theta)
+                .is_some_and(|&th| angle_normalize(th).abs() < UPRIGHT_TOLERANCE)
+        })
         .collect();
     let mut run = 0;
     for (i, &u) in upright.iter().enumerate().skip(from) {
@@ -70,10 +82,27 @@ pub fn recover(
             impact.start
         );
     }
+    let spec = registry::spec(&settings.env, &settings.physics)?;
+    let theta = spec.state_index("theta").ok_or_else(|| {
+        anyhow::anyhow!(
+            "recover measures the time to settle upright, but {} has no angle `theta` in its state [{}]",
+            spec.name,
+            spec.state_names.join(", ")
+        )
+    })?;
+    if !registry::parameters(&settings.env)?
+        .iter()
+        .any(|f| f.name == "time_limit")
+    {
+        bail!(
+            "recover plays {steps}-step episodes, but {} has no `time_limit` parameter",
+            spec.name
+        );
+    }
     let mut s = settings.clone();
-    s.physics.time_limit = steps;
-    s.physics.impact = Some(impact);
-    let dt = s.physics.dt;
+    s.physics.set("time_limit", steps as i64);
+    s.perturb.impact = Some(impact);
+    let dt = spec.time_step();
     let window = ((SETTLE_SECONDS / dt).round() as usize).max(1);
     let mut env = eval::make_env(&s, actor)?;
     let mut rewards = vec![Vec::with_capacity(s.episodes); steps];
@@ -94,7 +123,7 @@ pub fn recover(
         }
         let end = impact.start + impact.steps;
         recovery_seconds
-            .push(settle_step(&trace, end, window).map(|k| (k - end.min(k)) as f64 * dt));
+            .push(settle_step(&trace, theta, end, window).map(|k| (k - end.min(k)) as f64 * dt));
     }
     let per_step = rewards
         .iter()
@@ -146,10 +175,9 @@ mod tests {
             .enumerate()
             .map(|(step, &theta)| TraceStep {
                 step,
-                theta,
-                thetadot: 0.0,
-                protagonist_torque: 0.0,
-                adversary_torque: 0.0,
+                state: vec![theta, 0.0],
+                protagonist: vec![0.0],
+                adversary: vec![0.0],
                 reward: 0.0,
             })
             .collect()
@@ -169,12 +197,12 @@ mod tests {
             0.0,
         ]);
         assert_eq!(
-            settle_step(&t, 0, 3),
+            settle_step(&t, 0, 0, 3),
             Some(5),
             "a full turn is upright again"
         );
-        assert_eq!(settle_step(&t, 0, 2), Some(2));
-        assert_eq!(settle_step(&t, 0, 5), None);
-        assert_eq!(settle_step(&t, 6, 2), Some(6));
+        assert_eq!(settle_step(&t, 0, 0, 2), Some(2));
+        assert_eq!(settle_step(&t, 0, 0, 5), None);
+        assert_eq!(settle_step(&t, 0, 6, 2), Some(6));
     }
 }

@@ -6,7 +6,8 @@
 //! Every stage's output is a file; a stage whose file exists is skipped, and unfinished training
 //! runs resume from their checkpoints, so an interrupted reproduction continues where it stopped.
 
-use crate::env::pendulum::Impact;
+use crate::env::perturb::Impact;
+use crate::env::registry;
 use crate::experiments::attack::{self, AttackReport, AttackSettings};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::figures;
@@ -167,6 +168,7 @@ fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSett
     EvalSettings {
         env: cfg.env.clone(),
         physics: cfg.physics.clone(),
+        perturb: cfg.perturb.clone(),
         difficulty,
         episodes,
         seed: 1_000,
@@ -317,6 +319,7 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
     let stages = 8;
     let mut report = String::new();
     let base = run_config(s, Algo::ArA3c, 0);
+    let base_spec = registry::spec(&base.env, &base.physics)?;
     let _ = writeln!(
         report,
         "# AR-A3C reproduction\n\nara3c {}; {} seeds per algorithm; {} training episodes per run on `{}` \
@@ -338,7 +341,10 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
         base.schedule,
         base.curriculum,
         base.difficulty_start,
-        base.physics.actuator,
+        base.physics
+            .get("actuator")
+            .and_then(|v| v.as_str())
+            .unwrap_or("single-actuator"),
         s.eval_episodes
     );
 
@@ -603,7 +609,7 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
             let r = recover::recover(&mut actor, &mut Opponent::None, &settings, IMPACT, 1000)?;
             per_step.push(r.per_step.iter().map(|p| p.mean_reward).collect());
             // An episode that never recovers counts as the rest of the episode.
-            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base.physics.dt;
+            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base_spec.time_step();
             let t: Vec<f64> = r
                 .recovery_seconds
                 .iter()
@@ -674,16 +680,18 @@ pub fn reproduce(s: &ReproduceSettings, stop: &AtomicBool) -> Result<PathBuf> {
         Some(&mut trace),
     )?;
     let (panels, phase) =
-        figures::trace_charts(&trace, base.physics.dt, "AR-A3C seed 0 vs its adversary");
+        figures::trace_charts(&trace, &base_spec, "AR-A3C seed 0 vs its adversary");
     plot::stacked_charts(&s.out.join("fig8-trace.png"), &panels)?;
-    plot::line_chart(&s.out.join("fig8-phase.png"), &phase)?;
+    if let Some(phase) = &phase {
+        plot::line_chart(&s.out.join("fig8-phase.png"), phase)?;
+    }
     std::fs::write(
         s.out.join("fig8-trace.csv"),
-        figures::trace_csv(&trace, base.physics.dt),
+        figures::trace_csv(&trace, &base_spec),
     )?;
     let with = trace
         .iter()
-        .filter(|t| t.adversary_torque * t.protagonist_torque > 0.0)
+        .filter(|t| t.adversary[0] * t.protagonist[0] > 0.0)
         .count();
     let _ = writeln!(
         report,

@@ -1,8 +1,15 @@
 //! Sweeps: the return of one or several policies as one parameter of the world changes — the
 //! adversary's difficulty (figure 2b), the end mass (figure 5), length, friction, noise …
 //! Each point is an evaluation with the same seeds, so the curves differ by the policies only.
+//!
+//! What can be swept is not a list kept here: it is `difficulty`, every float field of the
+//! environment's parameter table and every float field of the perturbation table, so a new
+//! environment's parameters are sweepable as soon as it is registered.
 
+use crate::env::perturb::Perturbations;
+use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
+use crate::fields::Kind;
 use crate::experiments::stats::{t975, Stats};
 use crate::run::policy::Actor;
 use anyhow::{bail, Result};
@@ -10,18 +17,16 @@ use serde::Serialize;
 use std::fmt;
 use std::str::FromStr;
 
-/// The parameters a sweep can move.
-pub const PARAMETERS: &[&str] = &[
-    "difficulty",
-    "end_mass",
-    "length",
-    "m",
-    "g",
-    "damping",
-    "friction",
-    "actuator_noise",
-    "obs_noise",
-];
+/// The parameters a sweep can move on environment `env`: `difficulty`, then the float fields
+/// of its parameter table, then those of the perturbations.
+pub fn parameters(env: &str) -> Result<Vec<&'static str>> {
+    let mut out = vec!["difficulty"];
+    let fields = registry::parameters(env)?
+        .into_iter()
+        .chain(Perturbations::fields());
+    out.extend(fields.filter(|f| f.kind == Kind::Float).map(|f| f.name));
+    Ok(out)
+}
 
 /// `NAME=FROM:TO:POINTS`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -43,11 +48,8 @@ impl FromStr for SweepSpec {
             return Err(bad());
         };
         let name = name.trim().to_string();
-        if !PARAMETERS.contains(&name.as_str()) {
-            return Err(format!(
-                "cannot sweep `{name}`: choose one of {}",
-                PARAMETERS.join(", ")
-            ));
+        if name.is_empty() {
+            return Err(bad());
         }
         let spec = SweepSpec {
             param: name,
@@ -82,23 +84,32 @@ impl SweepSpec {
             .collect()
     }
 
-    /// Settings with the parameter set to `value`.
-    pub fn apply(&self, base: &EvalSettings, value: f64) -> EvalSettings {
-        let mut s = base.clone();
-        let p = &mut s.physics;
-        match self.param.as_str() {
-            "difficulty" => s.difficulty = value,
-            "end_mass" => p.end_mass = value,
-            "length" => p.l = value,
-            "m" => p.m = value,
-            "g" => p.g = value,
-            "damping" => p.damping = value,
-            "friction" => p.friction = value,
-            "actuator_noise" => p.actuator_noise = value,
-            "obs_noise" => p.obs_noise = value,
-            _ => unreachable!("checked when parsed"),
+    /// Checks that environment `env` has the parameter; the error lists the ones it has.
+    pub fn check(&self, env: &str) -> Result<()> {
+        let names = parameters(env)?;
+        if !names.contains(&self.param.as_str()) {
+            bail!(
+                "cannot sweep `{}` on {env}: choose one of {}",
+                self.param,
+                names.join(", ")
+            );
         }
-        s
+        Ok(())
+    }
+
+    /// Settings with the parameter set to `value`.
+    pub fn apply(&self, base: &EvalSettings, value: f64) -> Result<EvalSettings> {
+        self.check(&base.env)?;
+        let mut s = base.clone();
+        let name = self.param.as_str();
+        if name == "difficulty" {
+            s.difficulty = value;
+        } else if registry::parameters(&s.env)?.iter().any(|f| f.name == name) {
+            s.physics.set(name, value);
+        } else {
+            s.perturb.set_float(name, value)?;
+        }
+        Ok(s)
     }
 }
 
@@ -126,12 +137,15 @@ pub fn run(
     spec: &SweepSpec,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<Point>> {
+    for e in entries.iter() {
+        spec.check(&e.settings.env)?;
+    }
     let values = spec.values();
     let total = values.len() * entries.len();
     let mut out = Vec::with_capacity(total);
     for e in entries.iter_mut() {
         for &v in &values {
-            let settings = spec.apply(&e.settings, v);
+            let settings = spec.apply(&e.settings, v)?;
             let report = eval::evaluate(&mut e.actor, &mut e.opponent, &settings)?;
             out.push(Point {
                 label: e.label.clone(),

@@ -7,7 +7,8 @@
 //! [TF1] = TensorFlow 1 defaults the code relied on. See `../shared/PAPER.md`.
 
 use crate::checks;
-use crate::env::pendulum::PendulumConfig;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
 use crate::env::registry;
 use crate::nn::Activation;
 use anyhow::{bail, Context, Result};
@@ -149,8 +150,11 @@ pub struct TrainConfig {
     pub freeze_protagonist: bool,
     /// Episodes between checkpoints.
     pub checkpoint_every: usize,
-    /// Physics of the environment (see `ara3c env list`).
-    pub physics: PendulumConfig,
+    /// The environment's own parameters (`ara3c env list`), passed to it unread; keys not set
+    /// take the environment's defaults.
+    pub physics: EnvParams,
+    /// Noise, delays and an impact, applied as wrappers over the environment.
+    pub perturb: Perturbations,
 }
 
 impl Default for TrainConfig {
@@ -184,7 +188,8 @@ impl Default for TrainConfig {
             difficulty_levels: 5,
             freeze_protagonist: false,
             checkpoint_every: 100,
-            physics: PendulumConfig::default(),
+            physics: EnvParams::default(),
+            perturb: Perturbations::default(),
         }
     }
 }
@@ -247,9 +252,10 @@ impl TrainConfig {
     /// Checks every field; the error names the first invalid one and says what is allowed.
     pub fn validate(&self) -> Result<()> {
         registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
-        self.physics
+        registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        self.perturb
             .validate()
-            .map_err(|e| field_error("physics", e))?;
+            .map_err(|e| field_error("perturb", e))?;
         let positive_int = [
             ("episodes", self.episodes),
             ("workers", self.workers),
@@ -406,7 +412,10 @@ mod tests {
             (cfg.env.as_str(), cfg.gamma, cfg.difficulty),
             ("pendulum-v0", 0.8, 0.4)
         );
-        assert_eq!((cfg.physics.end_mass, cfg.physics.m), (0.02, 1.0));
+        assert_eq!(
+            (cfg.physics.get("end_mass"), cfg.physics.get("m")),
+            (Some(&toml::Value::Float(0.02)), None)
+        );
         std::fs::write(&path, "\nbogus = 1\n").unwrap();
         let err = format!(
             "{:#}",
@@ -421,10 +430,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("episodez"), "{err}");
-        let err = TrainConfig::from_toml_str("[physics]\nmass = 3")
+        let err = TrainConfig::from_toml_str("[perturb]\nnoise = 3")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("mass"), "{err}");
+        assert!(err.contains("noise"), "{err}");
         for (toml, field) in [
             ("workers = 0", "workers"),
             ("actor_lr = -1e-4", "actor_lr"),
@@ -434,6 +443,10 @@ mod tests {
             ("env = \"cartpole\"", "env"),
             ("actor_hidden = [200, 0]", "actor_hidden"),
             ("[physics]\nm = 0", "physics"),
+            ("[physics]\nmass = 3", "mass"),
+            ("[physics]\nobs_noise = 0.1", "[perturb]"),
+            ("env = \"bandit\"\n[physics]\ng = 9.8", "bandit"),
+            ("[perturb]\nobs_noise = -1", "perturb"),
         ] {
             let cfg = TrainConfig::from_toml_str(toml).unwrap();
             let err = cfg.validate().unwrap_err().to_string();

@@ -131,7 +131,7 @@ pub fn train_run_from(
     initial: Option<TrainState>,
 ) -> Result<Summary> {
     let dir = &opts.out;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let spec = registry::spec(&cfg.env, &cfg.physics)?;
     let (cfg, state) = if opts.resume {
         let saved = read_run_config(dir)?;
         check_resume_compatible(&saved, &cfg)?;

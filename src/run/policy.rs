@@ -167,7 +167,14 @@ pub fn save_policy(
             "ara3c_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
-        ("max_torque".to_string(), cfg.physics.max_torque.to_string()),
+        // The protagonist's bound (the pendulum's max torque), from the spec: the file does not
+        // know the environment's parameters.
+        (
+            "max_torque".to_string(),
+            crate::env::registry::spec(&cfg.env, &cfg.physics)
+                .map(|s| s.action_bound.to_string())
+                .unwrap_or_default(),
+        ),
         ("difficulty".to_string(), cfg.difficulty.to_string()),
     ]);
     for (agent, stored) in [("protagonist", Some(protagonist)), ("adversary", adversary)] {

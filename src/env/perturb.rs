@@ -1,0 +1,321 @@
+//! Perturbations that are not an environment's physics: sensor and actuator noise, an external
+//! impact, and observation / action delays. `[perturb]` in a config file, the same flags on every
+//! command, and the same sweepable names on every environment.
+//!
+//! Why apart from the physics: they describe what happens *between* the agent and the system
+//! (or a push from outside), so they apply to any environment, and they are implemented once as
+//! wrappers ([`super::wrappers`]) instead of once per environment. With every perturbation off,
+//! [`Perturbations::wrap`] returns the environment as it is, so the reference dynamics run
+//! unwrapped (the golden checks stay bit for bit).
+
+use super::wrappers::{ActionDelay, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise};
+use super::{Env, EnvError};
+use crate::checks;
+use crate::fields::{Field, Kind};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use std::fmt;
+use std::str::FromStr;
+
+/// An external force of `torque` (N·m on the pendulum) applied on steps `start .. start + steps`
+/// of an episode (steps counted from 0), bypassing the actuator: it is not clipped and not in
+/// the action cost. Written `TORQUE@STEP:STEPS`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Impact {
+    pub torque: f64,
+    pub start: usize,
+    pub steps: usize,
+}
+
+impl Impact {
+    /// Whether the impact pushes on step `step` of the episode.
+    pub fn active(&self, step: usize) -> bool {
+        step >= self.start && step - self.start < self.steps
+    }
+}
+
+impl FromStr for Impact {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("invalid impact `{s}`: expected TORQUE@STEP:STEPS, e.g. 6@100:5");
+        let (torque, rest) = s.split_once('@').ok_or_else(bad)?;
+        let (start, steps) = rest.split_once(':').ok_or_else(bad)?;
+        let torque: f64 = torque.trim().parse().map_err(|_| bad())?;
+        if !torque.is_finite() {
+            return Err(bad());
+        }
+        Ok(Impact {
+            torque,
+            start: start.trim().parse().map_err(|_| bad())?,
+            steps: steps.trim().parse().map_err(|_| bad())?,
+        })
+    }
+}
+
+impl fmt::Display for Impact {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}@{}:{}", self.torque, self.start, self.steps)
+    }
+}
+
+impl Serialize for Impact {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+/// An impact is written `"6@300:5"`; the table form `{ torque, start, steps }` of earlier
+/// versions' config files is read too.
+impl<'de> Deserialize<'de> for Impact {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Table {
+            torque: f64,
+            start: usize,
+            steps: usize,
+        }
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Form {
+            Text(String),
+            Table(Table),
+        }
+        match Form::deserialize(d)? {
+            Form::Text(t) => t.parse().map_err(serde::de::Error::custom),
+            Form::Table(t) => Ok(Impact {
+                torque: t.torque,
+                start: t.start,
+                steps: t.steps,
+            }),
+        }
+    }
+}
+
+/// `impact = "none"` (what the flag's default says) is no impact.
+mod optional_impact {
+    use super::Impact;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<Impact>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(i) => s.serialize_str(&i.to_string()),
+            None => s.serialize_str("none"),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Impact>, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Form {
+            None(NoneText),
+            Some(Impact),
+        }
+        #[derive(Deserialize)]
+        enum NoneText {
+            #[serde(rename = "none")]
+            None,
+        }
+        Ok(match Form::deserialize(d)? {
+            Form::None(_) => None,
+            Form::Some(i) => Some(i),
+        })
+    }
+}
+
+/// The perturbations of an episode; all off by default.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Perturbations {
+    /// Std of Gaussian noise added to each observation value (sensor noise).
+    pub obs_noise: f64,
+    /// Std of Gaussian noise added to each protagonist action value before the actuator (the
+    /// paper's "system inherent noise").
+    pub actuator_noise: f64,
+    /// An external force over a step range.
+    #[serde(with = "optional_impact")]
+    pub impact: Option<Impact>,
+    /// The agent sees the observation of this many steps ago.
+    pub obs_delay: usize,
+    /// The protagonist's action reaches the system this many steps late.
+    pub action_delay: usize,
+}
+
+fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
+    EnvError::InvalidParameter {
+        name: name.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Delays longer than this are surely a typo (and would hold large buffers).
+pub const MAX_DELAY: usize = 10_000;
+
+impl Perturbations {
+    /// The field table: flags, `ara3c env list` and sweeps are derived from it.
+    pub fn fields() -> Vec<Field> {
+        vec![
+            Field::new(
+                "obs_noise",
+                Kind::Float,
+                0,
+                "std of Gaussian noise on each observation value",
+            ),
+            Field::new(
+                "actuator_noise",
+                Kind::Float,
+                0,
+                "std of Gaussian noise on each protagonist action value",
+            ),
+            Field::new(
+                "impact",
+                Kind::Parsed,
+                "none",
+                "external force TORQUE@STEP:STEPS, e.g. 6@100:5 (bypasses the actuator)",
+            ),
+            Field::new(
+                "obs_delay",
+                Kind::Int,
+                0,
+                "steps by which observations arrive late",
+            ),
+            Field::new(
+                "action_delay",
+                Kind::Int,
+                0,
+                "steps by which the protagonist's actions arrive late",
+            ),
+        ]
+    }
+
+    /// Checks every value; the error names the first invalid one.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let non_negative = [
+            ("obs_noise", self.obs_noise),
+            ("actuator_noise", self.actuator_noise),
+        ];
+        if let Some((name, why)) = checks::first_negative(&non_negative) {
+            return Err(invalid(name, why));
+        }
+        if let Some(i) = &self.impact {
+            if !i.torque.is_finite() {
+                return Err(invalid("impact", "torque must be a finite number"));
+            }
+        }
+        for (name, k) in [
+            ("obs_delay", self.obs_delay),
+            ("action_delay", self.action_delay),
+        ] {
+            if k > MAX_DELAY {
+                return Err(invalid(name, format!("at most {MAX_DELAY} steps, got {k}")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether every perturbation is off (then nothing wraps the environment).
+    pub fn is_none(&self) -> bool {
+        *self == Perturbations::default()
+    }
+
+    /// Sets float field `name` to `value` (what a sweep does); the error lists the float fields.
+    pub fn set_float(&mut self, name: &str, value: f64) -> Result<(), EnvError> {
+        match name {
+            "obs_noise" => self.obs_noise = value,
+            "actuator_noise" => self.actuator_noise = value,
+            _ => {
+                return Err(invalid(
+                    name,
+                    "not a numeric perturbation (obs_noise, actuator_noise)",
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// Merges `overrides` (a `[perturb]` table, e.g. from flags) over these perturbations.
+    pub fn merged(&self, overrides: &toml::Table) -> Result<Perturbations, EnvError> {
+        let mut table = toml::Table::try_from(self).unwrap_or_default();
+        for (key, value) in overrides {
+            table.insert(key.clone(), value.clone());
+            // One key at a time, so that the error names the key.
+            toml::Value::Table(table.clone())
+                .try_into::<Perturbations>()
+                .map_err(|e| invalid(key, e.message().trim().to_string()))?;
+        }
+        toml::Value::Table(table)
+            .try_into()
+            .map_err(|e| invalid("perturb", e.message().trim().to_string()))
+    }
+
+    /// Wraps `env` in the active perturbations, innermost first: the impact (a force on the
+    /// system), actuator noise (at the motor), observation noise (at the sensor), then the
+    /// delays (in transit between agent and system). With none active `env` is returned as is.
+    pub fn wrap(&self, env: Box<dyn Env>) -> Result<Box<dyn Env>, EnvError> {
+        self.validate()?;
+        let mut env = env;
+        if let Some(impact) = self.impact {
+            env = Box::new(ImpactForce::new(env, impact)?);
+        }
+        if self.actuator_noise > 0.0 {
+            env = Box::new(ActuatorNoise::new(env, self.actuator_noise)?);
+        }
+        if self.obs_noise > 0.0 {
+            env = Box::new(ObsNoise::new(env, self.obs_noise)?);
+        }
+        if self.action_delay > 0 {
+            env = Box::new(ActionDelay::new(env, self.action_delay));
+        }
+        if self.obs_delay > 0 {
+            env = Box::new(ObsDelay::new(env, self.obs_delay));
+        }
+        Ok(env)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn impact_parses_and_rejects() {
+        let i: Impact = "6.5@100:5".parse().unwrap();
+        assert_eq!((i.torque, i.start, i.steps), (6.5, 100, 5));
+        assert!(i.active(100) && i.active(104) && !i.active(105) && !i.active(99));
+        for bad in ["6", "6@1", "x@1:2", "6@-1:2", "nan@1:1"] {
+            assert!(bad.parse::<Impact>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn toml_round_trip_and_old_table_form() {
+        let p = Perturbations {
+            impact: Some("6@300:5".parse().unwrap()),
+            obs_delay: 2,
+            ..Default::default()
+        };
+        let text = toml::to_string(&p).unwrap();
+        assert_eq!(toml::from_str::<Perturbations>(&text).unwrap(), p);
+        let old: Perturbations =
+            toml::from_str("impact = { torque = 6.0, start = 300, steps = 5 }").unwrap();
+        assert_eq!(old.impact, p.impact);
+        let none: Perturbations = toml::from_str("impact = \"none\"").unwrap();
+        assert_eq!(none.impact, None);
+        assert!(toml::from_str::<Perturbations>("impact = \"3@x\"").is_err());
+        assert!(toml::from_str::<Perturbations>("bogus = 1").is_err());
+    }
+
+    #[test]
+    fn merged_names_the_bad_key() {
+        let over: toml::Table = toml::from_str("impact = \"3@x\"").unwrap();
+        let err = Perturbations::default()
+            .merged(&over)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`impact`"), "{err}");
+        let over: toml::Table = toml::from_str("obs_delay = 3").unwrap();
+        assert_eq!(
+            Perturbations::default().merged(&over).unwrap().obs_delay,
+            3
+        );
+    }
+}

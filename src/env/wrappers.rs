@@ -1,0 +1,403 @@
+//! Perturbation wrappers: each one is an [`Env`] around another `Env`, in the spirit of
+//! Gymnasium's wrappers, and they compose in any order ([`super::perturb::Perturbations::wrap`]
+//! picks the order the config means).
+//!
+//! Why wrappers: noise, delays and a push from outside are not any one system's physics, so
+//! writing them once here gives them to every environment (and keeps the pendulum's reference
+//! formulas free of them). Each wrapper holds fixed buffers sized at construction, so a step
+//! allocates nothing, and each changes its own state only after the inner step succeeded, so an
+//! error (a bad action, a step after the end, a lost connection) leaves everything as it was.
+//!
+//! Random streams: a noise wrapper reseeds its own generator from the seed passed to `reset`
+//! (on its own ChaCha stream, apart from the environment's), so one-worker training and
+//! evaluation stay reproducible; `reset(None)` continues the stream, as Gymnasium does.
+
+use super::perturb::Impact;
+use super::{check_action, Env, EnvError, EnvSpec, Step};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+
+/// The ChaCha stream of each noise wrapper (the environments use stream 0).
+const OBS_NOISE_STREAM: u64 = 0x0b5;
+const ACTUATOR_NOISE_STREAM: u64 = 0xac7;
+
+fn seeded(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng
+}
+
+fn check_std(name: &str, std: f64) -> Result<(), EnvError> {
+    if std.is_finite() && std >= 0.0 {
+        Ok(())
+    } else {
+        Err(EnvError::InvalidParameter {
+            name: name.into(),
+            reason: format!("must be zero or positive, got {std}"),
+        })
+    }
+}
+
+/// Gaussian noise of standard deviation `std` on every observation value (a noisy sensor).
+pub struct ObsNoise {
+    inner: Box<dyn Env>,
+    std: f64,
+    rng: ChaCha8Rng,
+    obs: Vec<f64>,
+}
+
+impl ObsNoise {
+    pub fn new(inner: Box<dyn Env>, std: f64) -> Result<Self, EnvError> {
+        check_std("obs_noise", std)?;
+        let obs = vec![0.0; inner.spec().obs_dim];
+        Ok(ObsNoise {
+            inner,
+            std,
+            rng: seeded(0, OBS_NOISE_STREAM),
+            obs,
+        })
+    }
+
+    fn noisy(obs: &mut [f64], clean: &[f64], std: f64, rng: &mut ChaCha8Rng) {
+        for (o, &x) in obs.iter_mut().zip(clean) {
+            let z: f64 = rng.sample(StandardNormal);
+            *o = x + std * z;
+        }
+    }
+}
+
+impl Env for ObsNoise {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        let clean = self.inner.reset(seed)?;
+        if let Some(seed) = seed {
+            self.rng = seeded(seed, OBS_NOISE_STREAM);
+        }
+        Self::noisy(&mut self.obs, clean, self.std, &mut self.rng);
+        Ok(&self.obs)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        let step = self.inner.step(protagonist, adversary)?;
+        Self::noisy(&mut self.obs, step.obs, self.std, &mut self.rng);
+        Ok(Step {
+            obs: &self.obs,
+            ..step
+        })
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        let clean = self.inner.set_state(state)?;
+        Self::noisy(&mut self.obs, clean, self.std, &mut self.rng);
+        Ok(&self.obs)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
+
+/// Gaussian noise of standard deviation `std` on every protagonist action value, before the
+/// environment clips it (an imprecise motor). The applied action the step reports includes it.
+pub struct ActuatorNoise {
+    inner: Box<dyn Env>,
+    std: f64,
+    rng: ChaCha8Rng,
+    action: Vec<f64>,
+}
+
+impl ActuatorNoise {
+    pub fn new(inner: Box<dyn Env>, std: f64) -> Result<Self, EnvError> {
+        check_std("actuator_noise", std)?;
+        let action = vec![0.0; inner.spec().action_dim];
+        Ok(ActuatorNoise {
+            inner,
+            std,
+            rng: seeded(0, ACTUATOR_NOISE_STREAM),
+            action,
+        })
+    }
+}
+
+impl Env for ActuatorNoise {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        if let Some(seed) = seed {
+            self.rng = seeded(seed, ACTUATOR_NOISE_STREAM);
+        }
+        self.inner.reset(seed)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        check_action("protagonist", protagonist, self.action.len())?;
+        // The draw is undone when the inner step fails, so an error changes nothing.
+        let before = self.rng.clone();
+        for (a, &p) in self.action.iter_mut().zip(protagonist) {
+            let z: f64 = self.rng.sample(StandardNormal);
+            *a = p + self.std * z;
+        }
+        match self.inner.step(&self.action, adversary) {
+            Ok(step) => Ok(step),
+            Err(e) => {
+                self.rng = before;
+                Err(e)
+            }
+        }
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.inner.set_state(state)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
+
+/// An external force `impact.torque` on the steps of `impact` (counted from the reset), through
+/// [`Env::set_external_force`]: it bypasses the actuator, so it is neither clipped nor in the
+/// action cost. An environment that takes no external force refuses the wrapper when it is built.
+pub struct ImpactForce {
+    inner: Box<dyn Env>,
+    impact: Impact,
+    /// Steps taken in this episode.
+    steps: usize,
+}
+
+impl ImpactForce {
+    pub fn new(mut inner: Box<dyn Env>, impact: Impact) -> Result<Self, EnvError> {
+        if !impact.torque.is_finite() {
+            return Err(EnvError::InvalidParameter {
+                name: "impact".into(),
+                reason: format!("torque must be a finite number, got {}", impact.torque),
+            });
+        }
+        // Asks now, so that an environment without external forces fails before an episode.
+        inner.set_external_force(&[0.0])?;
+        Ok(ImpactForce {
+            inner,
+            impact,
+            steps: 0,
+        })
+    }
+}
+
+impl Env for ImpactForce {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        self.steps = 0;
+        self.inner.reset(seed)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        let force = if self.impact.active(self.steps) {
+            self.impact.torque
+        } else {
+            0.0
+        };
+        self.inner.set_external_force(&[force])?;
+        let step = self.inner.step(protagonist, adversary)?;
+        self.steps += 1;
+        Ok(step)
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.steps = 0;
+        self.inner.set_state(state)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
+
+/// The agent sees the observation of `k` steps ago. Like Gymnasium's delay wrappers, the first
+/// `k` steps of an episode see the reset observation (there is nothing older). Reward and the
+/// end flags are the current step's: the delay is the sensor's, not the task's.
+pub struct ObsDelay {
+    inner: Box<dyn Env>,
+    k: usize,
+    /// `k + 1` observations, oldest at `(newest + 1) % (k + 1)`.
+    history: Vec<f64>,
+    newest: usize,
+}
+
+impl ObsDelay {
+    pub fn new(inner: Box<dyn Env>, k: usize) -> Self {
+        let dim = inner.spec().obs_dim;
+        ObsDelay {
+            inner,
+            k,
+            history: vec![0.0; dim * (k + 1)],
+            newest: 0,
+        }
+    }
+
+    fn dim(&self) -> usize {
+        self.history.len() / (self.k + 1)
+    }
+}
+
+/// Fills every slot of `history` with `obs`.
+fn fill(history: &mut [f64], obs: &[f64]) {
+    if obs.is_empty() {
+        return;
+    }
+    for slot in history.chunks_exact_mut(obs.len()) {
+        slot.copy_from_slice(obs);
+    }
+}
+
+impl Env for ObsDelay {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        let obs = self.inner.reset(seed)?;
+        fill(&mut self.history, obs);
+        self.newest = 0;
+        Ok(obs)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        let dim = self.dim();
+        let slots = self.k + 1;
+        let step = self.inner.step(protagonist, adversary)?;
+        self.newest = (self.newest + 1) % slots;
+        let at = self.newest * dim;
+        self.history[at..at + dim].copy_from_slice(&step.obs[..dim]);
+        let oldest = (self.newest + 1) % slots * dim;
+        Ok(Step {
+            obs: &self.history[oldest..oldest + dim],
+            ..step
+        })
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        let obs = self.inner.set_state(state)?;
+        fill(&mut self.history, obs);
+        self.newest = 0;
+        Ok(obs)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
+
+/// The protagonist's action reaches the system `k` steps late (a slow link to the motor). The
+/// first `k` steps of an episode apply a zero action, as a motor that has received no command
+/// yet. The adversary is not delayed: it is a push from outside, not the agent's command.
+pub struct ActionDelay {
+    inner: Box<dyn Env>,
+    /// `k` queued actions; `next` is the oldest, applied now and then replaced.
+    queue: Vec<f64>,
+    next: usize,
+    k: usize,
+    /// The action applied this step (copied out of the queue before it is replaced).
+    out: Vec<f64>,
+}
+
+impl ActionDelay {
+    pub fn new(inner: Box<dyn Env>, k: usize) -> Self {
+        let dim = inner.spec().action_dim;
+        ActionDelay {
+            inner,
+            queue: vec![0.0; dim * k],
+            next: 0,
+            k,
+            out: vec![0.0; dim],
+        }
+    }
+
+    fn clear(&mut self) {
+        self.queue.iter_mut().for_each(|a| *a = 0.0);
+        self.next = 0;
+    }
+}
+
+impl Env for ActionDelay {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        self.clear();
+        self.inner.reset(seed)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        let dim = self.out.len();
+        // Checked now: a bad action must be refused when given, not k steps later.
+        check_action("protagonist", protagonist, dim)?;
+        if self.k == 0 {
+            return self.inner.step(protagonist, adversary);
+        }
+        let at = self.next * dim;
+        self.out.copy_from_slice(&self.queue[at..at + dim]);
+        let step = self.inner.step(&self.out, adversary)?;
+        self.queue[at..at + dim].copy_from_slice(protagonist);
+        self.next = (self.next + 1) % self.k;
+        Ok(step)
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.clear();
+        self.inner.set_state(state)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
