@@ -1,8 +1,10 @@
 //! A pendulum step allocates nothing (the environment hands out borrowed buffers): counted with
 //! a global allocator that tallies every allocation in this test binary.
 
+use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::{Pendulum, PendulumConfig, Version};
-use ara3c::env::Env;
+use ara3c::env::perturb::Perturbations;
+use ara3c::env::{registry, Env};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -32,8 +34,6 @@ fn stepping_allocates_nothing() {
 
     for version in [Version::V0, Version::V1] {
         let cfg = PendulumConfig {
-            actuator_noise: 0.1,
-            obs_noise: 0.1,
             time_limit: 100_000,
             ..Default::default()
         };
@@ -55,5 +55,34 @@ fn stepping_allocates_nothing() {
             "{version:?}: {} allocations in 10 000 steps",
             after - before
         );
+    }
+    wrapped_steps_allocate_nothing();
+}
+
+/// Every perturbation wrapper at once (called from the one test, so that no other test's
+/// allocations run concurrently with the count).
+fn wrapped_steps_allocate_nothing() {
+    let mut params = EnvParams::new();
+    params.set("time_limit", 100_000);
+    let every = Perturbations {
+        obs_noise: 0.1,
+        actuator_noise: 0.1,
+        impact: Some("3@100:50".parse().unwrap()),
+        obs_delay: 3,
+        action_delay: 2,
+    };
+    for name in ["pendulum-v0", "pendulum-v1"] {
+        let mut env = registry::make(name, &params, &every, 0.3).unwrap();
+        env.reset(Some(1)).unwrap();
+        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let mut total = 0.0;
+        for t in 0..10_000 {
+            let a = ((t as f64) * 0.1).sin() * 2.5;
+            let s = env.step(&[a], &[-a]).unwrap();
+            total += s.reward + s.applied_protagonist[0] + s.obs[2];
+        }
+        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        assert!(total.is_finite());
+        assert_eq!(after - before, 0, "{name}: {} allocations", after - before);
     }
 }

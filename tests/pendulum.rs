@@ -1,7 +1,10 @@
 //! Behaviour of the two-player pendulum beyond the golden trajectories: the adversary, the actuator
-//! models, physical variations, noise, impacts, resets and bad input.
+//! models, physical variations, resets and bad input. Noise, delays and impacts are wrappers:
+//! `tests/wrappers.rs`.
 
-use ara3c::env::pendulum::{ActuatorModel, Impact, Pendulum, PendulumConfig, Version};
+use ara3c::env::params::EnvParams;
+use ara3c::env::pendulum::{ActuatorModel, Pendulum, PendulumConfig, Version};
+use ara3c::env::perturb::Perturbations;
 use ara3c::env::{registry, Env, EnvError};
 use proptest::prelude::*;
 
@@ -66,24 +69,10 @@ fn invalid_parameters_name_the_field() {
         ),
         (
             PendulumConfig {
-                l: f64::NAN,
+                length: f64::NAN,
                 ..Default::default()
             },
-            "`l`",
-        ),
-        (
-            PendulumConfig {
-                actuator_noise: -0.1,
-                ..Default::default()
-            },
-            "`actuator_noise`",
-        ),
-        (
-            PendulumConfig {
-                obs_noise: -1.0,
-                ..Default::default()
-            },
-            "`obs_noise`",
+            "`length`",
         ),
         (
             PendulumConfig {
@@ -117,10 +106,58 @@ fn invalid_parameters_name_the_field() {
 
 #[test]
 fn unknown_environment_is_a_clear_error() {
-    let err = registry::make("cartpole", &PendulumConfig::default(), 0.0)
-        .err()
-        .unwrap();
+    let err = registry::make(
+        "cartpole",
+        &EnvParams::new(),
+        &Perturbations::default(),
+        0.0,
+    )
+    .err()
+    .unwrap();
     assert!(err.to_string().contains("cartpole"));
+    assert!(registry::spec("cartpole", &EnvParams::new()).is_err());
+}
+
+#[test]
+fn parameters_come_from_the_generic_table_and_bad_keys_name_key_and_env() {
+    // `length` is the name, `l` (earlier versions) is still read.
+    for key in ["length", "l"] {
+        let p: EnvParams = toml::from_str(&format!("{key} = 2.0")).unwrap();
+        assert_eq!(
+            PendulumConfig::from_params(&p, "pendulum-v1").unwrap().length,
+            2.0
+        );
+    }
+    for (text, needles) in [
+        ("mass = 1.0", ["`mass`", "pendulum-v1"]),
+        ("g = \"ten\"", ["`g`", "pendulum-v1"]),
+        ("obs_noise = 0.1", ["`obs_noise`", "[perturb]"]),
+        ("m = 0.0", ["`m`", "positive"]),
+    ] {
+        let p: EnvParams = toml::from_str(text).unwrap();
+        let err = registry::spec("pendulum-v1", &p).unwrap_err().to_string();
+        for n in needles {
+            assert!(err.contains(n), "{text}: {err} should name {n}");
+        }
+    }
+}
+
+#[test]
+fn the_spec_is_known_without_building_and_matches_the_built_one() {
+    for e in registry::ENVIRONMENTS {
+        let spec = registry::spec(e.name, &EnvParams::new()).unwrap();
+        let env = registry::make(e.name, &EnvParams::new(), &Perturbations::default(), 0.0)
+            .unwrap();
+        assert_eq!(&spec, env.spec(), "{}", e.name);
+        assert_eq!(spec.name, e.name);
+        assert_eq!(spec.action_names.len(), spec.action_dim, "{}", e.name);
+        assert_eq!(spec.adversary_names.len(), spec.adversary_dim, "{}", e.name);
+        assert_eq!(spec.state_names.len(), env.state().len(), "{}", e.name);
+    }
+    let p: EnvParams = toml::from_str("max_torque = 3.0\ndt = 0.01").unwrap();
+    let spec = registry::spec("pendulum-v0", &p).unwrap();
+    assert_eq!((spec.action_bound, spec.seconds_per_step), (3.0, Some(0.01)));
+    assert_eq!(spec.state_index("thetadot"), Some(1));
 }
 
 #[test]
@@ -310,90 +347,6 @@ fn damping_and_friction_slow_a_spinning_pendulum() {
         (rubbed - (4.0 - 20.0 * 3.0 * 0.2 * 0.05)).abs() < 1e-9,
         "{rubbed}"
     );
-}
-
-#[test]
-fn impact_pushes_only_during_its_steps() {
-    let impact = Impact {
-        torque: 3.0,
-        start: 2,
-        steps: 2,
-    };
-    let run = |impact: Option<Impact>| {
-        let mut env = pendulum(PendulumConfig {
-            g: 0.0,
-            impact,
-            ..Default::default()
-        });
-        env.set_state(&[0.0, 0.0]).unwrap();
-        (0..6)
-            .map(|_| {
-                env.step(&[0.0], &[]).unwrap();
-                env.state()[1]
-            })
-            .collect::<Vec<_>>()
-    };
-    let v = run(Some(impact));
-    assert_eq!(run(None), vec![0.0; 6]);
-    assert_eq!(&v[..2], &[0.0, 0.0]);
-    assert!(
-        (v[2] - 0.45).abs() < 1e-12 && (v[3] - 0.9).abs() < 1e-12,
-        "{v:?}"
-    );
-    assert_eq!(v[4], v[3]);
-    // The impact is not the protagonist's action: no action cost.
-    let mut env = pendulum(PendulumConfig {
-        impact: Some(Impact {
-            torque: 3.0,
-            start: 0,
-            steps: 1,
-        }),
-        ..Default::default()
-    });
-    env.set_state(&[0.0, 0.0]).unwrap();
-    assert_eq!(env.step(&[0.0], &[]).unwrap().reward, 0.0);
-}
-
-#[test]
-fn noise_is_seeded_and_has_the_asked_spread() {
-    let cfg = PendulumConfig {
-        obs_noise: 0.1,
-        actuator_noise: 0.5,
-        ..Default::default()
-    };
-    let run = |seed| {
-        let mut env = pendulum(cfg.clone());
-        env.reset(Some(seed)).unwrap();
-        (0..100)
-            .map(|_| env.step(&[0.0], &[]).unwrap().obs[0])
-            .collect::<Vec<_>>()
-    };
-    assert_eq!(run(5), run(5));
-    assert_ne!(run(5), run(6));
-    // Observation noise: cos theta of an upright, still pendulum plus N(0, 0.1).
-    let mut env = pendulum(PendulumConfig {
-        obs_noise: 0.1,
-        g: 0.0,
-        ..Default::default()
-    });
-    let mut xs = vec![];
-    for _ in 0..2000 {
-        xs.push(env.set_state(&[0.0, 0.0]).unwrap()[0] - 1.0);
-    }
-    let mean = xs.iter().sum::<f64>() / xs.len() as f64;
-    let std = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
-    assert!(
-        mean.abs() < 0.01 && (std - 0.1).abs() < 0.01,
-        "mean {mean} std {std}"
-    );
-    // Actuator noise reaches the reported protagonist torque.
-    let mut env = pendulum(PendulumConfig {
-        actuator_noise: 0.3,
-        ..Default::default()
-    });
-    env.reset(Some(1)).unwrap();
-    let s = env.step(&[0.5], &[]).unwrap();
-    assert_ne!(s.applied_protagonist[0], 0.5);
 }
 
 #[test]

@@ -87,7 +87,9 @@ fn check_header(path: &Path, cfg: &TrainConfig, adversary: bool) {
     assert_eq!(m("algo"), cfg.algo.to_string());
     assert_eq!(
         m("protagonist.action_bound").parse::<f64>().unwrap(),
-        cfg.physics.max_torque
+        ara3c::env::registry::spec(&cfg.env, &cfg.physics)
+            .unwrap()
+            .action_bound
     );
     if adversary {
         assert_eq!(m("adversary.action_bound").parse::<f64>().unwrap(), 1.0);

@@ -335,6 +335,7 @@ fn adversary_learns_to_hurt() {
     let settings = EvalSettings {
         env: "bandit".into(),
         physics: Default::default(),
+        perturb: Default::default(),
         difficulty: 0.25,
         episodes: 5,
         seed: 0,
