@@ -340,3 +340,195 @@ fn simd_and_portable_kernels_train_the_same_policy() {
     }
     assert_eq!(files[0], files[1]);
 }
+
+/// Either a result (exit 0) or exactly one `error: …` line on standard error; never a panic
+/// (exit 101).
+fn result_or_one_error_line(o: &Output, what: &str) {
+    assert_ne!(o.status.code(), Some(101), "{what} panicked: {}", stderr(o));
+    if !o.status.success() {
+        let err = stderr(o);
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert!(
+            lines.len() == 1 && lines[0].starts_with("error: "),
+            "{what}: not one error line: {err}"
+        );
+    }
+}
+
+/// The bandit (no state, no angle, no external force): every command that takes a run gives a
+/// result or one clear line. `plot --trace` and `recover` used to panic (exit 101) here.
+#[test]
+fn every_command_on_the_bandit_gives_a_result_or_one_error_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("bandit");
+    let r = run.to_str().unwrap();
+    let o = ara3c(&[
+        "train",
+        "--env",
+        "bandit",
+        "--episodes",
+        "50",
+        "--quiet",
+        "--out",
+        r,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let trace = tmp.path().join("trace.png");
+    let o = ara3c(&["plot", "--trace", r, "--out", trace.to_str().unwrap()]);
+    assert!(o.status.success(), "plot --trace: {}", stderr(&o));
+    let csv = std::fs::read_to_string(tmp.path().join("trace.csv")).unwrap();
+    assert!(
+        csv.starts_with("step,time,protagonist_a,adversary_b,reward\n"),
+        "{csv}"
+    );
+    assert!(
+        !tmp.path().join("trace-phase.png").exists(),
+        "no angle, no phase portrait"
+    );
+    let o = ara3c(&["recover", "--policy", r, "--episodes", "2"]);
+    assert_clear_error(&o, "theta");
+    result_or_one_error_line(&o, "recover");
+    let o = ara3c(&[
+        "recover", "--policy", r, "--impact", "1@0:1", "--steps", "1",
+    ]);
+    result_or_one_error_line(&o, "recover --impact");
+    let out = tmp.path().join("sweep");
+    for args in [
+        vec!["eval", "--policy", r, "--episodes", "3"],
+        vec![
+            "eval",
+            "--policy",
+            r,
+            "--episodes",
+            "3",
+            "--obs-delay",
+            "2",
+            "--actuator-noise",
+            "0.1",
+        ],
+        vec!["eval", "--policy", r, "--impact", "1@0:1"],
+        vec!["eval", "--policy", r, "--g", "-10"],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "difficulty=0:1:3",
+            "--adversary",
+            "random",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "obs_noise=0:0.2:2",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "length=0.5:1:2",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "plot",
+            "--runs",
+            r,
+            "--out",
+            tmp.path().join("c.png").to_str().unwrap(),
+        ],
+    ] {
+        result_or_one_error_line(&ara3c(&args), &args.join(" "));
+    }
+    // Errors that name what is wrong.
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", r, "--impact", "1@0:1"]),
+        "external force",
+    );
+    assert_clear_error(&ara3c(&["eval", "--policy", r, "--g", "-10"]), "`g`");
+    assert_clear_error(
+        &ara3c(&[
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "length=0.5:1:2",
+            "--episodes",
+            "2",
+        ]),
+        "cannot sweep `length` on bandit",
+    );
+}
+
+#[test]
+fn environment_flags_and_toml_use_one_name_per_parameter() {
+    // Negative values after a space, the rod length as `--length`, perturbations as flags.
+    let o = ara3c(&[
+        "train",
+        "--print-config",
+        "--g",
+        "-10",
+        "--length",
+        "2",
+        "--obs-delay",
+        "3",
+        "--impact",
+        "-6@10:2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    assert_eq!(cfg.physics.get("g"), Some(&toml::Value::Float(-10.0)));
+    assert_eq!(cfg.physics.get("length"), Some(&toml::Value::Float(2.0)));
+    assert_eq!(cfg.perturb.obs_delay, 3);
+    assert_eq!(cfg.perturb.impact.unwrap().torque, -6.0);
+    // The old TOML name `l` is still read.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("c.toml");
+    std::fs::write(&file, "[physics]\nl = 0.5\n").unwrap();
+    let o = ara3c(&[
+        "train",
+        "--config",
+        file.to_str().unwrap(),
+        "--print-config",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Parameters of another environment, or bad perturbations, are one clear line.
+    assert_clear_error(
+        &ara3c(&["train", "--max-force", "2", "--print-config"]),
+        "pendulum-v1 has no such parameter",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--obs-noise", "-1", "--print-config"]),
+        "obs_noise",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--obs-delay", "-1", "--print-config"]),
+        "obs-delay",
+    );
+    std::fs::write(&file, "[physics]\nobs_noise = 0.1\n").unwrap();
+    assert_clear_error(
+        &ara3c(&[
+            "train",
+            "--config",
+            file.to_str().unwrap(),
+            "--print-config",
+        ]),
+        "[perturb]",
+    );
+}

@@ -124,7 +124,9 @@ fn parameters_come_from_the_generic_table_and_bad_keys_name_key_and_env() {
     for key in ["length", "l"] {
         let p: EnvParams = toml::from_str(&format!("{key} = 2.0")).unwrap();
         assert_eq!(
-            PendulumConfig::from_params(&p, "pendulum-v1").unwrap().length,
+            PendulumConfig::from_params(&p, "pendulum-v1")
+                .unwrap()
+                .length,
             2.0
         );
     }
@@ -146,8 +148,8 @@ fn parameters_come_from_the_generic_table_and_bad_keys_name_key_and_env() {
 fn the_spec_is_known_without_building_and_matches_the_built_one() {
     for e in registry::ENVIRONMENTS {
         let spec = registry::spec(e.name, &EnvParams::new()).unwrap();
-        let env = registry::make(e.name, &EnvParams::new(), &Perturbations::default(), 0.0)
-            .unwrap();
+        let env =
+            registry::make(e.name, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
         assert_eq!(&spec, env.spec(), "{}", e.name);
         assert_eq!(spec.name, e.name);
         assert_eq!(spec.action_names.len(), spec.action_dim, "{}", e.name);
@@ -156,7 +158,10 @@ fn the_spec_is_known_without_building_and_matches_the_built_one() {
     }
     let p: EnvParams = toml::from_str("max_torque = 3.0\ndt = 0.01").unwrap();
     let spec = registry::spec("pendulum-v0", &p).unwrap();
-    assert_eq!((spec.action_bound, spec.seconds_per_step), (3.0, Some(0.01)));
+    assert_eq!(
+        (spec.action_bound, spec.seconds_per_step),
+        (3.0, Some(0.01))
+    );
     assert_eq!(spec.state_index("thetadot"), Some(1));
 }
 

@@ -108,7 +108,11 @@ fn action_delay_applies_the_action_of_k_steps_ago() {
         let want = plain.step(&late, &[]).unwrap();
         let want = (want.obs.to_vec(), want.applied_protagonist.to_vec());
         let got = delayed.step(a, &[]).unwrap();
-        assert_eq!((got.obs.to_vec(), got.applied_protagonist.to_vec()), want, "step {t}");
+        assert_eq!(
+            (got.obs.to_vec(), got.applied_protagonist.to_vec()),
+            want,
+            "step {t}"
+        );
     }
     // A new episode starts with an empty queue again.
     delayed.reset(Some(4)).unwrap();
@@ -232,8 +236,7 @@ fn bad_values_are_errors_naming_the_field() {
     let err = |r: Result<Box<dyn Env>, EnvError>| r.err().expect("must fail").to_string();
     assert!(err(ObsNoise::new(p(), -0.1).map(|e| Box::new(e) as _)).contains("obs_noise"));
     assert!(
-        err(ActuatorNoise::new(p(), f64::NAN).map(|e| Box::new(e) as _))
-            .contains("actuator_noise")
+        err(ActuatorNoise::new(p(), f64::NAN).map(|e| Box::new(e) as _)).contains("actuator_noise")
     );
     let nan = Impact {
         torque: f64::INFINITY,
@@ -245,7 +248,11 @@ fn bad_values_are_errors_naming_the_field() {
         obs_noise: -1.0,
         ..Default::default()
     };
-    assert!(negative.validate().unwrap_err().to_string().contains("obs_noise"));
+    assert!(negative
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("obs_noise"));
     assert!(err(negative.wrap(p())).contains("obs_noise"));
     // An environment that takes no external force refuses an impact, before any episode.
     let impact = Perturbations {
@@ -287,10 +294,7 @@ fn steps_after_a_wrapped_error_still_error_cleanly_and_change_nothing() {
         assert_eq!(env.step(&a, &[]).unwrap().obs, &want[..], "step {t}");
     }
     for _ in 0..3 {
-        assert!(matches!(
-            env.step(&[0.0], &[]),
-            Err(EnvError::EpisodeOver)
-        ));
+        assert!(matches!(env.step(&[0.0], &[]), Err(EnvError::EpisodeOver)));
     }
     env.reset(None).unwrap();
     assert!(env.step(&[0.0], &[]).is_ok());

@@ -51,7 +51,8 @@ fn check_params(p: &EnvParams) -> Result<(), EnvError> {
 /// The bandit in the registry.
 pub const ENTRY: EnvEntry = EnvEntry {
     name: "bandit",
-    description: "one-step game with a known optimum (best action 0.5), for testing learners; no parameters",
+    description:
+        "one-step game with a known optimum (best action 0.5), for testing learners; no parameters",
     parameters: fields,
     spec: |p| check_params(p).map(|_| spec("bandit")),
     make: |p| {

@@ -113,7 +113,10 @@ mod tests {
             P { length: 2.0, n: 0 }
         );
         p.set("mass", 1.0);
-        let err = p.parse::<P>("toy", &fields(), &["l"]).unwrap_err().to_string();
+        let err = p
+            .parse::<P>("toy", &fields(), &["l"])
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("`mass`") && err.contains("toy"), "{err}");
         let mut p = EnvParams::new();
         p.set("n", "many");

@@ -313,9 +313,6 @@ mod tests {
             .to_string();
         assert!(err.contains("`impact`"), "{err}");
         let over: toml::Table = toml::from_str("obs_delay = 3").unwrap();
-        assert_eq!(
-            Perturbations::default().merged(&over).unwrap().obs_delay,
-            3
-        );
+        assert_eq!(Perturbations::default().merged(&over).unwrap().obs_delay, 3);
     }
 }

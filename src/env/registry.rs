@@ -25,12 +25,8 @@ pub struct EnvEntry {
 }
 
 /// Every environment, in the order `ara3c env list` shows them.
-pub const ENVIRONMENTS: &[EnvEntry] = &[
-    pendulum::V1,
-    pendulum::V0,
-    bandit::ENTRY,
-    point_mass::ENTRY,
-];
+pub const ENVIRONMENTS: &[EnvEntry] =
+    &[pendulum::V1, pendulum::V0, bandit::ENTRY, point_mass::ENTRY];
 
 /// The entry called `name`.
 pub fn entry(name: &str) -> Result<&'static EnvEntry, EnvError> {

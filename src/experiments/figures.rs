@@ -92,7 +92,8 @@ pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, 
 /// adversary's action values, as (name, values per step). Names come from the spec; a trace
 /// value the spec has no name for is called by its index.
 fn trace_columns(trace: &[TraceStep], spec: &EnvSpec) -> Vec<(String, Vec<f64>)> {
-    let width = |f: fn(&TraceStep) -> &Vec<f64>| trace.iter().map(|s| f(s).len()).max().unwrap_or(0);
+    let width =
+        |f: fn(&TraceStep) -> &Vec<f64>| trace.iter().map(|s| f(s).len()).max().unwrap_or(0);
     let name = |names: &[String], prefix: &str, i: usize| match names.get(i) {
         Some(n) => format!("{prefix}{n}"),
         None => format!("{prefix}{i}"),
@@ -118,7 +119,11 @@ fn trace_columns(trace: &[TraceStep], spec: &EnvSpec) -> Vec<(String, Vec<f64>)>
 /// Figure 8 for any environment: one panel per state value and per action value of both
 /// players against time, and, where the state has an angle `theta` and its rate `thetadot`,
 /// the phase portrait θ–θ̇ (θ wrapped to [−π, π)). Other environments get no phase portrait.
-pub fn trace_charts(trace: &[TraceStep], spec: &EnvSpec, title: &str) -> (Vec<Chart>, Option<Chart>) {
+pub fn trace_charts(
+    trace: &[TraceStep],
+    spec: &EnvSpec,
+    title: &str,
+) -> (Vec<Chart>, Option<Chart>) {
     let dt = spec.time_step();
     let t: Vec<f64> = trace.iter().map(|s| s.step as f64 * dt).collect();
     let panels = trace_columns(trace, spec)
@@ -162,7 +167,10 @@ pub fn trace_charts(trace: &[TraceStep], spec: &EnvSpec, title: &str) -> (Vec<Ch
 pub fn trace_csv(trace: &[TraceStep], spec: &EnvSpec) -> String {
     let columns = trace_columns(trace, spec);
     let header: Vec<String> = columns.iter().map(|(n, _)| n.replace(' ', "_")).collect();
-    let mut s = format!("step,time,{}reward\n", header.iter().map(|h| format!("{h},")).collect::<String>());
+    let mut s = format!(
+        "step,time,{}reward\n",
+        header.iter().map(|h| format!("{h},")).collect::<String>()
+    );
     let dt = spec.time_step();
     for (row, r) in trace.iter().enumerate() {
         s.push_str(&format!("{},{:.4},", r.step, r.step as f64 * dt));

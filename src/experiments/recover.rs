@@ -6,8 +6,8 @@
 //! (episodes here are longer than the task's), and an external force for the impact. An
 //! environment without them gets an error that says which is missing.
 
-use crate::env::perturb::Impact;
 use crate::env::pendulum::angle_normalize;
+use crate::env::perturb::Impact;
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent, TraceStep};
 use crate::experiments::stats::Stats;

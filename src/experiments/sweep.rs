@@ -9,8 +9,8 @@
 use crate::env::perturb::Perturbations;
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::fields::Kind;
 use crate::experiments::stats::{t975, Stats};
+use crate::fields::Kind;
 use crate::run::policy::Actor;
 use anyhow::{bail, Result};
 use serde::Serialize;
