@@ -74,11 +74,7 @@ fn observation_delay_returns_the_observation_of_k_steps_ago() {
         let got = rollout(delayed.as_mut(), 9, 50);
         for t in 0..50 {
             // Gymnasium-like: before k steps have passed the reset observation is seen.
-            let expected = if t + 1 >= k + 1 {
-                &want[t - k].0
-            } else {
-                &first
-            };
+            let expected = if t >= k { &want[t - k].0 } else { &first };
             assert_eq!(&got[t].0, expected, "k = {k}, step {t}");
             // Rewards and actions are not delayed.
             assert_eq!(got[t].1, want[t].1);

@@ -182,8 +182,8 @@ impl Env for PointMass {
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let (bp, ba) = (self.spec.action_bound, self.spec.adversary_bound);
-        for i in 0..2 {
-            self.applied_p[i] = protagonist[i].clamp(-bp, bp);
+        for (i, p) in protagonist.iter().enumerate() {
+            self.applied_p[i] = p.clamp(-bp, bp);
             self.applied_a[i] = adversary.get(i).map_or(0.0, |a| a.clamp(-ba, ba));
         }
         let [x, y, vx, vy] = self.state;

@@ -88,6 +88,9 @@ pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, 
     Ok((series, csv))
 }
 
+/// Which values of a trace step a group of columns reads.
+type Values = fn(&TraceStep) -> &Vec<f64>;
+
 /// Every named series of a trace, in order: the state values, then the protagonist's and the
 /// adversary's action values, as (name, values per step). Names come from the spec; a trace
 /// value the spec has no name for is called by its index.
@@ -99,7 +102,7 @@ fn trace_columns(trace: &[TraceStep], spec: &EnvSpec) -> Vec<(String, Vec<f64>)>
         None => format!("{prefix}{i}"),
     };
     let mut out = vec![];
-    let groups: [(&[String], &str, fn(&TraceStep) -> &Vec<f64>); 3] = [
+    let groups: [(&[String], &str, Values); 3] = [
         (&spec.state_names, "", |s| &s.state),
         (&spec.action_names, "protagonist ", |s| &s.protagonist),
         (&spec.adversary_names, "adversary ", |s| &s.adversary),
