@@ -93,11 +93,12 @@ pub fn play_episode(
     let mut reset_rng = eval_rng(settings.seed, episode, 0);
     let mut p_rng = eval_rng(settings.seed, episode, 1);
     let mut a_rng = eval_rng(settings.seed, episode, 2);
-    let spec = env.spec().clone();
-    let bound = spec.adversary_bound;
+    let spec = env.spec();
+    let (bound, action_dim, adversary_dim) =
+        (spec.adversary_bound, spec.action_dim, spec.adversary_dim);
     let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();
-    let mut a_p = vec![0.0; spec.action_dim];
-    let mut a_a = vec![0.0; spec.adversary_dim];
+    let mut a_p = vec![0.0; action_dim];
+    let mut a_a = vec![0.0; adversary_dim];
     let mut total = 0.0;
     for t in 0.. {
         protagonist.act(&obs, settings.stochastic.then_some(&mut p_rng), &mut a_p);
