@@ -13,6 +13,7 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
         s,
         &format!("[7/{STAGES}] figure 7: recovery after an impact"),
     );
+    let base_spec = registry::spec(&base.env, &base.physics)?;
     let mut rec_rows = vec![];
     let mut rec_series = vec![];
     for algo in ALGOS {
@@ -25,7 +26,7 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
             let r = recover::recover(&mut actor, &mut Opponent::None, &settings, IMPACT, 1000)?;
             per_step.push(r.per_step.iter().map(|p| p.mean_reward).collect());
             // An episode that never recovers counts as the rest of the episode.
-            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base.physics.dt;
+            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base_spec.time_step();
             let t: Vec<f64> = r
                 .recovery_seconds
                 .iter()
@@ -96,17 +97,20 @@ pub(super) fn trace(c: &mut Ctx<'_>) -> Result<()> {
         0,
         Some(&mut trace),
     )?;
+    let base_spec = registry::spec(&base.env, &base.physics)?;
     let (panels, phase) =
-        figures::trace_charts(&trace, base.physics.dt, "AR-A3C seed 0 vs its adversary");
+        figures::trace_charts(&trace, &base_spec, "AR-A3C seed 0 vs its adversary");
     plot::stacked_charts(&s.out.join("fig8-trace.png"), &panels)?;
-    plot::line_chart(&s.out.join("fig8-phase.png"), &phase)?;
+    if let Some(phase) = &phase {
+        plot::line_chart(&s.out.join("fig8-phase.png"), phase)?;
+    }
     std::fs::write(
         s.out.join("fig8-trace.csv"),
-        figures::trace_csv(&trace, base.physics.dt),
+        figures::trace_csv(&trace, &base_spec),
     )?;
     let with = trace
         .iter()
-        .filter(|t| t.adversary_torque * t.protagonist_torque > 0.0)
+        .filter(|t| t.adversary[0] * t.protagonist[0] > 0.0)
         .count();
     let _ = writeln!(
         report,

@@ -19,7 +19,8 @@ mod training;
 
 pub use claims::{difference, Difference};
 
-use crate::env::pendulum::Impact;
+use crate::env::perturb::Impact;
+use crate::env::registry;
 use crate::experiments::attack::{self, AttackReport, AttackSettings};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::figures;
@@ -179,6 +180,7 @@ fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSett
     EvalSettings {
         env: cfg.env.clone(),
         physics: cfg.physics.clone(),
+        perturb: cfg.perturb.clone(),
         difficulty,
         episodes,
         seed: EVAL_SEED,
@@ -295,7 +297,10 @@ fn header(s: &ReproduceSettings, base: &TrainConfig) -> String {
         base.schedule,
         base.curriculum,
         base.difficulty_start,
-        base.physics.actuator,
+        base.physics
+            .get("actuator")
+            .and_then(|v| v.as_str())
+            .unwrap_or("single-actuator"),
         s.eval_episodes
     );
     report

@@ -22,6 +22,7 @@ fn sweep_stage(
         "eval_seed": EVAL_SEED,
         "env": base.env,
         "physics": base.physics,
+        "perturb": base.perturb,
         "opponents": opponents,
         "policies": all_fingerprints(s)?,
     });
