@@ -1,3 +1,138 @@
 //! Learning algorithms: the agents they train and the loop that trains them.
+//!
+//! This module is the one place that decides which algorithm trains: [`initial_state`] and
+//! [`train`] dispatch on `cfg.algo`. Everything above it (the run directory, `attack`, `bench`)
+//! calls only these, and sees an algorithm only through what it produces: [`Event`]s while it
+//! trains, and a [`TrainState`] of named agents, which the checkpoint and the policy file store
+//! without knowing the algorithm.
+//!
+//! Adding an algorithm: a `config::Algo` variant, one module here that provides
+//! `initial_state(cfg, spec) -> TrainState` and `train(cfg, state, stop, events)`, and one arm in
+//! each match below. A3C is not a module of its own: it is AR-A3C with the adversary absent.
 
+pub mod agents;
 pub mod ar_a3c;
+pub mod schedule;
+
+use crate::env::{registry, EnvSpec};
+use crate::run::config::{Algo, TrainConfig};
+use agents::Agent;
+use anyhow::{anyhow, Result};
+use std::sync::atomic::AtomicBool;
+use std::sync::mpsc::Sender;
+use std::sync::{Mutex, MutexGuard};
+use std::time::Instant;
+
+/// Everything needed to continue training: the agents' global networks and the run's counters.
+/// This is what a checkpoint holds; random streams need no state because they are derived from
+/// (seed, episode).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainState {
+    /// The agents being trained, in the algorithm's fixed order, each name once.
+    pub agents: Vec<Agent>,
+    /// Every episode below this index is finished.
+    pub next_episode: usize,
+    /// Environment steps of the finished episodes.
+    pub global_steps: u64,
+    /// Moving average of the protagonist's return, as the original code kept it
+    /// (0.9·previous + 0.1·return).
+    pub moving_average: Option<f64>,
+    /// Wall seconds spent training, over all sessions of the run.
+    pub wall_seconds: f64,
+}
+
+impl TrainState {
+    /// The agent called `name`, if this state has one.
+    pub fn agent(&self, name: &str) -> Option<&Agent> {
+        self.agents.iter().find(|a| a.name == name)
+    }
+
+    pub fn agent_mut(&mut self, name: &str) -> Option<&mut Agent> {
+        self.agents.iter_mut().find(|a| a.name == name)
+    }
+
+    /// The agents' names, comma-separated (how a checkpoint records them).
+    pub fn agent_names(&self) -> String {
+        let names: Vec<&str> = self.agents.iter().map(|a| a.name).collect();
+        names.join(",")
+    }
+}
+
+/// What one finished episode reports.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    pub episode: usize,
+    /// Environment steps of all finished episodes, this one included.
+    pub global_steps: u64,
+    pub wall_seconds: f64,
+    pub worker: usize,
+    pub steps: usize,
+    /// Sum of the environment's raw rewards.
+    pub protagonist_return: f64,
+    /// Sum of the adversary's raw rewards (−r), when an adversary plays.
+    pub adversary_return: Option<f64>,
+    pub moving_average: f64,
+    pub difficulty: f64,
+}
+
+/// Messages from the workers to whoever runs the training (the run directory, the progress bar).
+#[derive(Debug)]
+pub enum Event {
+    Episode(EpisodeRecord),
+    /// A consistent snapshot to write as a checkpoint.
+    Checkpoint(Box<TrainState>),
+}
+
+/// A fresh run of `cfg.algo`: the agents it trains, with their initial weights.
+pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
+    match cfg.algo {
+        Algo::ArA3c | Algo::A3c => ar_a3c::initial_state(cfg, spec),
+    }
+}
+
+/// Trains `cfg.algo` from `state` until `cfg.episodes` episodes are finished or `stop` is set.
+/// Episode records and checkpoint snapshots go to `events` as they happen; the returned state is
+/// the one to save once training has stopped.
+pub fn train(
+    cfg: &TrainConfig,
+    state: TrainState,
+    stop: &AtomicBool,
+    events: Sender<Event>,
+) -> Result<TrainState> {
+    match cfg.algo {
+        Algo::ArA3c | Algo::A3c => ar_a3c::train(cfg, state, stop, events),
+    }
+}
+
+/// Throughput of one training run without any run-directory I/O: (environment steps,
+/// seconds). What `ara3c bench` repeats.
+pub fn measure_throughput(cfg: &TrainConfig) -> Result<(u64, f64)> {
+    cfg.validate()?;
+    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
+    let (tx, rx) = std::sync::mpsc::channel();
+    // Drain the events as the run directory's writer would, so the workers never block.
+    let drain = std::thread::spawn(move || rx.into_iter().count());
+    let start = Instant::now();
+    let state = train(cfg, initial_state(cfg, &spec), &AtomicBool::new(false), tx)?;
+    let secs = start.elapsed().as_secs_f64();
+    joined(drain.join(), "the event drain")?;
+    Ok((state.global_steps, secs))
+}
+
+/// The error of a thread that panicked. A panicking worker poisons the locks it held and fails
+/// its join; every place that notices says so in these words, and the run stops with an error
+/// instead of a second panic.
+pub(crate) fn panicked(who: &str) -> anyhow::Error {
+    anyhow!("{who} thread panicked")
+}
+
+/// Locks a mutex the workers share; a poisoned one means a worker panicked.
+#[inline]
+pub(crate) fn lock<T>(m: &Mutex<T>) -> Result<MutexGuard<'_, T>> {
+    m.lock().map_err(|_| panicked("a worker"))
+}
+
+/// The value of a joined thread, or the error that it panicked.
+pub(crate) fn joined<T>(r: std::thread::Result<T>, who: &str) -> Result<T> {
+    r.map_err(|_| panicked(who))
+}

@@ -1,7 +1,7 @@
 //! `ara3c reproduce …` and `ara3c bench`.
 
 use anyhow::Result;
-use ara3c::algo::ar_a3c;
+use ara3c::algo;
 use ara3c::experiments::reproduce::{self, ReproduceSettings};
 use ara3c::run::config::{Algo, TrainConfig};
 use ara3c::run::human_rate;
@@ -81,7 +81,7 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
     };
     let mut rates = vec![];
     for i in 0..cmd.repeat.max(1) {
-        let (steps, secs) = ar_a3c::measure_throughput(&cfg)?;
+        let (steps, secs) = algo::measure_throughput(&cfg)?;
         let rate = steps as f64 / secs;
         println!(
             "run {}: {} steps in {:.3} s = {}",

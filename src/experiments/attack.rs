@@ -4,7 +4,7 @@
 //! This is the worst-case test the paper's own adversary cannot give: that adversary co-evolved
 //! with the protagonist it would be judged on, so it may be a weak opponent of the final policy.
 
-use crate::algo::ar_a3c::TrainState;
+use crate::algo::{self, agents::PROTAGONIST};
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::stats::Stats;
@@ -66,17 +66,17 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     let cfg = attack_config(&run_cfg, s);
     cfg.validate()?;
     let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
-    let mut state = TrainState::new(&cfg, &spec);
-    let trained = &file.protagonist.params;
-    if trained.actor.len() != state.protagonist.params.actor.len()
-        || trained.critic.len() != state.protagonist.params.critic.len()
-    {
+    let mut state = algo::initial_state(&cfg, &spec);
+    let protagonist = state
+        .agent_mut(PROTAGONIST)
+        .ok_or_else(|| anyhow::anyhow!("algo = {} trains no protagonist", cfg.algo))?;
+    if file.protagonist.nets != protagonist.nets {
         bail!(
             "the policy in {} does not match its config.toml's network sizes",
             s.run.display()
         );
     }
-    state.protagonist.params = trained.clone();
+    protagonist.global.params = file.protagonist.params.clone();
     let opts = RunOptions {
         out: s.out.clone(),
         resume: false,

@@ -51,14 +51,7 @@ impl GaussianActor {
         sigma: &mut [T],
     ) {
         self.mlp.forward(params, obs, 1, ws);
-        let bound: T = c(self.bound);
-        let floor: T = c(SIGMA_FLOOR);
-        for (m, &z) in mu.iter_mut().zip(&ws.out[0]) {
-            *m = bound * z.tanh();
-        }
-        for (s, &z) in sigma.iter_mut().zip(&ws.out[1]) {
-            *s = softplus(z) + floor;
-        }
+        self.mu_sigma_from_ws(ws, 0, mu, sigma);
     }
 
     /// μ and σ of sample `i` of the last forward pass (batch path), written to `mu`, `sigma`.
@@ -71,12 +64,12 @@ impl GaussianActor {
     ) {
         let a = self.action_dim;
         let bound: T = c(self.bound);
-        let floor: T = c(SIGMA_FLOOR);
-        for (m, &z) in mu.iter_mut().zip(&ws.out[0][i * a..(i + 1) * a]) {
-            *m = bound * z.tanh();
-        }
-        for (s, &z) in sigma.iter_mut().zip(&ws.out[1][i * a..(i + 1) * a]) {
-            *s = softplus(z) + floor;
+        let rows = ws.out[0][i * a..(i + 1) * a]
+            .iter()
+            .zip(&ws.out[1][i * a..(i + 1) * a]);
+        for ((m, s), (&zmu, &zsig)) in mu.iter_mut().zip(sigma.iter_mut()).zip(rows) {
+            let head = GaussianHead::of(bound, zmu, zsig);
+            (*m, *s) = (head.mu, head.sigma);
         }
     }
 
@@ -176,7 +169,6 @@ impl GaussianActor {
         assert_eq!(actions.len(), n * ad, "actions must be [n][action_dim]");
         assert_eq!(advantages.len(), n, "one advantage per sample");
         let bound: T = c(self.bound);
-        let floor: T = c(SIGMA_FLOOR);
         let half_ln_2pi: T = c(HALF_LN_2PI);
         let half: T = c(0.5);
         let inv_n = T::one() / c(n as f64);
@@ -187,12 +179,13 @@ impl GaussianActor {
         let mut ent = T::zero();
         for (s, &adv) in advantages.iter().enumerate() {
             for j in s * ad..(s + 1) * ad {
-                let t = zmu[j].tanh();
-                let mu = bound * t;
                 let zs = zsig[j];
-                // softplus and its derivative (sigmoid) share e^(−|z|).
-                let e = (-zs.abs()).exp();
-                let sigma = zs.max(T::zero()) + e.ln_1p() + floor;
+                let GaussianHead {
+                    mu,
+                    sigma,
+                    tanh: t,
+                    exp_neg_abs: e,
+                } = GaussianHead::of(bound, zmu[j], zs);
                 let ln_sigma = sigma.ln();
                 let inv_sigma = one / sigma;
                 let u = (actions[j] - mu) * inv_sigma;
@@ -215,6 +208,31 @@ impl GaussianActor {
         ActorStats {
             loss: loss * inv_n,
             entropy: ent * inv_n,
+        }
+    }
+}
+
+/// The actor's output transform, written once for acting, the batch path and the gradient:
+/// μ = bound·tanh(z_μ), σ = softplus(z_σ) + [`SIGMA_FLOOR`]. It also keeps tanh(z_μ) and e^(−|z_σ|), which the
+/// gradient reuses (softplus' derivative, the sigmoid, shares e^(−|z|)); where they are unused
+/// the compiler drops them.
+struct GaussianHead<T> {
+    mu: T,
+    sigma: T,
+    tanh: T,
+    exp_neg_abs: T,
+}
+
+impl<T: Scalar> GaussianHead<T> {
+    #[inline(always)]
+    fn of(bound: T, zmu: T, zsig: T) -> Self {
+        let tanh = zmu.tanh();
+        let exp_neg_abs = (-zsig.abs()).exp();
+        GaussianHead {
+            mu: bound * tanh,
+            sigma: softplus_given_exp(zsig, exp_neg_abs) + c(SIGMA_FLOOR),
+            tanh,
+            exp_neg_abs,
         }
     }
 }

@@ -281,7 +281,13 @@ impl FromStr for Activation {
 /// Numerically stable softplus ln(1 + eᶻ) = max(z, 0) + ln(1 + e^(−|z|)).
 #[inline(always)]
 pub fn softplus<T: Scalar>(z: T) -> T {
-    z.max(T::zero()) + (-z.abs()).exp().ln_1p()
+    softplus_given_exp(z, (-z.abs()).exp())
+}
+
+/// [`softplus`] when e^(−|z|) is already known (its derivative needs it too).
+#[inline(always)]
+pub fn softplus_given_exp<T: Scalar>(z: T, exp_neg_abs: T) -> T {
+    z.max(T::zero()) + exp_neg_abs.ln_1p()
 }
 
 /// Numerically stable logistic sigmoid 1 / (1 + e^(−z)) (the derivative of softplus).

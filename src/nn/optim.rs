@@ -113,3 +113,34 @@ pub fn clip_grad_norm<T: Scalar>(grads: &mut [T], max_norm: f64) -> f64 {
     }
     norm
 }
+
+/// An optimiser's state as named tensors, so that a checkpoint stores and restores any
+/// optimiser without knowing it. Hyperparameters (learning rate, decay…) are not state: they
+/// come from the run's config.
+pub trait OptimizerState {
+    /// Every state tensor, by a name unique within this optimiser, in a fixed order.
+    fn state(&self) -> Vec<(&'static str, &[f32])>;
+    /// Replaces the state tensor `name` with `values` (same length as now).
+    fn load_state(&mut self, name: &str, values: &[f32]) -> Result<(), String>;
+}
+
+impl OptimizerState for RmsProp<f32> {
+    fn state(&self) -> Vec<(&'static str, &[f32])> {
+        vec![("ms", &self.ms)]
+    }
+
+    fn load_state(&mut self, name: &str, values: &[f32]) -> Result<(), String> {
+        match name {
+            "ms" if values.len() == self.ms.len() => {
+                self.ms.copy_from_slice(values);
+                Ok(())
+            }
+            "ms" => Err(format!(
+                "RMSProp state `ms` holds {} values, expected {}",
+                values.len(),
+                self.ms.len()
+            )),
+            _ => Err(format!("RMSProp has no state tensor `{name}`")),
+        }
+    }
+}

@@ -319,49 +319,6 @@ impl TrainConfig {
         self.algo == Algo::ArA3c
     }
 
-    /// The difficulty for episode `episode` (0-based) of the run.
-    pub fn difficulty_at(&self, episode: usize) -> f64 {
-        if !self.has_adversary() {
-            return 0.0;
-        }
-        let (d0, d1) = (self.difficulty_start, self.difficulty);
-        let frac = |num: f64, den: f64| {
-            if den > 0.0 {
-                (num / den).clamp(0.0, 1.0)
-            } else {
-                1.0
-            }
-        };
-        match self.curriculum {
-            Curriculum::Constant => d1,
-            Curriculum::Linear => {
-                d0 + (d1 - d0) * frac(episode as f64, self.episodes.saturating_sub(1) as f64)
-            }
-            Curriculum::Steps => {
-                let levels = self.difficulty_levels;
-                let level = (episode * levels / self.episodes.max(1)).min(levels - 1);
-                d0 + (d1 - d0) * frac(level as f64, (levels - 1) as f64)
-            }
-        }
-    }
-
-    /// Which agents update in episode `episode` under the schedule: (protagonist, adversary).
-    pub fn learners_at(&self, episode: usize) -> (bool, bool) {
-        if !self.has_adversary() {
-            return (true, false);
-        }
-        if self.freeze_protagonist {
-            return (false, true);
-        }
-        match self.schedule {
-            Schedule::Simultaneous => (true, true),
-            Schedule::Alternating => {
-                let protagonist_turn = (episode / self.alternate_every) % 2 == 0;
-                (protagonist_turn, !protagonist_turn)
-            }
-        }
-    }
-
     /// Scaled reward the protagonist learns from; the adversary learns from its negation.
     pub fn scale_reward(&self, r: f64) -> f64 {
         (r + self.reward_offset) / self.reward_scale
@@ -439,54 +396,5 @@ mod tests {
             let err = cfg.validate().unwrap_err().to_string();
             assert!(err.contains(field), "{toml}: {err}");
         }
-    }
-
-    #[test]
-    fn curricula_rise_from_start_to_end() {
-        let cfg = TrainConfig {
-            episodes: 101,
-            difficulty_start: 0.0,
-            difficulty: 1.0,
-            curriculum: Curriculum::Linear,
-            ..Default::default()
-        };
-        assert_eq!(cfg.difficulty_at(0), 0.0);
-        assert!((cfg.difficulty_at(50) - 0.5).abs() < 1e-12);
-        assert_eq!(cfg.difficulty_at(100), 1.0);
-        let steps = TrainConfig {
-            curriculum: Curriculum::Steps,
-            difficulty_levels: 3,
-            episodes: 90,
-            ..cfg
-        };
-        let ds: Vec<f64> = [0, 29, 30, 59, 60, 89]
-            .iter()
-            .map(|&e| steps.difficulty_at(e))
-            .collect();
-        assert_eq!(ds, vec![0.0, 0.0, 0.5, 0.5, 1.0, 1.0]);
-        let a3c = TrainConfig {
-            algo: Algo::A3c,
-            ..Default::default()
-        };
-        assert_eq!(a3c.difficulty_at(10), 0.0);
-    }
-
-    #[test]
-    fn alternating_schedule_takes_turns() {
-        let cfg = TrainConfig {
-            schedule: Schedule::Alternating,
-            alternate_every: 20,
-            ..Default::default()
-        };
-        assert_eq!(cfg.learners_at(0), (true, false));
-        assert_eq!(cfg.learners_at(19), (true, false));
-        assert_eq!(cfg.learners_at(20), (false, true));
-        assert_eq!(cfg.learners_at(40), (true, false));
-        assert_eq!(TrainConfig::default().learners_at(20), (true, true));
-        let a3c = TrainConfig {
-            algo: Algo::A3c,
-            ..Default::default()
-        };
-        assert_eq!(a3c.learners_at(20), (true, false));
     }
 }

@@ -9,26 +9,25 @@
 //! - `summary.json`: what the run achieved.
 
 pub mod config;
+pub mod observer;
 pub mod policy;
 
-use crate::algo::ar_a3c::{self, AgentNets, EpisodeRecord, Event, TrainState};
+use crate::algo::{self, joined, EpisodeRecord, Event, TrainState};
 use crate::env::registry;
 use crate::run::config::{check_resume_compatible, TrainConfig};
+use crate::run::observer::{JsonLines, ProgressBarView, ProgressCsv, RunObserver};
 use crate::run::policy::{write_atomic, CHECKPOINT_FILE, POLICY_FILE};
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use std::io::Write;
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::Instant;
 
 pub const CONFIG_FILE: &str = "config.toml";
 pub const PROGRESS_FILE: &str = "progress.csv";
 pub const SUMMARY_FILE: &str = "summary.json";
-const PROGRESS_HEADER: &str =
-    "episode,global_step,wall_seconds,worker,protagonist_return,adversary_return,moving_average,difficulty";
 
 /// How to run: where, and what to show.
 #[derive(Clone, Debug, Default)]
@@ -86,37 +85,6 @@ fn config_text(cfg: &TrainConfig) -> String {
     )
 }
 
-fn csv_row(r: &EpisodeRecord) -> String {
-    format!(
-        "{},{},{:.3},{},{:?},{},{:?},{:?}\n",
-        r.episode,
-        r.global_steps,
-        r.wall_seconds,
-        r.worker,
-        r.protagonist_return,
-        r.adversary_return
-            .map_or(String::new(), |a| format!("{a:?}")),
-        r.moving_average,
-        r.difficulty
-    )
-}
-
-/// Keeps the progress rows of finished episodes (`episode < next_episode`) when resuming, so
-/// episodes re-run after the checkpoint are not counted twice.
-fn truncate_progress(path: &Path, next_episode: usize) -> Result<()> {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let mut kept = String::from(PROGRESS_HEADER);
-    kept.push('\n');
-    for line in text.lines().skip(1) {
-        let episode: Option<usize> = line.split(',').next().and_then(|e| e.parse().ok());
-        if episode.is_some_and(|e| e < next_episode) {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    write_atomic(path, kept.as_bytes())
-}
-
 /// Trains as `cfg` says into `opts.out` (or resumes it), until done or `stop` is set.
 pub fn train_run(cfg: TrainConfig, opts: &RunOptions, stop: &AtomicBool) -> Result<Summary> {
     train_run_from(cfg, opts, stop, None)
@@ -130,19 +98,67 @@ pub fn train_run_from(
     stop: &AtomicBool,
     initial: Option<TrainState>,
 ) -> Result<Summary> {
+    train_run_with(cfg, opts, stop, initial, Vec::new())
+}
+
+/// [`train_run_from`] with more observers, told after the run's own (`progress.csv`, then the
+/// progress bar unless quiet, then `--log-json`).
+pub fn train_run_with(
+    cfg: TrainConfig,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    initial: Option<TrainState>,
+    extra: Vec<Box<dyn RunObserver>>,
+) -> Result<Summary> {
+    let (run, state, csv) = open(cfg, opts, initial)?;
+    let mut observers: Vec<Box<dyn RunObserver>> = vec![Box::new(csv)];
+    if !opts.quiet {
+        observers.push(Box::new(ProgressBarView::new()));
+    }
+    if opts.log_json {
+        observers.push(Box::new(JsonLines));
+    }
+    observers.extend(extra);
+    let started = Instant::now();
+    let start_steps = state.global_steps;
+    let (state, recent) = drive(&run, state, stop, &mut observers)?;
+    finalise(&run, &state, started, start_steps, &recent, &mut observers)
+}
+
+/// An open run directory and the config it trains.
+struct OpenRun {
+    cfg: TrainConfig,
+    dir: PathBuf,
+}
+
+impl OpenRun {
+    fn checkpoint(&self, state: &TrainState, observers: &mut [Box<dyn RunObserver>]) -> Result<()> {
+        for o in observers.iter_mut() {
+            o.on_checkpoint(state)?;
+        }
+        policy::save_checkpoint(&self.dir.join(CHECKPOINT_FILE), state, &self.cfg)
+    }
+}
+
+/// Creates the run directory, or checks and reloads it on resume: the state to train from and
+/// the progress file to continue.
+fn open(
+    cfg: TrainConfig,
+    opts: &RunOptions,
+    initial: Option<TrainState>,
+) -> Result<(OpenRun, TrainState, ProgressCsv)> {
     let dir = &opts.out;
     let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
-    let (cfg, state) = if opts.resume {
+    let (state, csv) = if opts.resume {
         let saved = read_run_config(dir)?;
         check_resume_compatible(&saved, &cfg)?;
         let ckpt = dir.join(CHECKPOINT_FILE);
         if !ckpt.exists() {
             bail!("{} has no {CHECKPOINT_FILE} to resume from", dir.display());
         }
-        let fresh = TrainState::new(&cfg, &spec);
-        let state = policy::load_checkpoint(&ckpt, &cfg, &fresh)?;
-        truncate_progress(&dir.join(PROGRESS_FILE), state.next_episode)?;
-        (cfg, state)
+        let state = policy::load_checkpoint(&ckpt, &cfg, algo::initial_state(&cfg, &spec))?;
+        let csv = ProgressCsv::resume(&dir.join(PROGRESS_FILE), state.next_episode)?;
+        (state, csv)
     } else {
         cfg.validate()?;
         if dir.join(CONFIG_FILE).exists() || dir.join(CHECKPOINT_FILE).exists() {
@@ -153,105 +169,92 @@ pub fn train_run_from(
             );
         }
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        write_atomic(
-            &dir.join(PROGRESS_FILE),
-            format!("{PROGRESS_HEADER}\n").as_bytes(),
-        )?;
-        let state = initial.unwrap_or_else(|| TrainState::new(&cfg, &spec));
-        (cfg, state)
+        let csv = ProgressCsv::create(&dir.join(PROGRESS_FILE))?;
+        let state = initial.unwrap_or_else(|| algo::initial_state(&cfg, &spec));
+        (state, csv)
     };
     write_atomic(&dir.join(CONFIG_FILE), config_text(&cfg).as_bytes())?;
-    let mut progress = std::fs::OpenOptions::new()
-        .append(true)
-        .open(dir.join(PROGRESS_FILE))
-        .with_context(|| format!("cannot open {}", dir.join(PROGRESS_FILE).display()))?;
-
-    let bar = if opts.quiet {
-        ProgressBar::hidden()
-    } else {
-        let bar = ProgressBar::with_draw_target(
-            Some(cfg.episodes as u64),
-            ProgressDrawTarget::stderr_with_hz(5),
-        );
-        bar.set_style(
-            ProgressStyle::with_template("{bar:30} {pos}/{len} episodes | {msg} | ETA {eta}")
-                .expect("valid template"),
-        );
-        bar.set_position(state.next_episode as u64);
-        bar
+    let run = OpenRun {
+        cfg,
+        dir: dir.clone(),
     };
-    let start_steps = state.global_steps;
-    let started = Instant::now();
-    let (tx, rx) = mpsc::channel::<Event>();
-    let mut recent: std::collections::VecDeque<f64> = Default::default();
+    Ok((run, state, csv))
+}
 
-    let result = std::thread::scope(|scope| -> Result<TrainState> {
-        let cfg_ref = &cfg;
-        let trainer = scope.spawn(move || ar_a3c::train(cfg_ref, state, stop, tx));
+/// The protagonist's returns of the last 100 episodes.
+#[derive(Default)]
+struct Recent(VecDeque<f64>);
+
+impl Recent {
+    fn push(&mut self, r: &EpisodeRecord) {
+        self.0.push_back(r.protagonist_return);
+        if self.0.len() > 100 {
+            self.0.pop_front();
+        }
+    }
+
+    fn mean(&self) -> Option<f64> {
+        (!self.0.is_empty()).then(|| self.0.iter().sum::<f64>() / self.0.len() as f64)
+    }
+}
+
+/// Trains on a scoped thread while this thread tells the observers and writes the checkpoints
+/// the workers send; returns the final state once the trainer has stopped.
+fn drive(
+    run: &OpenRun,
+    state: TrainState,
+    stop: &AtomicBool,
+    observers: &mut [Box<dyn RunObserver>],
+) -> Result<(TrainState, Recent)> {
+    for o in observers.iter_mut() {
+        o.on_start(&run.cfg, &state)?;
+    }
+    let (tx, rx) = mpsc::channel::<Event>();
+    let mut recent = Recent::default();
+    let state = std::thread::scope(|scope| -> Result<TrainState> {
+        let cfg = &run.cfg;
+        let trainer = scope.spawn(move || algo::train(cfg, state, stop, tx));
         let mut io_error: Option<anyhow::Error> = None;
         for event in rx {
-            let outcome = (|| -> Result<()> {
-                match event {
-                    Event::Episode(r) => {
-                        progress.write_all(csv_row(&r).as_bytes())?;
-                        if opts.log_json {
-                            println!(
-                                "{}",
-                                serde_json::json!({
-                                    "episode": r.episode, "global_step": r.global_steps,
-                                    "wall_seconds": r.wall_seconds, "worker": r.worker,
-                                    "protagonist_return": r.protagonist_return,
-                                    "adversary_return": r.adversary_return,
-                                    "moving_average": r.moving_average, "difficulty": r.difficulty,
-                                })
-                            );
-                        }
-                        recent.push_back(r.protagonist_return);
-                        if recent.len() > 100 {
-                            recent.pop_front();
-                        }
-                        let secs = started.elapsed().as_secs_f64().max(1e-9);
-                        let rate = (r.global_steps - start_steps) as f64 / secs;
-                        bar.inc(1);
-                        bar.set_message(format!(
-                            "avg return {:>8.1} | {}",
-                            r.moving_average,
-                            human_rate(rate)
-                        ));
-                    }
-                    Event::Checkpoint(snap) => {
-                        progress.flush()?;
-                        policy::save_checkpoint(&dir.join(CHECKPOINT_FILE), &snap, cfg_ref)?;
-                    }
+            let outcome = match &event {
+                Event::Episode(r) => {
+                    recent.push(r);
+                    observers.iter_mut().try_for_each(|o| o.on_episode(r))
                 }
-                Ok(())
-            })();
+                Event::Checkpoint(snap) => run.checkpoint(snap, observers),
+            };
             if let Err(e) = outcome {
                 // Keep draining so the workers never block; report the first I/O error.
-                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                stop.store(true, Ordering::Relaxed);
                 io_error.get_or_insert(e);
             }
         }
-        let state = trainer
-            .join()
-            .map_err(|_| anyhow::anyhow!("the trainer thread panicked"))??;
-        if let Some(e) = io_error {
-            return Err(e);
+        let state = joined(trainer.join(), "the trainer")??;
+        match io_error {
+            Some(e) => Err(e),
+            None => Ok(state),
         }
-        Ok(state)
-    });
-    bar.finish_and_clear();
-    let state = result?;
-    progress.flush()?;
-    policy::save_checkpoint(&dir.join(CHECKPOINT_FILE), &state, &cfg)?;
-    let nets_p = AgentNets::protagonist(&cfg, &spec);
-    let nets_a = AgentNets::adversary(&cfg, &spec);
-    policy::save_policy(
-        &dir.join(POLICY_FILE),
-        (&nets_p, &state.protagonist.params),
-        state.adversary.as_ref().map(|a| (&nets_a, &a.params)),
-        &cfg,
-    )?;
+    })?;
+    Ok((state, recent))
+}
+
+/// Writes the final checkpoint, the policy file and `summary.json`, and tells the observers.
+fn finalise(
+    run: &OpenRun,
+    state: &TrainState,
+    started: Instant,
+    start_steps: u64,
+    recent: &Recent,
+    observers: &mut [Box<dyn RunObserver>],
+) -> Result<Summary> {
+    let (cfg, dir) = (&run.cfg, &run.dir);
+    run.checkpoint(state, observers)?;
+    let agents: Vec<_> = state
+        .agents
+        .iter()
+        .map(|a| (a.name, &a.nets, &a.global.params))
+        .collect();
+    policy::save_policy(&dir.join(POLICY_FILE), &agents, cfg)?;
     let secs = started.elapsed().as_secs_f64();
     let summary = Summary {
         ara3c_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -265,14 +268,16 @@ pub fn train_run_from(
         wall_seconds: state.wall_seconds,
         steps_per_second: (state.global_steps - start_steps) as f64 / secs.max(1e-9),
         final_moving_average: state.moving_average,
-        last_100_mean_return: (!recent.is_empty())
-            .then(|| recent.iter().sum::<f64>() / recent.len() as f64),
+        last_100_mean_return: recent.mean(),
         interrupted: state.next_episode < cfg.episodes,
     };
     write_atomic(
         &dir.join(SUMMARY_FILE),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
+    for o in observers.iter_mut() {
+        o.on_finish(&summary)?;
+    }
     Ok(summary)
 }
 

@@ -6,14 +6,16 @@
 //! `sigma` (actor) or `value` (critic). Metadata gives the format version, the activation and the
 //! action bounds, so that a reader needs nothing else.
 //!
-//! Checkpoint (`checkpoint.safetensors`): the flat parameter vectors and RMSProp accumulators of
-//! every network plus the run's counters in the metadata. Random streams are derived from
-//! (seed, episode), so the counters are the complete random state.
+//! Checkpoint (`checkpoint.safetensors`, format version 2): for every agent of the training state
+//! and each of its networks, the flat parameters `{agent}.{net}.params` and every tensor of the
+//! network's optimiser state `{agent}.{net}.opt.{name}` (RMSProp: `ms`); the metadata lists the
+//! agents and holds the run's counters. Random streams are derived from (seed, episode), so the
+//! counters are the complete random state. Written and read through the agents' names and the
+//! optimisers' named state only, so a new algorithm (other agents, another optimiser) needs no
+//! code here. Version 1 (fixed protagonist/adversary RMSProp tensors) is refused.
 
-use crate::algo::ar_a3c::{
-    f32_into, sample_actions, AgentNets, AgentParams, GlobalAgent, TrainState,
-};
-use crate::nn::optim::RmsProp;
+use crate::algo::agents::{f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY};
+use crate::algo::TrainState;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
 use crate::run::config::TrainConfig;
 use anyhow::{anyhow, bail, Context, Result};
@@ -26,7 +28,10 @@ use std::path::Path;
 
 pub const POLICY_FORMAT: &str = "ara3c-policy";
 pub const CHECKPOINT_FORMAT: &str = "ara3c-checkpoint";
+/// Version of the policy format (`docs/policy-format.md`).
 pub const FORMAT_VERSION: &str = "1";
+/// Version of the checkpoint format; checkpoints of other versions are refused.
+pub const CHECKPOINT_VERSION: &str = "2";
 pub const POLICY_FILE: &str = "policy.safetensors";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 
@@ -145,20 +150,23 @@ pub struct PolicyFile {
     pub metadata: HashMap<String, String>,
 }
 
-/// Saves the protagonist (and adversary) of a run as a policy file.
+/// Saves the agents of a run as a policy file: each `(name, networks, weights)`, by its name
+/// (the format knows `protagonist` and `adversary`).
 pub fn save_policy(
     path: &Path,
-    protagonist: (&AgentNets, &AgentParams),
-    adversary: Option<(&AgentNets, &AgentParams)>,
+    agents: &[(&str, &AgentNets, &AgentParams)],
     cfg: &TrainConfig,
 ) -> Result<()> {
+    let Some((_, first, _)) = agents.first() else {
+        bail!("a policy file needs at least one agent");
+    };
     let mut tensors = Vec::new();
     let mut metadata = HashMap::from([
         ("format".to_string(), POLICY_FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
         (
             "activation".to_string(),
-            protagonist.0.actor.mlp.activation().name().to_string(),
+            first.actor.mlp.activation().name().to_string(),
         ),
         ("sigma_floor".to_string(), "1e-4".to_string()),
         ("env".to_string(), cfg.env.clone()),
@@ -170,10 +178,7 @@ pub fn save_policy(
         ("max_torque".to_string(), cfg.physics.max_torque.to_string()),
         ("difficulty".to_string(), cfg.difficulty.to_string()),
     ]);
-    for (agent, stored) in [("protagonist", Some(protagonist)), ("adversary", adversary)] {
-        let Some((nets, params)) = stored else {
-            continue;
-        };
+    for &(agent, nets, params) in agents {
         network_tensors(
             &format!("{agent}.actor"),
             &nets.actor.mlp,
@@ -191,7 +196,7 @@ pub fn save_policy(
             nets.actor.bound.to_string(),
         );
     }
-    if adversary.is_some() {
+    if agents.iter().any(|(name, _, _)| *name == ADVERSARY) {
         metadata.insert(
             "adversary.action_scale".to_string(),
             "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
@@ -370,33 +375,33 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
     })
 }
 
-/// Saves a checkpoint of the training state.
+fn param_name(agent: &str, net: &str) -> String {
+    format!("{agent}.{net}.params")
+}
+
+fn opt_name(agent: &str, net: &str, state: &str) -> String {
+    format!("{agent}.{net}.opt.{state}")
+}
+
+/// Saves a checkpoint of the training state: every agent's networks and optimiser state.
 pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Result<()> {
     let mut tensors = Vec::new();
-    for (agent, global) in [
-        ("protagonist", Some(&state.protagonist)),
-        ("adversary", state.adversary.as_ref()),
-    ] {
-        let Some(g) = global else { continue };
-        for (net, params, ms) in [
-            ("actor", &g.params.actor, &g.actor_opt.ms),
-            ("critic", &g.params.critic, &g.critic_opt.ms),
-        ] {
-            tensors.push((
-                format!("{agent}.{net}.params"),
-                vec![params.len()],
-                f32_bytes(params),
-            ));
-            tensors.push((
-                format!("{agent}.{net}.rmsprop_ms"),
-                vec![ms.len()],
-                f32_bytes(ms),
-            ));
+    let mut push = |name: String, values: &[f32]| {
+        tensors.push((name, vec![values.len()], f32_bytes(values)));
+    };
+    for agent in &state.agents {
+        for (net, params, opt) in agent.global.networks() {
+            push(param_name(agent.name, net), params);
+            for (name, values) in opt.state() {
+                push(opt_name(agent.name, net, name), values);
+            }
         }
     }
     let metadata = HashMap::from([
         ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
-        ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        ("format_version".to_string(), CHECKPOINT_VERSION.to_string()),
+        ("algo".to_string(), cfg.algo.to_string()),
+        ("agents".to_string(), state.agent_names()),
         ("next_episode".to_string(), state.next_episode.to_string()),
         ("global_steps".to_string(), state.global_steps.to_string()),
         (
@@ -418,15 +423,16 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
 
-/// Reads a checkpoint and checks it against the run's config (network sizes, agents, seed).
-pub fn load_checkpoint(path: &Path, cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+/// Reads a checkpoint into `fresh`, the config's initial state (its agents, network sizes and
+/// optimisers say what the file must hold), checking the seed too.
+pub fn load_checkpoint(path: &Path, cfg: &TrainConfig, fresh: TrainState) -> Result<TrainState> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
     parse_checkpoint(&bytes, cfg, fresh)
         .with_context(|| format!("checkpoint {} is unusable", path.display()))
 }
 
-fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> Result<TrainState> {
     let (_, header) =
         SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
@@ -437,6 +443,13 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
         meta.get(k)
             .ok_or_else(|| anyhow!("metadata `{k}` is missing"))
     };
+    let version = field("format_version")?;
+    if version != CHECKPOINT_VERSION {
+        bail!(
+            "it is checkpoint format version {version}, but this ara3c reads version {CHECKPOINT_VERSION}: \
+             finish the run with the ara3c that started it, or start it again"
+        );
+    }
     if field("seed")? != &cfg.seed.to_string() {
         bail!(
             "it was written with seed {} but the config says {}",
@@ -444,13 +457,21 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
             cfg.seed
         );
     }
+    if field("agents")? != &state.agent_names() {
+        bail!(
+            "it holds the agents {} but algo = {} trains {}",
+            field("agents")?,
+            cfg.algo,
+            state.agent_names()
+        );
+    }
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
-    let read = |name: String, len: usize| -> Result<Vec<f32>> {
-        let view = st.tensor(&name).map_err(|_| {
-            anyhow!("missing tensor `{name}` (does the config's algo match the run?)")
-        })?;
-        let v = f32_from_view(&view, &name)?;
+    let read = |name: &str, len: usize| -> Result<Vec<f32>> {
+        let view = st
+            .tensor(name)
+            .map_err(|_| anyhow!("missing tensor `{name}`"))?;
+        let v = f32_from_view(&view, name)?;
         if v.len() != len {
             bail!(
                 "tensor `{name}` holds {} values but the config's network needs {len}",
@@ -462,52 +483,45 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
         }
         Ok(v)
     };
-    let restore = |agent: &str, fresh: &GlobalAgent| -> Result<GlobalAgent> {
-        let mut g = fresh.clone();
-        g.params.actor = read(format!("{agent}.actor.params"), fresh.params.actor.len())?;
-        g.params.critic = read(format!("{agent}.critic.params"), fresh.params.critic.len())?;
-        g.actor_opt = RmsProp {
-            ms: read(
-                format!("{agent}.actor.rmsprop_ms"),
-                fresh.actor_opt.ms.len(),
-            )?,
-            ..fresh.actor_opt.clone()
-        };
-        g.critic_opt = RmsProp {
-            ms: read(
-                format!("{agent}.critic.rmsprop_ms"),
-                fresh.critic_opt.ms.len(),
-            )?,
-            ..fresh.critic_opt.clone()
-        };
-        Ok(g)
-    };
-    if st.tensor("adversary.actor.params").is_ok() != fresh.adversary.is_some() {
-        bail!("its agents do not match algo = {}", cfg.algo);
+    let mut expected = 0;
+    for agent in &mut state.agents {
+        for (net, params, opt) in agent.global.networks_mut() {
+            *params = read(&param_name(agent.name, net), params.len())?;
+            let layout: Vec<(&str, usize)> =
+                opt.state().iter().map(|(n, v)| (*n, v.len())).collect();
+            for (name, len) in layout {
+                let tensor = opt_name(agent.name, net, name);
+                let values = read(&tensor, len)?;
+                opt.load_state(name, &values)
+                    .map_err(|e| anyhow!("tensor `{tensor}`: {e}"))?;
+                expected += 1;
+            }
+            expected += 1;
+        }
+    }
+    if st.len() != expected {
+        bail!(
+            "it holds {} tensors but the config's agents account for {expected}",
+            st.len()
+        );
     }
     let parse_num = |k: &str| -> Result<f64> {
         field(k)?
             .parse::<f64>()
             .map_err(|_| anyhow!("metadata `{k}` is not a number"))
     };
-    Ok(TrainState {
-        protagonist: restore("protagonist", &fresh.protagonist)?,
-        adversary: match &fresh.adversary {
-            Some(a) => Some(restore("adversary", a)?),
-            None => None,
-        },
-        next_episode: field("next_episode")?
-            .parse()
-            .map_err(|_| anyhow!("metadata `next_episode` is not a count"))?,
-        global_steps: field("global_steps")?
-            .parse()
-            .map_err(|_| anyhow!("metadata `global_steps` is not a count"))?,
-        moving_average: match field("moving_average")?.as_str() {
-            "none" => None,
-            _ => Some(parse_num("moving_average")?),
-        },
-        wall_seconds: parse_num("wall_seconds")?,
-    })
+    state.next_episode = field("next_episode")?
+        .parse()
+        .map_err(|_| anyhow!("metadata `next_episode` is not a count"))?;
+    state.global_steps = field("global_steps")?
+        .parse()
+        .map_err(|_| anyhow!("metadata `global_steps` is not a count"))?;
+    state.moving_average = match field("moving_average")?.as_str() {
+        "none" => None,
+        _ => Some(parse_num("moving_average")?),
+    };
+    state.wall_seconds = parse_num("wall_seconds")?;
+    Ok(state)
 }
 
 /// A protagonist (or adversary) ready to act.

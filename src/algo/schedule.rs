@@ -1,0 +1,103 @@
+//! What changes over a run's episodes: the adversary's difficulty (the curriculum) and which
+//! agents learn (the schedule). Algorithm logic, read from the config's settings; pure functions
+//! of the episode index, so that any worker, and a resumed run, agree on them without state.
+
+use crate::run::config::{Curriculum, Schedule, TrainConfig};
+
+/// The difficulty D for episode `episode` (0-based) of the run; 0 when no adversary plays.
+pub fn difficulty_at(cfg: &TrainConfig, episode: usize) -> f64 {
+    if !cfg.has_adversary() {
+        return 0.0;
+    }
+    let (d0, d1) = (cfg.difficulty_start, cfg.difficulty);
+    let frac = |num: f64, den: f64| {
+        if den > 0.0 {
+            (num / den).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    };
+    match cfg.curriculum {
+        Curriculum::Constant => d1,
+        Curriculum::Linear => {
+            d0 + (d1 - d0) * frac(episode as f64, cfg.episodes.saturating_sub(1) as f64)
+        }
+        Curriculum::Steps => {
+            let levels = cfg.difficulty_levels;
+            let level = (episode * levels / cfg.episodes.max(1)).min(levels - 1);
+            d0 + (d1 - d0) * frac(level as f64, (levels - 1) as f64)
+        }
+    }
+}
+
+/// Which agents update in episode `episode` under the schedule: (protagonist, adversary).
+pub fn learners_at(cfg: &TrainConfig, episode: usize) -> (bool, bool) {
+    if !cfg.has_adversary() {
+        return (true, false);
+    }
+    if cfg.freeze_protagonist {
+        return (false, true);
+    }
+    match cfg.schedule {
+        Schedule::Simultaneous => (true, true),
+        Schedule::Alternating => {
+            let protagonist_turn = (episode / cfg.alternate_every) % 2 == 0;
+            (protagonist_turn, !protagonist_turn)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::config::Algo;
+
+    #[test]
+    fn curricula_rise_from_start_to_end() {
+        let cfg = TrainConfig {
+            episodes: 101,
+            difficulty_start: 0.0,
+            difficulty: 1.0,
+            curriculum: Curriculum::Linear,
+            ..Default::default()
+        };
+        assert_eq!(difficulty_at(&cfg, 0), 0.0);
+        assert!((difficulty_at(&cfg, 50) - 0.5).abs() < 1e-12);
+        assert_eq!(difficulty_at(&cfg, 100), 1.0);
+        let steps = TrainConfig {
+            curriculum: Curriculum::Steps,
+            difficulty_levels: 3,
+            episodes: 90,
+            ..cfg
+        };
+        let ds: Vec<f64> = [0, 29, 30, 59, 60, 89]
+            .iter()
+            .map(|&e| difficulty_at(&steps, e))
+            .collect();
+        assert_eq!(ds, vec![0.0, 0.0, 0.5, 0.5, 1.0, 1.0]);
+        let a3c = TrainConfig {
+            algo: Algo::A3c,
+            ..Default::default()
+        };
+        assert_eq!(difficulty_at(&a3c, 10), 0.0);
+    }
+
+    #[test]
+    fn alternating_schedule_takes_turns() {
+        let cfg = TrainConfig {
+            schedule: Schedule::Alternating,
+            alternate_every: 20,
+            ..Default::default()
+        };
+        assert_eq!(learners_at(&cfg, 0), (true, false));
+        assert_eq!(learners_at(&cfg, 19), (true, false));
+        assert_eq!(learners_at(&cfg, 20), (false, true));
+        assert_eq!(learners_at(&cfg, 40), (true, false));
+        assert_eq!(learners_at(&TrainConfig::default(), 20), (true, true));
+        let a3c = TrainConfig {
+            algo: Algo::A3c,
+            ..Default::default()
+        };
+        assert_eq!(learners_at(&a3c, 20), (true, false));
+    }
+}

@@ -1,0 +1,193 @@
+//! Observers of a training run, in the spirit of Stable-Baselines3's callbacks: the run loop
+//! reports what happens (start, every finished episode, every checkpoint, the end) and each
+//! observer does one thing with it. The progress bar, `--log-json` and `progress.csv` are
+//! observers; a caller of the library can add its own (`run::train_run_with`) without touching
+//! the loop.
+//!
+//! Observers run on the run loop's thread, never on a worker's, so a slow one delays the
+//! writing of events but never the training's hot loop (the workers send into a channel).
+
+use crate::algo::{EpisodeRecord, TrainState};
+use crate::run::config::TrainConfig;
+use crate::run::policy::write_atomic;
+use crate::run::{human_rate, Summary};
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::Write;
+use std::path::Path;
+use std::time::Instant;
+
+/// What a training run reports. Every method has a default that does nothing. An error stops
+/// the run (after the workers have finished their episodes) and is the run's error.
+pub trait RunObserver {
+    /// Training is about to start (or continue) from `state`.
+    fn on_start(&mut self, _cfg: &TrainConfig, _state: &TrainState) -> Result<()> {
+        Ok(())
+    }
+
+    /// An episode finished.
+    fn on_episode(&mut self, _record: &EpisodeRecord) -> Result<()> {
+        Ok(())
+    }
+
+    /// A checkpoint of `state` is about to be written (also the final one). Whatever an
+    /// observer records must be on disk by now, so that a resume from this checkpoint finds
+    /// it.
+    fn on_checkpoint(&mut self, _state: &TrainState) -> Result<()> {
+        Ok(())
+    }
+
+    /// The run ended: its policy and `summary.json` are written.
+    fn on_finish(&mut self, _summary: &Summary) -> Result<()> {
+        Ok(())
+    }
+}
+
+pub const PROGRESS_HEADER: &str =
+    "episode,global_step,wall_seconds,worker,protagonist_return,adversary_return,moving_average,difficulty";
+
+/// `progress.csv`: one row per finished episode, appended as it finishes (unbuffered, so that
+/// the file can be followed while the run trains), flushed at every checkpoint.
+pub struct ProgressCsv {
+    file: std::fs::File,
+}
+
+impl ProgressCsv {
+    /// A new file holding only the header.
+    pub fn create(path: &Path) -> Result<Self> {
+        write_atomic(path, format!("{PROGRESS_HEADER}\n").as_bytes())?;
+        Self::append(path)
+    }
+
+    /// Continues `path`, keeping only the rows of finished episodes (`episode < next_episode`),
+    /// so that episodes re-run after the checkpoint are not counted twice.
+    pub fn resume(path: &Path, next_episode: usize) -> Result<Self> {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        let mut kept = String::from(PROGRESS_HEADER);
+        kept.push('\n');
+        for line in text.lines().skip(1) {
+            let episode: Option<usize> = line.split(',').next().and_then(|e| e.parse().ok());
+            if episode.is_some_and(|e| e < next_episode) {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+        }
+        write_atomic(path, kept.as_bytes())?;
+        Self::append(path)
+    }
+
+    fn append(path: &Path) -> Result<Self> {
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(ProgressCsv { file })
+    }
+
+    fn row(r: &EpisodeRecord) -> String {
+        format!(
+            "{},{},{:.3},{},{:?},{},{:?},{:?}\n",
+            r.episode,
+            r.global_steps,
+            r.wall_seconds,
+            r.worker,
+            r.protagonist_return,
+            r.adversary_return
+                .map_or(String::new(), |a| format!("{a:?}")),
+            r.moving_average,
+            r.difficulty
+        )
+    }
+}
+
+impl RunObserver for ProgressCsv {
+    fn on_episode(&mut self, r: &EpisodeRecord) -> Result<()> {
+        self.file.write_all(Self::row(r).as_bytes())?;
+        Ok(())
+    }
+
+    fn on_checkpoint(&mut self, _state: &TrainState) -> Result<()> {
+        self.file.flush()?;
+        Ok(())
+    }
+}
+
+/// `--log-json`: one JSON object per finished episode on standard output.
+pub struct JsonLines;
+
+impl RunObserver for JsonLines {
+    fn on_episode(&mut self, r: &EpisodeRecord) -> Result<()> {
+        let line = serde_json::json!({
+            "episode": r.episode, "global_step": r.global_steps,
+            "wall_seconds": r.wall_seconds, "worker": r.worker,
+            "protagonist_return": r.protagonist_return,
+            "adversary_return": r.adversary_return,
+            "moving_average": r.moving_average, "difficulty": r.difficulty,
+        });
+        writeln!(std::io::stdout().lock(), "{line}")?;
+        Ok(())
+    }
+}
+
+/// The progress bar on standard error: episodes, moving average, this session's throughput.
+pub struct ProgressBarView {
+    bar: ProgressBar,
+    started: Instant,
+    start_steps: u64,
+}
+
+impl ProgressBarView {
+    pub fn new() -> Self {
+        let bar = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr_with_hz(5));
+        bar.set_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} episodes | {msg} | ETA {eta}")
+                .expect("valid template"),
+        );
+        ProgressBarView {
+            bar,
+            started: Instant::now(),
+            start_steps: 0,
+        }
+    }
+}
+
+impl Default for ProgressBarView {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RunObserver for ProgressBarView {
+    fn on_start(&mut self, cfg: &TrainConfig, state: &TrainState) -> Result<()> {
+        self.bar.set_length(cfg.episodes as u64);
+        self.bar.set_position(state.next_episode as u64);
+        self.started = Instant::now();
+        self.start_steps = state.global_steps;
+        Ok(())
+    }
+
+    fn on_episode(&mut self, r: &EpisodeRecord) -> Result<()> {
+        let secs = self.started.elapsed().as_secs_f64().max(1e-9);
+        let rate = (r.global_steps - self.start_steps) as f64 / secs;
+        self.bar.inc(1);
+        self.bar.set_message(format!(
+            "avg return {:>8.1} | {}",
+            r.moving_average,
+            human_rate(rate)
+        ));
+        Ok(())
+    }
+
+    fn on_finish(&mut self, _summary: &Summary) -> Result<()> {
+        self.bar.finish_and_clear();
+        Ok(())
+    }
+}
+
+impl Drop for ProgressBarView {
+    /// A run that failed ends without `on_finish`: the bar still goes, so the error line is not
+    /// printed after a half-drawn bar.
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
+}
