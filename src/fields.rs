@@ -78,9 +78,10 @@ pub fn to_value(kind: Kind, text: &str) -> Result<toml::Value, String> {
     Ok(match kind {
         Kind::Float => toml::Value::Float(number(t)?),
         Kind::Int => toml::Value::Integer(
-            t.parse::<u32>()
-                .map_err(|_| format!("`{t}` is not a whole number >= 0"))?
-                .into(),
+            t.parse::<u64>()
+                .ok()
+                .and_then(|n| i64::try_from(n).ok())
+                .ok_or_else(|| format!("`{t}` is not a whole number >= 0"))?,
         ),
         Kind::Bool => toml::Value::Boolean(match t {
             "" | "true" => true,

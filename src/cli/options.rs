@@ -17,7 +17,6 @@ macro_rules! apply_flags {
         $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
     };
 }
-pub(crate) use apply_flags;
 
 /// Physical variations of the environment (each overrides the config / the run's value).
 #[derive(Args, Clone, Debug, Default)]

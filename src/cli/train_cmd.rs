@@ -1,6 +1,7 @@
 //! `ara3c train …`
 
-use super::args::TrainArgs;
+use super::args::TrainFlags;
+use super::options::PhysicsArgs;
 use anyhow::Result;
 use ara3c::run::config::TrainConfig;
 use ara3c::run::{self, RunOptions};
@@ -30,16 +31,20 @@ pub struct TrainCmd {
     #[arg(long)]
     log_json: bool,
     #[command(flatten)]
-    fields: TrainArgs,
+    physics: PhysicsArgs,
+    #[command(flatten)]
+    fields: TrainFlags,
 }
 
 pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let mut cfg = match (&cmd.resume, &cmd.config) {
+    let base = match (&cmd.resume, &cmd.config) {
         (Some(dir), _) => run::read_run_config(dir)?,
         (None, Some(path)) => TrainConfig::from_toml_file(path)?,
         (None, None) => TrainConfig::default(),
     };
-    cmd.fields.apply(&mut cfg);
+    // The flags given replace the base's values; serde checks them as it checks a file.
+    let mut cfg = base.with_overrides(cmd.fields.0.clone())?;
+    cmd.physics.apply(&mut cfg.physics);
     cfg.validate()?;
     if cmd.print_config {
         print!("{}", cfg.to_toml());

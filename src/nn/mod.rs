@@ -147,9 +147,10 @@ const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 /// Lower bound added to the softplus of the σ head (as in the original code).
 pub const SIGMA_FLOOR: f64 = 1e-4;
 
-/// Hidden-layer activation function.
+/// Hidden-layer activation function. Read through `FromStr` (case-insensitive, as the
+/// `--activation` flag always was), written by its lowercase name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(rename_all = "kebab-case", try_from = "String")]
 pub enum Activation {
     /// min(max(x, 0), 6) (TF `relu6`, the original code's choice).
     Relu6,
@@ -275,6 +276,13 @@ impl FromStr for Activation {
             .into_iter()
             .find(|a| a.name().eq_ignore_ascii_case(t))
             .ok_or_else(|| format!("unknown activation '{s}': valid choices are relu6, relu, tanh"))
+    }
+}
+
+impl TryFrom<String> for Activation {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
     }
 }
 

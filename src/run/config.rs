@@ -9,6 +9,7 @@
 use crate::checks;
 use crate::env::pendulum::PendulumConfig;
 use crate::env::registry;
+use crate::fields::{self, Field, Kind};
 use crate::nn::Activation;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -83,109 +84,194 @@ kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "altern
 kebab_enum_text!(Curriculum { Constant = "constant", Linear = "linear", Steps = "steps" });
 kebab_enum_text!(Truncation { Bootstrap = "bootstrap", Terminal = "terminal" });
 
-/// Everything a training run depends on. `config.toml` in a run directory is this, resolved.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrainConfig {
-    /// `ar-a3c` (default) or `a3c`.
-    pub algo: Algo,
-    /// Environment name (`ara3c env list`). Default `pendulum-v1`, today's Gymnasium task, which
-    /// is what users compare against; the paper's `pendulum-v0` differs only in integration order.
-    pub env: String,
-    /// Seed of every random stream (weights, actions, resets). Same seed + one worker ⇒ the same
-    /// run, bit for bit.
-    pub seed: u64,
-    /// Episodes to train, over all workers. The paper trained 1500 in simulation [paper §4.4],
-    /// but with the paper's learning rates 1500 episodes leave a deterministic policy near −220
-    /// (measured over 5 seeds); 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
-    pub episodes: usize,
-    /// Worker threads. Two, to match the rig's two pendulums [paper §4.1, code].
-    pub workers: usize,
-    /// Steps between updates of the global network (n of the n-step return) [code: 10].
-    pub t_max: usize,
-    /// Discount factor [code: 0.9].
-    pub gamma: f64,
-    /// Entropy bonus β [code: 0.01; A3C].
-    pub entropy_beta: f64,
-    /// Actor learning rate [code: 1e-4].
-    pub actor_lr: f64,
-    /// Critic learning rate [code: 1e-3].
-    pub critic_lr: f64,
-    /// RMSProp decay [TF1: 0.9].
-    pub rmsprop_decay: f64,
-    /// RMSProp ε [TF1: 1e-10].
-    pub rmsprop_eps: f64,
-    /// Clip each agent's gradient to this L2 norm before the update; 0 disables [not in the
-    /// code; off by default].
-    pub max_grad_norm: f64,
-    /// Standard deviation of the initial weights [code: N(0, 0.1)].
-    pub init_std: f64,
-    /// Actor hidden layers [paper: 1×200].
-    pub actor_hidden: Vec<usize>,
-    /// Critic hidden layers [paper: 1×100].
-    pub critic_hidden: Vec<usize>,
-    /// Hidden activation [code: ReLU6].
-    pub activation: Activation,
-    /// Rewards are scaled to (r + reward_offset) / reward_scale for learning [code: (r + 8)/8];
-    /// the adversary gets the negation. Reported returns are always the raw environment's.
-    pub reward_offset: f64,
-    pub reward_scale: f64,
-    /// Time-limit handling [correct: bootstrap; code: terminal].
-    pub truncation: Truncation,
-    /// Update schedule [paper: simultaneous; code: alternating].
-    pub schedule: Schedule,
-    /// Episodes per turn in the alternating schedule [code: 20].
-    pub alternate_every: usize,
-    /// Difficulty D: the adversary's torque is bounded by ±D·max_torque [code: last used 0.2].
-    /// With a curriculum it is the final difficulty.
-    pub difficulty: f64,
-    pub curriculum: Curriculum,
-    /// Starting difficulty D₀ of a curriculum.
-    pub difficulty_start: f64,
-    /// Number of levels of the `steps` curriculum.
-    pub difficulty_levels: usize,
-    /// Train only the adversary against a fixed protagonist that plays its mean action: the
-    /// best-response attack of `ara3c attack` (not in the paper).
-    pub freeze_protagonist: bool,
-    /// Episodes between checkpoints.
-    pub checkpoint_every: usize,
-    /// Physics of the environment (see `ara3c env list`).
-    pub physics: PendulumConfig,
+/// Declares a config struct whose fields are each written once: doc comment (its first line is
+/// the flag's help; the lines after give the reasoning and the source), name, type, default and
+/// [`Kind`] (`NoFlag` for a field the command line does not set on its own, e.g. a table).
+/// Generates the struct (serde, unknown keys refused, missing keys defaulted), its `Default`,
+/// and `fields()`, the table from which the command line derives the flags.
+///
+/// Why a macro: the struct, its defaults and the flags were three parallel lists that had to be
+/// kept in step by hand; now a field added here is in the TOML, the defaults and the CLI.
+macro_rules! config_struct {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $(
+                #[doc = $help:literal]
+                $(#[doc = $doc:literal])*
+                $field:ident : $ty:ty = $default:expr, $kind:ident;
+            )*
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $(
+                #[doc = $help]
+                $(#[doc = $doc])*
+                pub $field: $ty,
+            )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                $name {
+                    $($field: $default,)*
+                }
+            }
+        }
+
+        impl $name {
+            /// Every field that has a flag: name, kind, default (as flag text) and one-line help.
+            pub fn fields() -> Vec<Field> {
+                let defaults =
+                    toml::Table::try_from(Self::default()).expect("the defaults serialise");
+                let mut fields = Vec::new();
+                $( config_struct!(@field fields, defaults, $field, $kind, $help); )*
+                fields
+            }
+        }
+    };
+    (@field $fields:ident, $defaults:ident, $field:ident, NoFlag, $help:literal) => {};
+    (@field $fields:ident, $defaults:ident, $field:ident, $kind:ident, $help:literal) => {
+        $fields.push(Field::new(
+            stringify!($field),
+            Kind::$kind,
+            flag_text(&$defaults[stringify!($field)]),
+            $help.trim().trim_end_matches('.'),
+        ));
+    };
 }
 
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            algo: Algo::ArA3c,
-            env: "pendulum-v1".to_string(),
-            seed: 0,
-            episodes: 10_000,
-            workers: 2,
-            t_max: 10,
-            gamma: 0.9,
-            entropy_beta: 0.01,
-            actor_lr: 1e-4,
-            critic_lr: 1e-3,
-            rmsprop_decay: 0.9,
-            rmsprop_eps: 1e-10,
-            max_grad_norm: 0.0,
-            init_std: 0.1,
-            actor_hidden: vec![200],
-            critic_hidden: vec![100],
-            activation: Activation::Relu6,
-            reward_offset: 8.0,
-            reward_scale: 8.0,
-            truncation: Truncation::Bootstrap,
-            schedule: Schedule::Simultaneous,
-            alternate_every: 20,
-            difficulty: 0.2,
-            curriculum: Curriculum::Constant,
-            difficulty_start: 0.0,
-            difficulty_levels: 5,
-            freeze_protagonist: false,
-            checkpoint_every: 100,
-            physics: PendulumConfig::default(),
-        }
+/// A TOML value as it is written on the command line (`200,100`, `none` for an empty list).
+fn flag_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Float(f) => format!("{f:?}"),
+        toml::Value::Array(items) if items.is_empty() => "none".to_string(),
+        toml::Value::Array(items) => items.iter().map(flag_text).collect::<Vec<_>>().join(","),
+        other => other.to_string(),
+    }
+}
+
+config_struct! {
+    /// Everything a training run depends on. `config.toml` in a run directory is this, resolved.
+    pub struct TrainConfig {
+        /// Algorithm: ar-a3c (protagonist + adversary) or a3c (no adversary).
+        ///
+        /// AR-A3C is the paper's; A3C is AR-A3C with the adversary absent [A3C].
+        algo: Algo = Algo::ArA3c, Text;
+        /// Environment (see `ara3c env list`).
+        ///
+        /// Default `pendulum-v1`, today's Gymnasium task, which is what users compare against;
+        /// the paper's `pendulum-v0` differs only in integration order.
+        env: String = "pendulum-v1".to_string(), Text;
+        /// Seed of every random stream (weights, actions, resets).
+        ///
+        /// Same seed + one worker ⇒ the same run, bit for bit.
+        seed: u64 = 0, Int;
+        /// Episodes to train, over all workers.
+        ///
+        /// The paper trained 1500 in simulation [paper §4.4], but with the paper's learning
+        /// rates 1500 episodes leave a deterministic policy near −220 (measured over 5 seeds);
+        /// 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
+        episodes: usize = 10_000, Int;
+        /// Worker threads.
+        ///
+        /// Two, to match the rig's two pendulums [paper §4.1, code].
+        workers: usize = 2, Int;
+        /// Steps between updates of the global network (n of the n-step return).
+        ///
+        /// [code: 10]
+        t_max: usize = 10, Int;
+        /// Discount factor.
+        ///
+        /// [code: 0.9]
+        gamma: f64 = 0.9, Float;
+        /// Entropy bonus beta.
+        ///
+        /// [code: 0.01; A3C]
+        entropy_beta: f64 = 0.01, Float;
+        /// Actor learning rate.
+        ///
+        /// [code: 1e-4]
+        actor_lr: f64 = 1e-4, Float;
+        /// Critic learning rate.
+        ///
+        /// [code: 1e-3]
+        critic_lr: f64 = 1e-3, Float;
+        /// RMSProp decay.
+        ///
+        /// [TF1: 0.9]
+        rmsprop_decay: f64 = 0.9, Float;
+        /// RMSProp epsilon.
+        ///
+        /// [TF1: 1e-10]
+        rmsprop_eps: f64 = 1e-10, Float;
+        /// Clip each agent's gradient to this L2 norm before the update (0 = off).
+        ///
+        /// [not in the code; off by default]
+        max_grad_norm: f64 = 0.0, Float;
+        /// Standard deviation of the initial weights.
+        ///
+        /// [code: N(0, 0.1)]
+        init_std: f64 = 0.1, Float;
+        /// Actor hidden layers, e.g. 200 or 64,64 (none = no hidden layer).
+        ///
+        /// [paper: 1×200]
+        actor_hidden: Vec<usize> = vec![200], IntList;
+        /// Critic hidden layers, e.g. 100.
+        ///
+        /// [paper: 1×100]
+        critic_hidden: Vec<usize> = vec![100], IntList;
+        /// Hidden activation: relu6 | relu | tanh.
+        ///
+        /// [code: ReLU6]
+        activation: Activation = Activation::Relu6, Text;
+        /// Learning reward = (r + reward_offset) / reward_scale.
+        ///
+        /// [code: (r + 8)/8]; the adversary gets the negation. Reported returns are always the
+        /// raw environment's.
+        reward_offset: f64 = 8.0, Float;
+        /// Divisor of the learning reward (see reward_offset).
+        ///
+        /// [code: 8]
+        reward_scale: f64 = 8.0, Float;
+        /// Time-limit handling: bootstrap (correct) | terminal (the original code).
+        ///
+        /// [correct: bootstrap; code: terminal]
+        truncation: Truncation = Truncation::Bootstrap, Text;
+        /// Update schedule: simultaneous (the paper) | alternating (the original code).
+        ///
+        /// [paper: simultaneous; code: alternating]
+        schedule: Schedule = Schedule::Simultaneous, Text;
+        /// Episodes per turn of the alternating schedule.
+        ///
+        /// [code: 20]
+        alternate_every: usize = 20, Int;
+        /// Difficulty D: the adversary's torque is bounded by ±D·max_torque (final D of a curriculum).
+        ///
+        /// [code: last used 0.2]
+        difficulty: f64 = 0.2, Float;
+        /// Difficulty curriculum: constant | linear | steps.
+        ///
+        /// "Multi-level training", the paper's future work.
+        curriculum: Curriculum = Curriculum::Constant, Text;
+        /// Starting difficulty D0 of a curriculum.
+        difficulty_start: f64 = 0.0, Float;
+        /// Levels of the steps curriculum.
+        difficulty_levels: usize = 5, Int;
+        /// Train only the adversary against a fixed protagonist playing its mean (`ara3c attack` does this for you).
+        ///
+        /// The best-response attack (not in the paper).
+        freeze_protagonist: bool = false, Bool;
+        /// Episodes between checkpoints.
+        checkpoint_every: usize = 100, Int;
+        /// Physics of the environment (see `ara3c env list`).
+        ///
+        /// A table; its flags are the environment's own (the physics flags).
+        physics: PendulumConfig = PendulumConfig::default(), NoFlag;
     }
 }
 
@@ -224,20 +310,30 @@ impl TrainConfig {
         Self::from_toml_str(&text).with_context(|| format!("config {}", path.display()))?;
         let overlay: toml::Table = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("config {}: {}", path.display(), e.message()))?;
-        let mut merged = toml::Table::try_from(base).expect("a TrainConfig always serialises");
-        fn merge(into: &mut toml::Table, from: toml::Table) {
-            for (k, v) in from {
-                match (into.get_mut(&k), v) {
-                    (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-                    (_, v) => {
-                        into.insert(k, v);
-                    }
-                }
-            }
-        }
-        merge(&mut merged, overlay);
-        Self::from_toml_str(&toml::to_string(&merged)?)
+        base.with_overrides(overlay)
             .with_context(|| format!("config {}", path.display()))
+    }
+
+    /// This config with the keys of `overrides` replaced (tables merge key by key), e.g. the
+    /// flags given on the command line. Serde checks the result as it checks a file: an unknown
+    /// key or a value of the wrong type is an error that names the key.
+    pub fn with_overrides(&self, overrides: toml::Table) -> Result<Self> {
+        let apply = |overrides: toml::Table| -> Result<Self, String> {
+            let mut merged = toml::Table::try_from(self).expect("a TrainConfig always serialises");
+            fields::merge(&mut merged, overrides);
+            merged
+                .try_into()
+                .map_err(|e: toml::de::Error| e.message().trim().to_string())
+        };
+        apply(overrides.clone()).map_err(|why| {
+            // Serde's message on a table says what is wrong but not where: find the key.
+            let single =
+                |k: &String, v: &toml::Value| toml::Table::from_iter([(k.clone(), v.clone())]);
+            match overrides.iter().find(|(k, v)| apply(single(k, v)).is_err()) {
+                Some((key, _)) => field_error(key, why),
+                None => anyhow::anyhow!("{why}"),
+            }
+        })
     }
 
     pub fn to_toml(&self) -> String {
@@ -346,6 +442,60 @@ mod tests {
         cfg.validate().unwrap();
         let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn every_field_but_the_tables_has_a_flag_with_its_default() {
+        let fields = TrainConfig::fields();
+        let defaults = toml::Table::try_from(TrainConfig::default()).unwrap();
+        let names: Vec<&str> = fields.iter().map(|f| f.name).collect();
+        let keys: Vec<&str> = defaults
+            .iter()
+            .filter(|(_, v)| !v.is_table())
+            .map(|(k, _)| k.as_str())
+            .collect();
+        let (mut a, mut b) = (names.clone(), keys);
+        a.sort();
+        b.sort();
+        assert_eq!(a, b);
+        let f = |n: &str| fields::find(&fields, n, "config").unwrap().clone();
+        assert_eq!(f("actor_hidden").default, "200");
+        assert_eq!(f("rmsprop_eps").default, "1e-10");
+        assert_eq!(f("algo").default, "ar-a3c");
+        assert_eq!(f("freeze_protagonist").kind, Kind::Bool);
+        assert!(fields
+            .iter()
+            .all(|f| !f.help.is_empty() && !f.help.contains('\n')));
+        // Each flag's text, turned into a value, gives back the default.
+        let mut flags = toml::Table::new();
+        for f in &fields {
+            flags.insert(f.name.to_string(), f.to_value(&f.default).unwrap());
+        }
+        assert_eq!(
+            TrainConfig::default().with_overrides(flags).unwrap(),
+            TrainConfig::default()
+        );
+    }
+
+    #[test]
+    fn overrides_replace_keys_and_serde_names_bad_ones() {
+        let base = TrainConfig {
+            gamma: 0.8,
+            ..Default::default()
+        };
+        let over: toml::Table = toml::from_str("episodes = 7\nactor_hidden = [64, 64]").unwrap();
+        let cfg = base.with_overrides(over).unwrap();
+        assert_eq!((cfg.episodes, cfg.gamma), (7, 0.8));
+        assert_eq!(cfg.actor_hidden, vec![64, 64]);
+        for (toml, key) in [
+            ("algo = \"x\"", "ar-a3c"),
+            ("episodes = 1.5", "episodes"),
+            ("bogus = 1", "bogus"),
+        ] {
+            let over: toml::Table = toml::from_str(toml).unwrap();
+            let err = base.with_overrides(over).unwrap_err().to_string();
+            assert!(err.contains(key) && !err.contains('\n'), "{toml}: {err}");
+        }
     }
 
     #[test]
