@@ -10,7 +10,7 @@ field_flags!(
     /// Every field of the training config as a flag, e.g. `--actor-lr 3e-4`; only the flags
     /// given are in the table.
     TrainFlags,
-    vec![Group {
+    [Group {
         table: None,
         heading: "Training",
         fields: TrainConfig::fields(),

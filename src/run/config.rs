@@ -124,6 +124,8 @@ macro_rules! config_struct {
 
         impl $name {
             /// Every field that has a flag: name, kind, default (as flag text) and one-line help.
+            // Built by pushing: a field without a flag (`NoFlag`) pushes nothing.
+            #[allow(clippy::vec_init_then_push)]
             pub fn fields() -> Vec<Field> {
                 let defaults =
                     toml::Table::try_from(Self::default()).expect("the defaults serialise");
