@@ -13,14 +13,6 @@ use ara3c::run::policy::{self, Actor};
 use clap::Args;
 use std::path::Path;
 
-/// Sets `target.field` from every flag that was given.
-macro_rules! apply_flags {
-    ($src:expr, $dst:expr; $($f:ident),+ $(,)?) => {
-        $( if let Some(v) = &$src.$f { $dst.$f = v.clone(); } )+
-    };
-}
-pub(crate) use apply_flags;
-
 /// The flag groups of every command that builds an environment: the parameters of every
 /// registered environment (each name once; an environment refuses the ones it does not have)
 /// and the perturbations.

@@ -147,9 +147,10 @@ const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 /// Lower bound added to the softplus of the σ head (as in the original code).
 pub const SIGMA_FLOOR: f64 = 1e-4;
 
-/// Hidden-layer activation function.
+/// Hidden-layer activation function. Read through `FromStr` (case-insensitive, as the
+/// `--activation` flag always was), written by its lowercase name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(rename_all = "kebab-case", try_from = "String")]
 pub enum Activation {
     /// min(max(x, 0), 6) (TF `relu6`, the original code's choice).
     Relu6,
@@ -278,10 +279,23 @@ impl FromStr for Activation {
     }
 }
 
+impl TryFrom<String> for Activation {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
 /// Numerically stable softplus ln(1 + eᶻ) = max(z, 0) + ln(1 + e^(−|z|)).
 #[inline(always)]
 pub fn softplus<T: Scalar>(z: T) -> T {
-    z.max(T::zero()) + (-z.abs()).exp().ln_1p()
+    softplus_given_exp(z, (-z.abs()).exp())
+}
+
+/// [`softplus`] when e^(−|z|) is already known (its derivative needs it too).
+#[inline(always)]
+pub fn softplus_given_exp<T: Scalar>(z: T, exp_neg_abs: T) -> T {
+    z.max(T::zero()) + exp_neg_abs.ln_1p()
 }
 
 /// Numerically stable logistic sigmoid 1 / (1 + e^(−z)) (the derivative of softplus).
