@@ -562,3 +562,55 @@ fn environment_flags_and_toml_use_one_name_per_parameter() {
         "[perturb]",
     );
 }
+
+/// A run directory records every value the run used (the environment's defaults included), and
+/// a resume compares those values: a flag that restates a default is no change, a real change is
+/// refused with the field named.
+#[test]
+fn config_records_resolved_physics_and_resume_names_changed_fields() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", d]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    let cfg: toml::Table = toml::from_str(&text).unwrap();
+    let physics = cfg["physics"].as_table().unwrap();
+    for key in [
+        "g",
+        "m",
+        "length",
+        "dt",
+        "max_speed",
+        "max_torque",
+        "time_limit",
+        "end_mass",
+    ] {
+        assert!(physics.contains_key(key), "{key} missing from {text}");
+    }
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        "30",
+        "--g",
+        "10",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        "40",
+        "--m",
+        "2",
+        "--quiet",
+    ]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(err.contains("physics.m: 1.0 -> 2.0"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+}

@@ -224,7 +224,7 @@ fn run_directory_records_config_seed_and_version() {
     train(&cfg, &dir);
     let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(text.contains(env!("CARGO_PKG_VERSION")) && text.contains("seed = 11"));
-    assert_eq!(run::read_run_config(&dir).unwrap(), cfg);
+    assert_eq!(run::read_run_config(&dir).unwrap(), cfg.resolved().unwrap());
     let summary: run::Summary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(

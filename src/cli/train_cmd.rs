@@ -47,7 +47,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;
     if cmd.print_config {
-        print!("{}", cfg.to_toml());
+        print!("{}", cfg.resolved()?.to_toml());
         return Ok(ExitCode::SUCCESS);
     }
     let out = match (&cmd.resume, &cmd.out) {

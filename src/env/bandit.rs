@@ -59,6 +59,7 @@ pub const ENTRY: EnvEntry = EnvEntry {
         check_params(p)?;
         Ok(Box::new(Bandit::new("bandit")))
     },
+    resolve: |p| check_params(p).map(|_| EnvParams::new()),
 };
 
 impl Bandit {

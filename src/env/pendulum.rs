@@ -584,6 +584,7 @@ pub const V1: EnvEntry = EnvEntry {
     parameters: PendulumConfig::fields,
     spec: spec_v1,
     make: make_v1,
+    resolve: |p| PendulumConfig::from_params(p, "pendulum-v1").map(|c| EnvParams::of(&c)),
 };
 
 /// gym's 2017 `Pendulum-v0` (the paper's) in the registry.
@@ -593,6 +594,7 @@ pub const V0: EnvEntry = EnvEntry {
     parameters: PendulumConfig::fields,
     spec: spec_v0,
     make: make_v0,
+    resolve: |p| PendulumConfig::from_params(p, "pendulum-v0").map(|c| EnvParams::of(&c)),
 };
 
 #[cfg(test)]

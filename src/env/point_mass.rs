@@ -240,4 +240,5 @@ pub const ENTRY: EnvEntry = EnvEntry {
     parameters: PointMassConfig::fields,
     spec: |p| PointMassConfig::from_params(p).map(|c| c.spec()),
     make: |p| Ok(Box::new(PointMass::new(PointMassConfig::from_params(p)?))),
+    resolve: |p| PointMassConfig::from_params(p).map(|c| EnvParams::of(&c)),
 };

@@ -22,6 +22,9 @@ pub struct EnvEntry {
     pub spec: fn(&EnvParams) -> Result<EnvSpec, EnvError>,
     /// Builds it at difficulty 0, unwrapped.
     pub make: fn(&EnvParams) -> Result<Box<dyn Env>, EnvError>,
+    /// The parameters with every default filled in (aliases under their own names): what a
+    /// run directory records, so that its `config.toml` says every value the run used.
+    pub resolve: fn(&EnvParams) -> Result<EnvParams, EnvError>,
 }
 
 /// Every environment, in the order `ara3c env list` shows them.
@@ -44,6 +47,11 @@ pub fn check_name(name: &str) -> Result<(), EnvError> {
 /// The spec of environment `name` with `params`, without building it.
 pub fn spec(name: &str, params: &EnvParams) -> Result<EnvSpec, EnvError> {
     (entry(name)?.spec)(params)
+}
+
+/// The parameters of environment `name` with every default filled in.
+pub fn resolve(name: &str, params: &EnvParams) -> Result<EnvParams, EnvError> {
+    (entry(name)?.resolve)(params)
 }
 
 /// The parameter table of environment `name`.

@@ -424,6 +424,17 @@ impl TrainConfig {
         self.algo == Algo::ArA3c
     }
 
+    /// This config with the environment's parameters resolved (every default filled in), as a
+    /// run directory records it.
+    pub fn resolved(&self) -> Result<Self> {
+        let physics =
+            registry::resolve(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        Ok(TrainConfig {
+            physics,
+            ..self.clone()
+        })
+    }
+
     /// Scaled reward the protagonist learns from; the adversary learns from its negation.
     pub fn scale_reward(&self, r: f64) -> f64 {
         (r + self.reward_offset) / self.reward_scale
@@ -431,14 +442,46 @@ impl TrainConfig {
 }
 
 /// Checks that a resumed run keeps everything but its length: resuming with other settings
-/// would silently produce a run no config describes.
+/// would silently produce a run no config describes. Both sides are compared resolved (every
+/// environment default filled in), and the error names each field that differs.
 pub fn check_resume_compatible(saved: &TrainConfig, requested: &TrainConfig) -> Result<()> {
-    let mut a = saved.clone();
-    a.episodes = requested.episodes;
-    if &a != requested {
-        bail!("the resumed run's settings differ from its config.toml; only --episodes may change on --resume");
+    let mut a = saved.resolved()?;
+    let b = requested.resolved()?;
+    a.episodes = b.episodes;
+    if a == b {
+        return Ok(());
     }
-    Ok(())
+    let (ta, tb) = (
+        toml::Table::try_from(&a).expect("a TrainConfig always serialises"),
+        toml::Table::try_from(&b).expect("a TrainConfig always serialises"),
+    );
+    let mut changed = vec![];
+    diff_tables("", &ta, &tb, &mut changed);
+    bail!(
+        "the resumed run's settings differ from its config.toml ({}); only --episodes may change on --resume",
+        changed.join(", ")
+    );
+}
+
+/// `key (saved → requested)` for every key whose value differs, sub-tables key by key.
+fn diff_tables(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    for k in keys {
+        let name = format!("{prefix}{k}");
+        match (a.get(k), b.get(k)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                diff_tables(&format!("{name}."), x, y, out)
+            }
+            (x, y) if x != y => {
+                let show =
+                    |v: Option<&toml::Value>| v.map_or("unset".to_string(), |v| v.to_string());
+                out.push(format!("{name}: {} -> {}", show(x), show(y)));
+            }
+            _ => {}
+        }
+    }
 }
 
 #[cfg(test)]

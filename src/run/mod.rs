@@ -148,6 +148,8 @@ fn open(
     initial: Option<TrainState>,
 ) -> Result<(OpenRun, TrainState, ProgressCsv)> {
     let dir = &opts.out;
+    // The run directory records every value the run uses, defaults included.
+    let cfg = cfg.resolved()?;
     let spec = registry::spec(&cfg.env, &cfg.physics)?;
     let (state, csv) = if opts.resume {
         let saved = read_run_config(dir)?;
