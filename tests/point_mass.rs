@@ -132,3 +132,34 @@ fn every_command_runs_on_the_point_mass() {
         "{list}"
     );
 }
+
+/// `reproduce` on another environment: its generic stages run (training, curves, clean task,
+/// the difficulty sweeps, the attack, the trace) and the pendulum-only figures are skipped with
+/// a reason in the report, not a failure.
+#[test]
+fn reproduce_runs_its_generic_stages_on_the_point_mass() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("pm.toml");
+    std::fs::write(&cfg, "env = \"point-mass\"\n").unwrap();
+    let out = tmp.path().join("paper");
+    ok(&[
+        "reproduce",
+        "--out",
+        out.to_str().unwrap(),
+        "--quick",
+        "--seeds",
+        "2",
+        "--episodes",
+        "100",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(report.contains("on `point-mass`"), "{report}");
+    assert_eq!(report.matches("Skipped:").count(), 2, "{report}");
+    assert!(!report.contains("fig8-phase.png"), "{report}");
+    for f in ["fig2a-training.png", "fig2b-inverse.png", "fig8-trace.png"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+}

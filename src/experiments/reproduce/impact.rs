@@ -14,6 +14,14 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
         &format!("[7/{STAGES}] figure 7: recovery after an impact"),
     );
     let base_spec = registry::spec(&base.env, &base.physics)?;
+    if base_spec.state_index("theta").is_none() {
+        skipped(
+            report,
+            "Figure 7: recovery after an impact",
+            &format!("`{}` has no angle `theta` to recover", base.env),
+        );
+        return Ok(());
+    }
     let mut rec_rows = vec![];
     let mut rec_series = vec![];
     for algo in ALGOS {
@@ -112,10 +120,15 @@ pub(super) fn trace(c: &mut Ctx<'_>) -> Result<()> {
         .iter()
         .filter(|t| t.adversary[0] * t.protagonist[0] > 0.0)
         .count();
+    let phase_image = if phase.is_some() {
+        "![phase](fig8-phase.png)\n"
+    } else {
+        ""
+    };
     let _ = writeln!(
         report,
-        "## Figure 8: an episode against the trained adversary\n\n![fig8](fig8-trace.png)\n![phase](fig8-phase.png)\n\n\
-         The adversary pushed *with* the protagonist on {with} of {} steps (the paper saw it do so to overshoot the top).\n",
+        "## Figure 8: an episode against the trained adversary\n\n![fig8](fig8-trace.png)\n{phase_image}\n\
+         The adversary pushed *with* the protagonist (first action dimension) on {with} of {} steps (the paper saw it do so to overshoot the top).\n",
         trace.len()
     );
     Ok(())

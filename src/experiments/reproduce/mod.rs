@@ -188,6 +188,11 @@ fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSett
     }
 }
 
+/// A section the environment cannot support, said in the report instead of failing the rest.
+fn skipped(report: &mut String, title: &str, why: &str) {
+    let _ = writeln!(report, "## {title}\n\nSkipped: {why}.\n");
+}
+
 /// `mean [lo, hi]` across seeds, or the mean alone when one seed gives no interval.
 fn mean_with_ci(st: &Stats, digits: usize) -> String {
     if st.n >= claims::MIN_SEEDS {

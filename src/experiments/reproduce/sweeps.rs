@@ -224,6 +224,17 @@ pub(super) fn end_mass(c: &mut Ctx<'_>) -> Result<()> {
     let report = &mut c.report;
     let claims = &mut c.claims;
     say(s, &format!("[5/{STAGES}] figure 5: added end mass"));
+    let has_end_mass = registry::parameters(&base.env)?
+        .iter()
+        .any(|f| f.name == "end_mass");
+    if !has_end_mass {
+        skipped(
+            report,
+            "Figure 5: added mass at the rod's end",
+            &format!("`{}` has no `end_mass` parameter", base.env),
+        );
+        return Ok(());
+    }
     let spec_m: SweepSpec = "end_mass=0:0.08:5".parse().expect("valid");
     let points = sweep_stage(s, "fig5-mass", &spec_m, &|_| Ok(Opponent::None), base)?;
     let groups = sweep::aggregate(&points);
