@@ -25,6 +25,21 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// Allocations made by 10 000 steps of `env` (reset first).
+fn allocations_in_steps(env: &mut dyn Env) -> usize {
+    env.reset(Some(1)).unwrap();
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let mut total = 0.0;
+    for t in 0..10_000 {
+        let a = ((t as f64) * 0.1).sin() * 2.5;
+        let s = env.step(&[a], &[-a]).unwrap();
+        total += s.reward + s.applied_protagonist[0] + s.obs[2];
+    }
+    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    assert!(total.is_finite());
+    after - before
+}
+
 #[test]
 fn stepping_allocates_nothing() {
     // The counter counts: one allocation is seen.
@@ -39,22 +54,8 @@ fn stepping_allocates_nothing() {
         };
         let mut env = Pendulum::new(version, cfg, "pendulum").unwrap();
         env.set_difficulty(0.3).unwrap();
-        env.reset(Some(1)).unwrap();
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
-        let mut total = 0.0;
-        for t in 0..10_000 {
-            let a = ((t as f64) * 0.1).sin() * 2.5;
-            let s = env.step(&[a], &[-a]).unwrap();
-            total += s.reward + s.applied_protagonist[0] + s.obs[2];
-        }
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
-        assert!(total.is_finite());
-        assert_eq!(
-            after - before,
-            0,
-            "{version:?}: {} allocations in 10 000 steps",
-            after - before
-        );
+        let n = allocations_in_steps(&mut env);
+        assert_eq!(n, 0, "{version:?}: {n} allocations in 10 000 steps");
     }
     wrapped_steps_allocate_nothing();
 }
@@ -73,16 +74,7 @@ fn wrapped_steps_allocate_nothing() {
     };
     for name in ["pendulum-v0", "pendulum-v1"] {
         let mut env = registry::make(name, &params, &every, 0.3).unwrap();
-        env.reset(Some(1)).unwrap();
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
-        let mut total = 0.0;
-        for t in 0..10_000 {
-            let a = ((t as f64) * 0.1).sin() * 2.5;
-            let s = env.step(&[a], &[-a]).unwrap();
-            total += s.reward + s.applied_protagonist[0] + s.obs[2];
-        }
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
-        assert!(total.is_finite());
-        assert_eq!(after - before, 0, "{name}: {} allocations", after - before);
+        let n = allocations_in_steps(env.as_mut());
+        assert_eq!(n, 0, "{name}: {n} allocations in 10 000 wrapped steps");
     }
 }

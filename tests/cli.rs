@@ -1,24 +1,11 @@
 //! The command line end to end: the README's commands in reduced form, and bad input that must
 //! give one clear line and a non-zero exit, never a panic.
 
+mod common;
+use common::*;
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
-
-fn ara3c(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(args)
-        .output()
-        .expect("run ara3c")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// A failure: non-zero exit, an `error:` line naming `needle`, no panic or backtrace.
 fn assert_clear_error(o: &Output, needle: &str) {

@@ -1,26 +1,10 @@
 //! The robustness commands end to end on small trained runs: attack, sweep, recover, plot, and
 //! the one-command reproduction in its quick form.
 
+mod common;
+use common::*;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::OnceLock;
-
-fn ara3c(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(args)
-        .output()
-        .expect("run ara3c")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = ara3c(args);
-    assert!(
-        o.status.success(),
-        "ara3c {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// Two small runs (A3C and AR-A3C), trained once for all tests of this file.
 fn runs() -> (&'static Path, &'static Path) {

@@ -1,28 +1,11 @@
 //! The point mass, an environment added the documented way (one file, its `mod` line, one
 //! registry line): its physics, and every command on it end to end without a panic.
 
+mod common;
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
 use ara3c::env::registry;
-use std::process::{Command, Output};
-
-fn ara3c(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(args)
-        .output()
-        .expect("run ara3c")
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = ara3c(args);
-    assert!(
-        o.status.success(),
-        "{}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
+use common::*;
 
 #[test]
 fn forces_are_bounded_and_the_reward_is_the_distance_and_effort() {

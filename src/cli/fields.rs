@@ -107,6 +107,11 @@ pub fn collect(m: &ArgMatches, groups: &[Group]) -> Result<toml::Table, clap::Er
     Ok(out)
 }
 
+/// The check of a flag table that needs none.
+pub fn no_check(_: &toml::Table) -> Result<(), String> {
+    Ok(())
+}
+
 /// Declares a clap `Args` type whose flags are the fields of `$groups` (an expression giving a
 /// `Vec<Group>`), collected into a TOML table of overrides. With `check = f`, `f(&table)`
 /// (returning `Result<(), String>`) vets the values while the command line is parsed, for
@@ -143,28 +148,7 @@ macro_rules! field_flags {
         }
     };
     ($(#[$meta:meta])* $name:ident, $groups:expr) => {
-        $(#[$meta])*
-        #[derive(Clone, Debug, Default)]
-        pub struct $name(pub toml::Table);
-
-        impl clap::FromArgMatches for $name {
-            fn from_arg_matches(m: &clap::ArgMatches) -> Result<Self, clap::Error> {
-                Ok($name($crate::cli::fields::collect(m, &$groups)?))
-            }
-            fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> Result<(), clap::Error> {
-                *self = Self::from_arg_matches(m)?;
-                Ok(())
-            }
-        }
-
-        impl clap::Args for $name {
-            fn augment_args(cmd: clap::Command) -> clap::Command {
-                $crate::cli::fields::add_flags(cmd, &$groups)
-            }
-            fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
-                Self::augment_args(cmd)
-            }
-        }
+        $crate::cli::fields::field_flags!($(#[$meta])* $name, $groups, check = $crate::cli::fields::no_check);
     };
 }
 #[allow(unused_imports)]

@@ -1,0 +1,33 @@
+//! Helpers the end-to-end test files share: run the `ara3c` binary and read what it said.
+// Each test binary uses a different subset.
+#![allow(dead_code)]
+
+use std::process::{Command, Output};
+
+/// Runs `ara3c ARGS` and returns what it did.
+pub fn ara3c(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(args)
+        .output()
+        .expect("run ara3c")
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Runs `ara3c ARGS`, which must succeed; returns its standard output.
+pub fn ok(args: &[&str]) -> String {
+    let o = ara3c(args);
+    assert!(
+        o.status.success(),
+        "ara3c {}: {}",
+        args.join(" "),
+        stderr(&o)
+    );
+    stdout(&o)
+}
