@@ -12,14 +12,26 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Allocations made by this thread: the count is per thread, so that the test harness's own
+    /// threads (which may allocate at any moment) do not count against the stepping loop.
+    static THREAD_ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // `try_with`: during thread teardown the slot may be gone; such allocations are not ours.
+        let _ = THREAD_ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
+}
+
+fn thread_allocations() -> usize {
+    THREAD_ALLOCATIONS.with(|c| c.get())
 }
 
 #[global_allocator]
@@ -28,14 +40,14 @@ static GLOBAL: Counting = Counting;
 /// Allocations made by 10 000 steps of `env` (reset first).
 fn allocations_in_steps(env: &mut dyn Env) -> usize {
     env.reset(Some(1)).unwrap();
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = thread_allocations();
     let mut total = 0.0;
     for t in 0..10_000 {
         let a = ((t as f64) * 0.1).sin() * 2.5;
         let s = env.step(&[a], &[-a]).unwrap();
         total += s.reward + s.applied_protagonist[0] + s.obs[2];
     }
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    let after = thread_allocations();
     assert!(total.is_finite());
     after - before
 }
@@ -43,9 +55,10 @@ fn allocations_in_steps(env: &mut dyn Env) -> usize {
 #[test]
 fn stepping_allocates_nothing() {
     // The counter counts: one allocation is seen.
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let (before, before_here) = (ALLOCATIONS.load(Ordering::Relaxed), thread_allocations());
     let v = std::hint::black_box(vec![1u8; 10]);
     assert!(ALLOCATIONS.load(Ordering::Relaxed) > before && v.len() == 10);
+    assert!(thread_allocations() > before_here);
 
     for version in [Version::V0, Version::V1] {
         let cfg = PendulumConfig {

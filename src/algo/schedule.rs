@@ -41,7 +41,7 @@ pub fn learners_at(cfg: &TrainConfig, episode: usize) -> (bool, bool) {
     match cfg.schedule {
         Schedule::Simultaneous => (true, true),
         Schedule::Alternating => {
-            let protagonist_turn = (episode / cfg.alternate_every) % 2 == 0;
+            let protagonist_turn = (episode / cfg.alternate_every).is_multiple_of(2);
             (protagonist_turn, !protagonist_turn)
         }
     }

@@ -55,7 +55,7 @@ pub fn run(cmd: EvalCmd) -> Result<ExitCode> {
             "adversary: {}, D = {}; physics: {}",
             opponent.describe(),
             settings.difficulty,
-            physics_changes(&settings.physics, &settings.perturb)
+            physics_changes(&settings.env, &settings.physics, &settings.perturb)
         );
         println!(
             "return: mean {:.1} (95% CI [{:.1}, {:.1}]), std {:.1}, min {:.1}, 5% {:.1}, median {:.1}, max {:.1}",

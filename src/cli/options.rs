@@ -108,36 +108,41 @@ pub struct EvalArgs {
 }
 
 /// The run config next to a policy, when there is one.
-fn run_config_of(policy: &Path) -> Option<TrainConfig> {
+fn run_config_of(policy: &Path) -> Result<Option<TrainConfig>> {
     let dir = if policy.is_dir() {
         policy.to_path_buf()
     } else {
-        policy.parent()?.to_path_buf()
+        match policy.parent() {
+            Some(p) => p.to_path_buf(),
+            None => return Ok(None),
+        }
     };
-    dir.join(run::CONFIG_FILE)
-        .exists()
-        .then(|| run::read_run_config(&dir).ok())
-        .flatten()
+    if !dir.join(run::CONFIG_FILE).exists() {
+        return Ok(None);
+    }
+    // A config.toml that is there but unreadable is an error, never a silent fall back to
+    // default physics: the evaluation would measure another world than the one trained on.
+    run::read_run_config(&dir)
+        .map(Some)
+        .with_context(|| format!("the run beside {}", policy.display()))
 }
 
 /// Loads a protagonist and works out the evaluation settings and opponent from the flags.
 pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettings, Opponent)> {
     let file = policy::load_policy(policy_path)?;
-    let run_cfg = run_config_of(policy_path);
+    let run_cfg = run_config_of(policy_path)?;
     let env = args
         .env
         .clone()
         .or_else(|| run_cfg.as_ref().map(|c| c.env.clone()))
         .or_else(|| file.metadata.get("env").cloned())
         .unwrap_or_else(|| "pendulum-v1".to_string());
-    let mut physics = run_cfg
-        .as_ref()
-        .map(|c| c.physics.clone())
-        .unwrap_or_default();
-    let mut perturb = run_cfg
-        .as_ref()
-        .map(|c| c.perturb.clone())
-        .unwrap_or_default();
+    // The world trained on: the run's config, else what the policy file recorded.
+    let (mut physics, mut perturb) = match (&run_cfg, file.trained_world()?) {
+        (Some(c), _) => (c.physics.clone(), c.perturb.clone()),
+        (None, Some(world)) => world,
+        (None, None) => Default::default(),
+    };
     args.physics.apply(&mut physics, &mut perturb);
     let opponent = match args.adversary.as_str() {
         "none" => Opponent::None,
@@ -168,11 +173,13 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
             Opponent::Trained(Box::new(Actor::new(adv)))
         }
     };
+    let trained_d = run_cfg
+        .as_ref()
+        .map(|c| c.difficulty)
+        .or_else(|| file.metadata.get("difficulty").and_then(|d| d.parse().ok()));
     let default_d = match opponent {
         Opponent::None => 0.0,
-        _ => run_cfg
-            .as_ref()
-            .map_or(TrainConfig::default().difficulty, |c| c.difficulty),
+        _ => trained_d.unwrap_or(TrainConfig::default().difficulty),
     };
     let settings = EvalSettings {
         env,
@@ -187,8 +194,14 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
 }
 
 /// The parameters and perturbations that differ from the defaults, as `name=value` pairs.
-pub fn physics_changes(physics: &EnvParams, perturb: &Perturbations) -> String {
-    let mut out: Vec<String> = physics.0.iter().map(|(k, v)| format!("{k}={v}")).collect();
+pub fn physics_changes(env: &str, physics: &EnvParams, perturb: &Perturbations) -> String {
+    let defaults = registry::resolve(env, &EnvParams::new()).unwrap_or_default();
+    let mut out: Vec<String> = physics
+        .0
+        .iter()
+        .filter(|(k, v)| defaults.get(k) != Some(v))
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
     let d = toml::Table::try_from(Perturbations::default()).unwrap_or_default();
     let p = toml::Table::try_from(perturb).unwrap_or_default();
     for (k, v) in &p {

@@ -16,6 +16,8 @@
 
 use crate::algo::agents::{f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY};
 use crate::algo::TrainState;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
 use crate::run::config::TrainConfig;
 use anyhow::{anyhow, bail, Context, Result};
@@ -210,7 +212,63 @@ pub fn save_policy(
                 .to_string(),
         );
     }
+    // What the policy was trained on, so a file copied out of its run still evaluates on the
+    // right world (`eval` uses these when no config.toml is beside the file).
+    let resolved = cfg.resolved()?;
+    metadata.insert("physics".to_string(), toml_text(&resolved.physics)?);
+    metadata.insert("perturb".to_string(), toml_text(&resolved.perturb)?);
+    let views: Vec<(&str, &[usize], &[u8])> = tensors
+        .iter()
+        .map(|(n, shape, data)| (n.as_str(), shape.as_slice(), data.as_slice()))
+        .collect();
+    metadata.insert(CHECKSUM_KEY.to_string(), tensors_digest(views));
     write_atomic(path, &serialize(&tensors, metadata)?)
+}
+
+impl PolicyFile {
+    /// The world the policy was trained on, from its metadata: environment parameters and
+    /// perturbations (None for files written before ara3c recorded them, or by other tools).
+    pub fn trained_world(&self) -> Result<Option<(EnvParams, Perturbations)>> {
+        let (Some(physics), Some(perturb)) =
+            (self.metadata.get("physics"), self.metadata.get("perturb"))
+        else {
+            return Ok(None);
+        };
+        let physics: EnvParams = toml::from_str(physics)
+            .map_err(|e| anyhow!("metadata `physics` is not a TOML table ({})", e.message()))?;
+        let perturb: Perturbations = toml::from_str(perturb)
+            .map_err(|e| anyhow!("metadata `perturb` is not valid ({})", e.message()))?;
+        Ok(Some((physics, perturb)))
+    }
+}
+
+/// Metadata key of the policy file's checksum (see [`tensors_digest`]).
+pub const CHECKSUM_KEY: &str = "tensors_sha256";
+
+/// SHA-256 over every tensor, in name order: for each, its name, a 0 byte, its shape as
+/// little-endian u64s, and its data. A flipped byte anywhere in the weights changes it, so
+/// corruption is detected rather than guessed (NaN checks catch only some of it).
+pub fn tensors_digest<'a>(
+    tensors: impl IntoIterator<Item = (&'a str, &'a [usize], &'a [u8])>,
+) -> String {
+    use sha2::{Digest, Sha256};
+    let mut sorted: Vec<_> = tensors.into_iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    let mut h = Sha256::new();
+    for (name, shape, data) in sorted {
+        h.update(name.as_bytes());
+        h.update([0u8]);
+        for d in shape {
+            h.update((*d as u64).to_le_bytes());
+        }
+        h.update(data);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A value as TOML text (for metadata, which holds strings).
+fn toml_text<T: serde::Serialize>(value: &T) -> Result<String> {
+    Ok(toml::to_string(value)?)
 }
 
 /// Reads one network's layers `{prefix}.hidden0…` and the heads, checking every shape.
@@ -222,6 +280,9 @@ struct ReadNetwork {
     /// (layer name, weight [out, in], bias) in file order.
     layers: Vec<(String, Vec<f32>, Vec<f32>)>,
 }
+
+/// The widest layer a policy file may hold (the config allows the same).
+const MAX_LAYER: usize = 65536;
 
 fn read_network(st: &SafeTensors<'_>, prefix: &str, heads: &[&str]) -> Result<ReadNetwork> {
     let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>)> {
@@ -247,6 +308,19 @@ fn read_network(st: &SafeTensors<'_>, prefix: &str, heads: &[&str]) -> Result<Re
         let [out, inp] = wshape[..] else {
             bail!("tensor `{prefix}.{layer}.weight` has shape {wshape:?}, expected [out, in]");
         };
+        if out == 0 || inp == 0 || out > MAX_LAYER || inp > MAX_LAYER {
+            bail!(
+                "tensor `{prefix}.{layer}.weight` has shape [{out}, {inp}]: every layer needs 1..={MAX_LAYER} units"
+            );
+        }
+        for (name, values) in [("weight", &w), ("bias", &b)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                bail!(
+                    "tensor `{prefix}.{layer}.{name}` holds a non-finite value ({}) at index {i}: the file is corrupt",
+                    values[i]
+                );
+            }
+        }
         if bshape != [out] {
             bail!("tensor `{prefix}.{layer}.bias` has shape {bshape:?}, expected [{out}]");
         }
@@ -369,6 +443,13 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
         .map_err(|e: String| anyhow!(e))?;
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    if let Some(expected) = meta.get(CHECKSUM_KEY) {
+        let views: Vec<(String, TensorView<'_>)> = st.tensors();
+        let digest = tensors_digest(views.iter().map(|(n, v)| (n.as_str(), v.shape(), v.data())));
+        if &digest != expected {
+            bail!("its tensors do not match their checksum (metadata `{CHECKSUM_KEY}`): the file is corrupt");
+        }
+    }
     let protagonist = read_agent(&st, "protagonist", &meta, activation)?;
     let adversary = if st.tensor("adversary.actor.mu.weight").is_ok() {
         Some(read_agent(&st, "adversary", &meta, activation)?)
