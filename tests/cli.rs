@@ -601,3 +601,94 @@ fn config_records_resolved_physics_and_resume_names_changed_fields() {
     assert!(err.contains("physics.m: 1.0 -> 2.0"), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
 }
+
+/// A run directory is locked while it trains: a second `train` into it is refused with a
+/// message naming the holder, and nothing it wrote mixes into the first run's files.
+#[test]
+fn a_second_train_into_a_running_directory_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("busy");
+    let d = dir.to_str().unwrap();
+    let mut first = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["train", "--episodes", "100000000", "--quiet", "--out", d])
+        .spawn()
+        .unwrap();
+    wait_for(&dir.join("progress.csv"), Duration::from_secs(60));
+    let o = ara3c(&["train", "--resume", d, "--quiet"]);
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("in use by another ara3c") && err.contains(&format!("pid {}", first.id())),
+        "{err}"
+    );
+    let o = ara3c(&["train", "--episodes", "10", "--quiet", "--out", d]);
+    assert!(!o.status.success(), "{}", stderr(&o));
+    let _ = Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status();
+    assert_eq!(first.wait().unwrap().code(), Some(130));
+    // Every episode once: the refused runs wrote nothing.
+    let text = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+    let mut episodes: Vec<usize> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    episodes.sort();
+    assert_eq!(episodes, (0..episodes.len()).collect::<Vec<_>>());
+    // Released at exit: the run resumes.
+    let n = episodes.len() + 20;
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        &n.to_string(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// Resuming a finished run is a no-op that says so (the summary is not rewritten with
+/// 0 steps/s); a run stopped before its first checkpoint restarts from its config; a config.toml
+/// edited after training is refused on resume, naming the field.
+#[test]
+fn resume_of_finished_unstarted_and_edited_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("done");
+    let d = dir.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", d]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = std::fs::read(dir.join("summary.json")).unwrap();
+    for extra in [vec![], vec!["--episodes", "10"], vec!["--episodes", "20"]] {
+        let mut args = vec!["train", "--resume", d];
+        args.extend(extra);
+        let o = ara3c(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stderr(&o).contains("nothing to do"), "{}", stderr(&o));
+        assert_eq!(std::fs::read(dir.join("summary.json")).unwrap(), summary);
+    }
+    // Stopped before its first checkpoint: only config.toml and the progress header exist.
+    let fresh = tmp.path().join("fresh");
+    std::fs::create_dir_all(&fresh).unwrap();
+    std::fs::copy(dir.join("config.toml"), fresh.join("config.toml")).unwrap();
+    let f = fresh.to_str().unwrap();
+    let o = ara3c(&["train", "--resume", f]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("starting it again"), "{}", stderr(&o));
+    assert!(fresh.join("policy.safetensors").exists());
+    // config.toml edited after the run: the checkpoint remembers what it was trained with.
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(
+        dir.join("config.toml"),
+        cfg.replace("actor_lr = 0.0001", "actor_lr = 0.01"),
+    )
+    .unwrap();
+    let o = ara3c(&["train", "--resume", d, "--episodes", "40", "--quiet"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("actor_lr: 0.0001 -> 0.01"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -199,10 +199,8 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
         "{:#}",
         run::train_run(small(1), &opts, &AtomicBool::new(false)).unwrap_err()
     );
-    assert!(
-        err.contains("values but the config's network needs"),
-        "{err}"
-    );
+    // The checkpoint remembers the config it was trained with, so the mismatch is named.
+    assert!(err.contains("actor_hidden: [16] -> [200]"), "{err}");
     // A policy file is not a checkpoint.
     std::fs::copy(dir.join("policy.safetensors"), &ckpt).unwrap();
     let err = format!(

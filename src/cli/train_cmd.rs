@@ -75,6 +75,14 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         );
     }
     let s = run::train_run(cfg, &opts, stop)?;
+    if s.nothing_to_do {
+        eprintln!(
+            "nothing to do: {} already finished {} episodes (ask for more with --episodes N); its files are unchanged",
+            out.display(),
+            s.episodes_finished
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     if s.interrupted {
         eprintln!(
             "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c train --resume {}",

@@ -59,6 +59,10 @@ pub struct Summary {
     /// Mean protagonist return (stochastic, as trained) over the last 100 episodes.
     pub last_100_mean_return: Option<f64>,
     pub interrupted: bool,
+    /// The run was already finished (a resume with no episodes left): nothing was trained and
+    /// no file was rewritten.
+    #[serde(skip)]
+    pub nothing_to_do: bool,
 }
 
 /// Reads the resolved config of a run directory.
@@ -111,6 +115,17 @@ pub fn train_run_with(
     extra: Vec<Box<dyn RunObserver>>,
 ) -> Result<Summary> {
     let (run, state, csv) = open(cfg, opts, initial)?;
+    if opts.resume && state.next_episode >= run.cfg.episodes {
+        // Finished: if its policy and summary were written, a resume is a no-op that says so
+        // (rewriting them would report 0 steps/s); if the run died while finalising, finish it.
+        let summary = std::fs::read_to_string(run.dir.join(SUMMARY_FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Summary>(&t).ok());
+        if let (Some(mut s), true) = (summary, run.dir.join(POLICY_FILE).exists()) {
+            s.nothing_to_do = true;
+            return Ok(s);
+        }
+    }
     let mut observers: Vec<Box<dyn RunObserver>> = vec![Box::new(csv)];
     if !opts.quiet {
         observers.push(Box::new(ProgressBarView::new()));
@@ -129,6 +144,50 @@ pub fn train_run_with(
 struct OpenRun {
     cfg: TrainConfig,
     dir: PathBuf,
+    /// Held for the whole run: a second ara3c training into the same directory is refused.
+    _lock: RunLock,
+}
+
+/// An exclusive OS lock on `DIR/.ara3c.lock`, released when the process exits or crashes
+/// (no stale lock file to clean up: the lock is the kernel's, the file only names the holder).
+struct RunLock(#[allow(dead_code)] std::fs::File);
+
+const LOCK_FILE: &str = ".ara3c.lock";
+
+impl RunLock {
+    fn acquire(dir: &Path) -> Result<Self> {
+        use std::io::{Read, Seek, Write};
+        let path = dir.join(LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                let holder = holder.trim();
+                bail!(
+                    "{} is in use by another ara3c ({}): wait for it to finish or choose another --out",
+                    dir.display(),
+                    if holder.is_empty() { "process unknown" } else { holder }
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => {
+                bail!("cannot lock {}: {e}", path.display())
+            }
+        }
+        // Name the holder for whoever is refused next.
+        let _ = file.set_len(0);
+        let _ = file.rewind();
+        let _ = write!(file, "pid {}", std::process::id());
+        let _ = file.flush();
+        Ok(RunLock(file))
+    }
 }
 
 impl OpenRun {
@@ -151,26 +210,40 @@ fn open(
     // The run directory records every value the run uses, defaults included.
     let cfg = cfg.resolved()?;
     let spec = registry::spec(&cfg.env, &cfg.physics)?;
-    let (state, csv) = if opts.resume {
+    cfg.validate()?;
+    if opts.resume && !dir.join(CONFIG_FILE).exists() {
+        bail!(
+            "{} is not a run directory (no {CONFIG_FILE}): nothing to resume",
+            dir.display()
+        );
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let lock = RunLock::acquire(dir)?;
+    let ckpt = dir.join(CHECKPOINT_FILE);
+    let (state, csv) = if opts.resume && ckpt.exists() {
         let saved = read_run_config(dir)?;
         check_resume_compatible(&saved, &cfg)?;
-        let ckpt = dir.join(CHECKPOINT_FILE);
-        if !ckpt.exists() {
-            bail!("{} has no {CHECKPOINT_FILE} to resume from", dir.display());
-        }
         let state = policy::load_checkpoint(&ckpt, &cfg, algo::initial_state(&cfg, &spec))?;
         let csv = ProgressCsv::resume(&dir.join(PROGRESS_FILE), state.next_episode)?;
         (state, csv)
     } else {
-        cfg.validate()?;
-        if dir.join(CONFIG_FILE).exists() || dir.join(CHECKPOINT_FILE).exists() {
+        if opts.resume {
+            // Killed before its first checkpoint: nothing learned is lost by starting again.
+            let saved = read_run_config(dir)?;
+            check_resume_compatible(&saved, &cfg)?;
+            if !opts.quiet {
+                eprintln!(
+                    "{} has no checkpoint yet (it stopped before its first): starting it again from its config.toml",
+                    dir.display()
+                );
+            }
+        } else if dir.join(CONFIG_FILE).exists() || ckpt.exists() {
             bail!(
                 "{} already holds a run: continue it with `ara3c train --resume {}` or choose another --out",
                 dir.display(),
                 dir.display()
             );
         }
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let csv = ProgressCsv::create(&dir.join(PROGRESS_FILE))?;
         let state = initial.unwrap_or_else(|| algo::initial_state(&cfg, &spec));
         (state, csv)
@@ -179,6 +252,7 @@ fn open(
     let run = OpenRun {
         cfg,
         dir: dir.clone(),
+        _lock: lock,
     };
     Ok((run, state, csv))
 }
@@ -272,6 +346,7 @@ fn finalise(
         final_moving_average: state.moving_average,
         last_100_mean_return: recent.mean(),
         interrupted: state.next_episode < cfg.episodes,
+        nothing_to_do: false,
     };
     write_atomic(
         &dir.join(SUMMARY_FILE),

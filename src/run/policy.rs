@@ -507,6 +507,12 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
             "ara3c_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
+        (
+            "config".to_string(),
+            cfg.resolved()
+                .map(|c| c.to_toml())
+                .unwrap_or_else(|_| cfg.to_toml()),
+        ),
     ]);
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
@@ -544,6 +550,16 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
             field("seed")?,
             cfg.seed
         );
+    }
+    // The config the checkpoint was trained with: a config.toml edited since is refused.
+    if let Some(text) = meta.get("config") {
+        let trained = TrainConfig::from_toml_str(text)
+            .map_err(|e| anyhow!("metadata `config` is not a training config ({e})"))?;
+        crate::run::config::check_resume_compatible(&trained, cfg).map_err(|e| {
+            anyhow!(
+                "{e:#} (config.toml no longer matches the config this checkpoint was trained with)"
+            )
+        })?;
     }
     if field("agents")? != &state.agent_names() {
         bail!(
