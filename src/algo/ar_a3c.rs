@@ -26,8 +26,8 @@
 use super::agents::{
     f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, ADVERSARY, PROTAGONIST,
 };
-use super::schedule::{difficulty_at, learners_at};
-use super::{joined, lock, EpisodeRecord, Event, TrainState};
+use super::schedule::{difficulty_at, learners_at, lr_scale_at};
+use super::{joined, lock, EpisodeRecord, Event, PolicySnapshot, TrainState};
 use crate::env::{registry, Env, EnvSpec};
 use crate::nn::optim::clip_grad_norm;
 use crate::nn::Workspace;
@@ -78,6 +78,16 @@ struct Ledger {
     global_steps: u64,
     moving_average: Option<f64>,
     since_checkpoint: usize,
+    /// The watermark at which the next evaluation snapshot is due (`usize::MAX`: never).
+    next_eval: usize,
+}
+
+/// The first multiple of `eval_every` above `episode` (`usize::MAX` when evaluation is off).
+fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
+    match cfg.eval_every {
+        0 => usize::MAX,
+        e => (episode / e + 1).saturating_mul(e),
+    }
 }
 
 /// The global network as the workers share it, one lock per agent.
@@ -172,13 +182,16 @@ impl Learner {
     }
 
     /// One A3C update from a batch: n-step returns, advantages, gradients of both losses,
-    /// RMSProp on the global agent, then the global weights copied back.
+    /// RMSProp on the global agent, then the global weights copied back. `lr_scale` (the
+    /// learning-rate schedule's factor for this batch's episode) sets the shared optimisers'
+    /// rates under the lock; None leaves them as configured.
     fn update(
         &mut self,
         obs: &[f32],
         rewards: &[f32],
         bootstrap: Option<&[f32]>,
         cfg: &TrainConfig,
+        lr_scale: Option<f64>,
         global: &Mutex<GlobalAgent>,
     ) -> Result<()> {
         let n = rewards.len();
@@ -242,6 +255,10 @@ impl Learner {
             actor_opt,
             critic_opt,
         } = &mut *g;
+        if let Some(f) = lr_scale {
+            actor_opt.lr = cfg.actor_lr * f;
+            critic_opt.lr = cfg.critic_lr * f;
+        }
         actor_opt.step_into(&mut params.actor, &self.actor_grads, &mut self.local.actor);
         critic_opt.step_into(
             &mut params.critic,
@@ -300,6 +317,25 @@ impl Shared<'_> {
         })
     }
 
+    /// The agents' current weights, for an evaluation.
+    fn policy_snapshot(&self, episode: usize, global_steps: u64) -> Result<PolicySnapshot> {
+        let g = &self.global;
+        let mut agents = vec![(
+            PROTAGONIST,
+            g.protagonist_nets.clone(),
+            lock(&g.protagonist)?.params.clone(),
+        )];
+        if let (Some(adv), Some(nets)) = (&g.adversary, &g.adversary_nets) {
+            agents.push((ADVERSARY, nets.clone(), lock(adv)?.params.clone()));
+        }
+        Ok(PolicySnapshot {
+            episode,
+            global_steps,
+            wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
+            agents,
+        })
+    }
+
     /// Takes the next episode index, or None when the run is complete or asked to stop.
     fn claim_episode(&self) -> Option<usize> {
         if self.stop.load(Ordering::Relaxed) || self.failed.load(Ordering::Relaxed) {
@@ -336,6 +372,13 @@ impl Shared<'_> {
         record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
         // A send fails only when the receiver is gone, i.e. the run is being torn down.
         let _ = self.events.send(Event::Episode(record));
+        if l.watermark >= l.next_eval {
+            // The watermark may pass several multiples at once with many workers: one
+            // evaluation, labelled with the watermark it was taken at.
+            l.next_eval = next_eval_after(self.cfg, l.watermark);
+            let snap = self.policy_snapshot(l.watermark, l.global_steps)?;
+            let _ = self.events.send(Event::Eval(Box::new(snap)));
+        }
         if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
             l.since_checkpoint = 0;
             let snap = self.snapshot(l.watermark, l.global_steps, l.moving_average)?;
@@ -373,6 +416,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         env.set_difficulty(difficulty)?;
         let adv_scale = env.spec().adversary_bound;
         let (p_learns, a_learns) = learners_at(cfg, episode);
+        let lr_scale = lr_scale_at(cfg, episode);
         let mut reset_rng = episode_rng(cfg.seed, episode as u64, 0);
         let mut p_rng = episode_rng(cfg.seed, episode as u64, 1);
         let mut a_rng = episode_rng(cfg.seed, episode as u64, 2);
@@ -412,6 +456,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                         &rewards,
                         bootstrap,
                         cfg,
+                        lr_scale,
                         &shared.global.protagonist,
                     )?;
                 } else {
@@ -422,7 +467,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                         for r in &mut rewards {
                             *r = -*r;
                         }
-                        adv.update(&batch_obs, &rewards, bootstrap, cfg, global)?;
+                        adv.update(&batch_obs, &rewards, bootstrap, cfg, lr_scale, global)?;
                     } else {
                         adv.skip_batch();
                     }
@@ -516,6 +561,7 @@ pub fn train(
             global_steps: state.global_steps,
             moving_average: state.moving_average,
             since_checkpoint: 0,
+            next_eval: next_eval_after(cfg, state.next_episode),
         }),
         stop,
         failed: AtomicBool::new(false),

@@ -16,7 +16,7 @@ pub mod schedule;
 
 use crate::env::{registry, EnvSpec};
 use crate::run::config::{Algo, TrainConfig};
-use agents::Agent;
+use agents::{Agent, AgentNets, AgentParams};
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::Sender;
@@ -75,12 +75,29 @@ pub struct EpisodeRecord {
     pub difficulty: f64,
 }
 
+/// The agents' weights at one moment of training, without optimiser state: what an evaluation
+/// during training plays. Taken at the watermark like a checkpoint, so that the worker goes
+/// straight back to training and the evaluation runs elsewhere (the run loop's thread).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySnapshot {
+    /// Every episode below this index was finished when the snapshot was taken.
+    pub episode: usize,
+    /// Environment steps of those episodes.
+    pub global_steps: u64,
+    pub wall_seconds: f64,
+    /// Every agent of the state, in its order: (name, networks, weights).
+    pub agents: Vec<(&'static str, AgentNets, AgentParams)>,
+}
+
 /// Messages from the workers to whoever runs the training (the run directory, the progress bar).
 #[derive(Debug)]
 pub enum Event {
     Episode(EpisodeRecord),
     /// A consistent snapshot to write as a checkpoint.
     Checkpoint(Box<TrainState>),
+    /// The policy to evaluate, every `eval_every` episodes (sent before a checkpoint due at
+    /// the same watermark).
+    Eval(Box<PolicySnapshot>),
 }
 
 /// A fresh run of `cfg.algo`: the agents it trains, with their initial weights.

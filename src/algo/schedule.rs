@@ -1,8 +1,26 @@
-//! What changes over a run's episodes: the adversary's difficulty (the curriculum) and which
-//! agents learn (the schedule). Algorithm logic, read from the config's settings; pure functions
-//! of the episode index, so that any worker, and a resumed run, agree on them without state.
+//! What changes over a run's episodes: the adversary's difficulty (the curriculum), which
+//! agents learn (the schedule) and their learning rates. Algorithm logic, read from the config's
+//! settings; pure functions of the episode index, so that any worker, and a resumed run, agree on
+//! them without state.
 
-use crate::run::config::{Curriculum, Schedule, TrainConfig};
+use crate::run::config::{Curriculum, LrSchedule, Schedule, TrainConfig};
+
+/// The factor on every configured learning rate for the batches of episode `episode`, or None
+/// under the constant schedule (the optimisers' rates are then never touched, so a constant run
+/// is bit for bit what it was before schedules existed).
+///
+/// Linear: 1 − episode/episodes, as in Mnih et al. 2016 (annealed to 0 over the run). It is read
+/// at the episode a batch belongs to, not at a global update counter, so it is the same for one
+/// worker or many, and a run resumed at an episode boundary follows it exactly. The last
+/// episode still learns (factor 1/episodes).
+pub fn lr_scale_at(cfg: &TrainConfig, episode: usize) -> Option<f64> {
+    match cfg.lr_schedule {
+        LrSchedule::Constant => None,
+        LrSchedule::Linear => {
+            Some((1.0 - episode as f64 / cfg.episodes.max(1) as f64).clamp(0.0, 1.0))
+        }
+    }
+}
 
 /// The difficulty D for episode `episode` (0-based) of the run; 0 when no adversary plays.
 pub fn difficulty_at(cfg: &TrainConfig, episode: usize) -> f64 {
@@ -80,6 +98,20 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(difficulty_at(&a3c, 10), 0.0);
+    }
+
+    #[test]
+    fn linear_learning_rate_falls_to_zero_over_the_run() {
+        let cfg = TrainConfig {
+            episodes: 100,
+            lr_schedule: LrSchedule::Linear,
+            ..Default::default()
+        };
+        assert_eq!(lr_scale_at(&cfg, 0), Some(1.0));
+        assert_eq!(lr_scale_at(&cfg, 50), Some(0.5));
+        assert_eq!(lr_scale_at(&cfg, 99), Some(1.0 - 0.99));
+        assert_eq!(lr_scale_at(&cfg, 100), Some(0.0));
+        assert_eq!(lr_scale_at(&TrainConfig::default(), 50), None);
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use anyhow::Result;
 use ara3c::experiments::attack::{self, AttackSettings};
 use ara3c::experiments::stats::Stats;
+use ara3c::run::policy::PolicyChoice;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,9 +11,12 @@ use std::sync::atomic::AtomicBool;
 
 #[derive(Args)]
 pub struct AttackCmd {
-    /// The run whose protagonist is attacked.
+    /// The run whose protagonist is attacked (RUN, or a policy file in it such as RUN/best.safetensors).
     #[arg(long)]
     policy: PathBuf,
+    /// Which policy of a run directory: final (policy.safetensors) or best (best.safetensors, the best evaluation during training) [default: final].
+    #[arg(long, value_name = "final|best")]
+    policy_choice: Option<PolicyChoice>,
     /// Difficulty D bounding the attacker.
     #[arg(long, default_value_t = 0.2)]
     difficulty: f64,
@@ -47,12 +51,12 @@ fn line(name: &str, s: &Stats) {
 }
 
 pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let out = cmd
-        .out
-        .clone()
-        .unwrap_or_else(|| attack::default_out(&cmd.policy, cmd.difficulty, cmd.seed));
+    let out = cmd.out.clone().unwrap_or_else(|| {
+        attack::default_out(&cmd.policy, cmd.policy_choice, cmd.difficulty, cmd.seed)
+    });
     let settings = AttackSettings {
         run: cmd.policy.clone(),
+        policy_choice: cmd.policy_choice,
         difficulty: cmd.difficulty,
         episodes: cmd.episodes,
         seed: cmd.seed,

@@ -9,7 +9,7 @@ use ara3c::env::registry;
 use ara3c::experiments::eval::{EvalSettings, Opponent};
 use ara3c::run;
 use ara3c::run::config::TrainConfig;
-use ara3c::run::policy::{self, Actor};
+use ara3c::run::policy::{self, Actor, PolicyChoice};
 use clap::Args;
 use std::path::Path;
 
@@ -103,17 +103,17 @@ pub struct EvalArgs {
     /// Sample actions from the policy instead of playing its mean.
     #[arg(long)]
     pub stochastic: bool,
+    /// Which policy of a run directory: final (policy.safetensors) or best (best.safetensors, the best evaluation during training) [default: final].
+    #[arg(long, value_name = "final|best")]
+    pub policy_choice: Option<PolicyChoice>,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
 
-/// The run config next to a policy, when there is one.
+/// The run config next to a policy (`RUN`, `RUN/policy.safetensors`, `RUN/best.safetensors`),
+/// when there is one.
 fn run_config_of(policy: &Path) -> Option<TrainConfig> {
-    let dir = if policy.is_dir() {
-        policy.to_path_buf()
-    } else {
-        policy.parent()?.to_path_buf()
-    };
+    let dir = policy::run_dir_of(policy);
     dir.join(run::CONFIG_FILE)
         .exists()
         .then(|| run::read_run_config(&dir).ok())
@@ -122,7 +122,7 @@ fn run_config_of(policy: &Path) -> Option<TrainConfig> {
 
 /// Loads a protagonist and works out the evaluation settings and opponent from the flags.
 pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettings, Opponent)> {
-    let file = policy::load_policy(policy_path)?;
+    let file = policy::load_policy_choice(policy_path, args.policy_choice)?;
     let run_cfg = run_config_of(policy_path);
     let env = args
         .env

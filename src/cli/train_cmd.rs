@@ -27,7 +27,7 @@ pub struct TrainCmd {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Write one JSON object per finished episode to standard output.
+    /// Write one JSON object per finished episode (and per evaluation, `"type": "eval"`) to standard output.
     #[arg(long)]
     log_json: bool,
     #[command(flatten)]
@@ -97,6 +97,13 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             out.display(),
             out.display()
         );
+        if let (Some(episode), Some(score)) = (s.best_episode, s.best_score) {
+            eprintln!(
+                "best evaluation: {score:.1} at episode {episode}: {}/best.safetensors — evaluate with: ara3c eval --policy {} --policy-choice best",
+                out.display(),
+                out.display()
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

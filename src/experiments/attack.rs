@@ -19,8 +19,11 @@ use std::sync::atomic::AtomicBool;
 /// What to attack and how hard.
 #[derive(Clone, Debug)]
 pub struct AttackSettings {
-    /// The run whose protagonist is attacked.
+    /// The run whose protagonist is attacked: its directory, or a policy file in it
+    /// (`RUN/best.safetensors`).
     pub run: PathBuf,
+    /// Which policy of a run directory (default final).
+    pub policy_choice: Option<policy::PolicyChoice>,
     pub difficulty: f64,
     /// Training episodes of the attacker.
     pub episodes: usize,
@@ -58,13 +61,17 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         freeze_protagonist: true,
         episodes: s.episodes,
         seed: s.seed,
+        // The attack report is the attacker's evaluation; the frozen protagonist has no
+        // "best" to keep.
+        eval_every: 0,
+        select_on: crate::run::config::SelectOn::Clean,
         ..run_cfg.clone()
     }
 }
 
 pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
-    let run_cfg = run::read_run_config(&s.run)?;
-    let file = policy::load_policy(&s.run)?;
+    let run_cfg = run::read_run_config(&policy::run_dir_of(&s.run))?;
+    let file = policy::load_policy_choice(&s.run, s.policy_choice)?;
     let cfg = attack_config(&run_cfg, s);
     cfg.validate()?;
     let spec = registry::spec(&cfg.env, &cfg.physics)?;
@@ -154,7 +161,16 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     Ok(report)
 }
 
-/// Default place of an attack's run: inside the attacked run.
-pub fn default_out(run: &Path, difficulty: f64, seed: u64) -> PathBuf {
-    run.join(format!("attack-d{difficulty}-seed{seed}"))
+/// Default place of an attack's run: inside the attacked run (`attack-best-…` for its best
+/// policy, so the two attacks keep apart).
+pub fn default_out(
+    run: &Path,
+    choice: Option<policy::PolicyChoice>,
+    difficulty: f64,
+    seed: u64,
+) -> PathBuf {
+    let best = choice == Some(policy::PolicyChoice::Best)
+        || run.file_name() == Some(std::ffi::OsStr::new(policy::BEST_FILE));
+    let tag = if best { "best-" } else { "" };
+    policy::run_dir_of(run).join(format!("attack-{tag}d{difficulty}-seed{seed}"))
 }

@@ -84,6 +84,35 @@ kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
 kebab_enum_text!(Curriculum { Constant = "constant", Linear = "linear", Steps = "steps" });
 kebab_enum_text!(Truncation { Bootstrap = "bootstrap", Terminal = "terminal" });
+kebab_enum_text!(LrSchedule { Constant = "constant", Linear = "linear" });
+kebab_enum_text!(SelectOn { Clean = "clean", Adversary = "adversary", Random = "random" });
+
+/// How the learning rates of both agents' networks change over the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LrSchedule {
+    /// The configured rates throughout (the paper's and the original code's).
+    Constant,
+    /// lr · (1 − episode / episodes), evaluated at the episode a batch belongs to: linear to zero
+    /// over the run, as in Mnih et al. 2016. A pure function of the episode index, so a resumed
+    /// run follows the same schedule (as long as `episodes` is unchanged).
+    Linear,
+}
+
+/// Which evaluation during training decides the best policy (`best.safetensors`). Each name is
+/// one evaluation setting of the protagonist, always played on its mean; the clean evaluation is
+/// recorded beside it in `evals.csv` whatever is selected on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SelectOn {
+    /// No adversary, D = 0: the ordinary return.
+    Clean,
+    /// Against the run's own co-trained adversary (its snapshot at the same moment), at the
+    /// run's final D (AR-A3C only).
+    Adversary,
+    /// Against a uniformly random disturbance in ±D·max_torque, at the run's D.
+    Random,
+}
 
 /// Declares a config struct whose fields are each written once: doc comment (its first line is
 /// the flag's help; the lines after give the reasoning and the source), name, type, default and
@@ -269,6 +298,27 @@ config_struct! {
         ///
         /// The best-response attack (not in the paper).
         freeze_protagonist: bool = false, Bool;
+        /// Learning-rate schedule of both agents: constant | linear (to zero over the run).
+        ///
+        /// [code: constant; A3C: linear annealing to 0]. Linear: lr·(1 − episode/episodes) at
+        /// the episode of each batch, for the actor and the critic, protagonist and adversary.
+        lr_schedule: LrSchedule = LrSchedule::Constant, Text;
+        /// Episodes between evaluations of the protagonist during training (0 = none).
+        ///
+        /// Deterministic (μ), on the evaluation's own seed stream, of a snapshot taken at the
+        /// watermark; results go to evals.csv and the best policy so far to best.safetensors
+        /// (like Stable-Baselines3's `EvalCallback`).
+        eval_every: usize = 0, Int;
+        /// Episodes of each evaluation during training.
+        ///
+        /// The same initial states every time (common random numbers), so evaluations compare
+        /// snapshots, not draws; kept small because it runs on the run loop's thread.
+        eval_episodes: usize = 20, Int;
+        /// The evaluation that picks the best policy: clean | adversary (its own, at D) | random (at D).
+        ///
+        /// Selecting on the clean return alone can pick a brittle policy: one that happens to
+        /// score well unperturbed but collapses under the disturbance it was trained against.
+        select_on: SelectOn = SelectOn::Clean, Text;
         /// Episodes between checkpoints.
         checkpoint_every: usize = 100, Int;
         /// The environment's own parameters (see `ara3c env list`).
@@ -367,6 +417,18 @@ impl TrainConfig {
             if v == 0 {
                 return Err(field_error(name, "must be at least 1"));
             }
+        }
+        if self.eval_every > 0 && self.eval_episodes == 0 {
+            return Err(field_error(
+                "eval_episodes",
+                "must be at least 1 when eval_every is set",
+            ));
+        }
+        if self.select_on == SelectOn::Adversary && !self.has_adversary() {
+            return Err(field_error(
+                "select_on",
+                format!("`adversary` needs an adversary, but algo = {} trains none (use clean or random)", self.algo),
+            ));
         }
         if self.workers > 256 {
             return Err(field_error("workers", "at most 256 threads"));
@@ -551,6 +613,8 @@ mod tests {
             ("critic_lr = nan", "critic_lr"),
             ("difficulty = -0.1", "difficulty"),
             ("env = \"cartpole\"", "env"),
+            ("eval_every = 10\neval_episodes = 0", "eval_episodes"),
+            ("algo = \"a3c\"\nselect_on = \"adversary\"", "select_on"),
             ("actor_hidden = [200, 0]", "actor_hidden"),
             ("[physics]\nm = 0", "physics"),
             ("[physics]\nmass = 3", "mass"),

@@ -6,16 +6,20 @@
 //! - `checkpoint.safetensors`: written atomically every `checkpoint_every` episodes, on Ctrl-C /
 //!   SIGTERM and at the end; `--resume DIR` continues from it;
 //! - `policy.safetensors`: the trained protagonist and adversary;
+//! - with `eval_every`: `evals.csv` (one row per evaluation during training) and
+//!   `best.safetensors` (the policy of the best evaluation so far, see [`evaluation`]);
 //! - `summary.json`: what the run achieved.
 
 pub mod config;
+pub mod evaluation;
 pub mod observer;
 pub mod policy;
 
 use crate::algo::{self, joined, EpisodeRecord, Event, TrainState};
 use crate::env::registry;
 use crate::run::config::{check_resume_compatible, TrainConfig};
-use crate::run::observer::{JsonLines, ProgressBarView, ProgressCsv, RunObserver};
+use crate::run::evaluation::{Evaluator, EVALS_FILE};
+use crate::run::observer::{EvalsCsv, JsonLines, ProgressBarView, ProgressCsv, RunObserver};
 use crate::run::policy::{write_atomic, CHECKPOINT_FILE, POLICY_FILE};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -59,6 +63,13 @@ pub struct Summary {
     /// Mean protagonist return (stochastic, as trained) over the last 100 episodes.
     pub last_100_mean_return: Option<f64>,
     pub interrupted: bool,
+    /// The episode (watermark) of the best evaluation during training, whose policy is
+    /// `best.safetensors`; none without `eval_every`.
+    #[serde(default)]
+    pub best_episode: Option<usize>,
+    /// Its score: the mean return of the `select_on` evaluation.
+    #[serde(default)]
+    pub best_score: Option<f64>,
 }
 
 /// Reads the resolved config of a run directory.
@@ -110,8 +121,11 @@ pub fn train_run_with(
     initial: Option<TrainState>,
     extra: Vec<Box<dyn RunObserver>>,
 ) -> Result<Summary> {
-    let (run, state, csv) = open(cfg, opts, initial)?;
+    let (mut run, state, csv, evals) = open(cfg, opts, initial)?;
     let mut observers: Vec<Box<dyn RunObserver>> = vec![Box::new(csv)];
+    if let Some(evals) = evals {
+        observers.push(Box::new(evals));
+    }
     if !opts.quiet {
         observers.push(Box::new(ProgressBarView::new()));
     }
@@ -121,7 +135,7 @@ pub fn train_run_with(
     observers.extend(extra);
     let started = Instant::now();
     let start_steps = state.global_steps;
-    let (state, recent) = drive(&run, state, stop, &mut observers)?;
+    let (state, recent) = drive(&mut run, state, stop, &mut observers)?;
     finalise(&run, &state, started, start_steps, &recent, &mut observers)
 }
 
@@ -129,6 +143,8 @@ pub fn train_run_with(
 struct OpenRun {
     cfg: TrainConfig,
     dir: PathBuf,
+    /// Plays the evaluation snapshots (with `eval_every`).
+    evaluator: Option<Evaluator>,
 }
 
 impl OpenRun {
@@ -141,12 +157,12 @@ impl OpenRun {
 }
 
 /// Creates the run directory, or checks and reloads it on resume: the state to train from and
-/// the progress file to continue.
+/// the progress files to continue.
 fn open(
     cfg: TrainConfig,
     opts: &RunOptions,
     initial: Option<TrainState>,
-) -> Result<(OpenRun, TrainState, ProgressCsv)> {
+) -> Result<(OpenRun, TrainState, ProgressCsv, Option<EvalsCsv>)> {
     let dir = &opts.out;
     let spec = registry::spec(&cfg.env, &cfg.physics)?;
     let (state, csv) = if opts.resume {
@@ -173,12 +189,24 @@ fn open(
         let state = initial.unwrap_or_else(|| algo::initial_state(&cfg, &spec));
         (state, csv)
     };
+    let (evaluator, evals) = if cfg.eval_every > 0 {
+        let path = dir.join(EVALS_FILE);
+        let evals = if opts.resume {
+            EvalsCsv::resume(&path, state.next_episode)?
+        } else {
+            EvalsCsv::create(&path)?
+        };
+        (Some(Evaluator::new(&cfg, dir, opts.resume)?), Some(evals))
+    } else {
+        (None, None)
+    };
     write_atomic(&dir.join(CONFIG_FILE), config_text(&cfg).as_bytes())?;
     let run = OpenRun {
         cfg,
         dir: dir.clone(),
+        evaluator,
     };
-    Ok((run, state, csv))
+    Ok((run, state, csv, evals))
 }
 
 /// The protagonist's returns of the last 100 episodes.
@@ -201,7 +229,7 @@ impl Recent {
 /// Trains on a scoped thread while this thread tells the observers and writes the checkpoints
 /// the workers send; returns the final state once the trainer has stopped.
 fn drive(
-    run: &OpenRun,
+    run: &mut OpenRun,
     state: TrainState,
     stop: &AtomicBool,
     observers: &mut [Box<dyn RunObserver>],
@@ -212,8 +240,8 @@ fn drive(
     let (tx, rx) = mpsc::channel::<Event>();
     let mut recent = Recent::default();
     let state = std::thread::scope(|scope| -> Result<TrainState> {
-        let cfg = &run.cfg;
-        let trainer = scope.spawn(move || algo::train(cfg, state, stop, tx));
+        let cfg = run.cfg.clone();
+        let trainer = scope.spawn(move || algo::train(&cfg, state, stop, tx));
         let mut io_error: Option<anyhow::Error> = None;
         for event in rx {
             let outcome = match &event {
@@ -222,6 +250,13 @@ fn drive(
                     observers.iter_mut().try_for_each(|o| o.on_episode(r))
                 }
                 Event::Checkpoint(snap) => run.checkpoint(snap, observers),
+                // On this thread, not a worker's: the workers keep training meanwhile.
+                Event::Eval(snap) => match run.evaluator.as_mut() {
+                    Some(evaluator) => evaluator.evaluate(snap).and_then(|record| {
+                        observers.iter_mut().try_for_each(|o| o.on_eval(&record))
+                    }),
+                    None => Ok(()),
+                },
             };
             if let Err(e) = outcome {
                 // Keep draining so the workers never block; report the first I/O error.
@@ -270,6 +305,12 @@ fn finalise(
         final_moving_average: state.moving_average,
         last_100_mean_return: recent.mean(),
         interrupted: state.next_episode < cfg.episodes,
+        best_episode: run
+            .evaluator
+            .as_ref()
+            .and_then(|e| e.best)
+            .map(|b| b.episode),
+        best_score: run.evaluator.as_ref().and_then(|e| e.best).map(|b| b.score),
     };
     write_atomic(
         &dir.join(SUMMARY_FILE),

@@ -9,6 +9,7 @@
 
 use crate::algo::{EpisodeRecord, TrainState};
 use crate::run::config::TrainConfig;
+use crate::run::evaluation::EvalRecord;
 use crate::run::policy::write_atomic;
 use crate::run::{human_rate, Summary};
 use anyhow::{Context, Result};
@@ -27,6 +28,12 @@ pub trait RunObserver {
 
     /// An episode finished.
     fn on_episode(&mut self, _record: &EpisodeRecord) -> Result<()> {
+        Ok(())
+    }
+
+    /// An evaluation during training (`eval_every`) finished; `best.safetensors` is written
+    /// already when it is the best so far.
+    fn on_eval(&mut self, _record: &EvalRecord) -> Result<()> {
         Ok(())
     }
 
@@ -62,26 +69,14 @@ impl ProgressCsv {
     /// Continues `path`, keeping only the rows of finished episodes (`episode < next_episode`),
     /// so that episodes re-run after the checkpoint are not counted twice.
     pub fn resume(path: &Path, next_episode: usize) -> Result<Self> {
-        let text = std::fs::read_to_string(path).unwrap_or_default();
-        let mut kept = String::from(PROGRESS_HEADER);
-        kept.push('\n');
-        for line in text.lines().skip(1) {
-            let episode: Option<usize> = line.split(',').next().and_then(|e| e.parse().ok());
-            if episode.is_some_and(|e| e < next_episode) {
-                kept.push_str(line);
-                kept.push('\n');
-            }
-        }
-        write_atomic(path, kept.as_bytes())?;
+        keep_rows(path, PROGRESS_HEADER, |e| e < next_episode)?;
         Self::append(path)
     }
 
     fn append(path: &Path) -> Result<Self> {
-        let file = std::fs::OpenOptions::new()
-            .append(true)
-            .open(path)
-            .with_context(|| format!("cannot open {}", path.display()))?;
-        Ok(ProgressCsv { file })
+        Ok(ProgressCsv {
+            file: open_append(path)?,
+        })
     }
 
     fn row(r: &EpisodeRecord) -> String {
@@ -112,18 +107,103 @@ impl RunObserver for ProgressCsv {
     }
 }
 
-/// `--log-json`: one JSON object per finished episode on standard output.
+/// Rewrites the CSV `path` with `header` and only the rows whose first column (an episode)
+/// `keep` accepts (a missing file becomes the header alone).
+fn keep_rows(path: &Path, header: &str, keep: impl Fn(usize) -> bool) -> Result<()> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut kept = format!("{header}\n");
+    for line in text.lines().skip(1) {
+        let episode: Option<usize> = line.split(',').next().and_then(|e| e.parse().ok());
+        if episode.is_some_and(&keep) {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
+fn open_append(path: &Path) -> Result<std::fs::File> {
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot open {}", path.display()))
+}
+
+pub const EVALS_HEADER: &str =
+    "episode,global_step,wall_seconds,select_on,difficulty,mean,std,clean_mean,clean_std,is_best";
+
+/// `evals.csv`: one row per evaluation during training, appended as it finishes.
+pub struct EvalsCsv {
+    file: std::fs::File,
+}
+
+impl EvalsCsv {
+    pub fn create(path: &Path) -> Result<Self> {
+        write_atomic(path, format!("{EVALS_HEADER}\n").as_bytes())?;
+        Ok(EvalsCsv {
+            file: open_append(path)?,
+        })
+    }
+
+    /// Continues `path`, keeping the evaluations taken at or below the checkpoint's watermark:
+    /// the resumed run evaluates again only above it.
+    pub fn resume(path: &Path, next_episode: usize) -> Result<Self> {
+        keep_rows(path, EVALS_HEADER, |e| e <= next_episode)?;
+        Ok(EvalsCsv {
+            file: open_append(path)?,
+        })
+    }
+
+    fn row(r: &EvalRecord) -> String {
+        format!(
+            "{},{},{:.3},{},{:?},{:?},{:?},{:?},{:?},{}\n",
+            r.episode,
+            r.global_steps,
+            r.wall_seconds,
+            r.select_on,
+            r.difficulty,
+            r.mean,
+            r.std,
+            r.clean_mean,
+            r.clean_std,
+            r.is_best
+        )
+    }
+}
+
+impl RunObserver for EvalsCsv {
+    fn on_eval(&mut self, r: &EvalRecord) -> Result<()> {
+        self.file.write_all(Self::row(r).as_bytes())?;
+        Ok(())
+    }
+
+    fn on_checkpoint(&mut self, _state: &TrainState) -> Result<()> {
+        self.file.flush()?;
+        Ok(())
+    }
+}
+
+/// `--log-json`: one JSON object per finished episode on standard output, and one per
+/// evaluation during training, told apart by `"type": "episode"` / `"type": "eval"`.
 pub struct JsonLines;
 
 impl RunObserver for JsonLines {
     fn on_episode(&mut self, r: &EpisodeRecord) -> Result<()> {
         let line = serde_json::json!({
+            "type": "episode",
             "episode": r.episode, "global_step": r.global_steps,
             "wall_seconds": r.wall_seconds, "worker": r.worker,
             "protagonist_return": r.protagonist_return,
             "adversary_return": r.adversary_return,
             "moving_average": r.moving_average, "difficulty": r.difficulty,
         });
+        writeln!(std::io::stdout().lock(), "{line}")?;
+        Ok(())
+    }
+
+    fn on_eval(&mut self, r: &EvalRecord) -> Result<()> {
+        let mut line = serde_json::to_value(r)?;
+        line["type"] = "eval".into();
         writeln!(std::io::stdout().lock(), "{line}")?;
         Ok(())
     }
@@ -134,6 +214,8 @@ pub struct ProgressBarView {
     bar: ProgressBar,
     started: Instant,
     start_steps: u64,
+    /// "| eval … (best … @ episode)" once an evaluation has run.
+    eval_text: String,
 }
 
 impl ProgressBarView {
@@ -147,6 +229,7 @@ impl ProgressBarView {
             bar,
             started: Instant::now(),
             start_steps: 0,
+            eval_text: String::new(),
         }
     }
 }
@@ -171,10 +254,19 @@ impl RunObserver for ProgressBarView {
         let rate = (r.global_steps - self.start_steps) as f64 / secs;
         self.bar.inc(1);
         self.bar.set_message(format!(
-            "avg return {:>8.1} | {}",
+            "avg return {:>8.1}{} | {}",
             r.moving_average,
+            self.eval_text,
             human_rate(rate)
         ));
+        Ok(())
+    }
+
+    fn on_eval(&mut self, r: &EvalRecord) -> Result<()> {
+        self.eval_text = format!(
+            " | eval {:.1} (best {:.1} @ {})",
+            r.mean, r.best_score, r.best_episode
+        );
         Ok(())
     }
 

@@ -34,6 +34,69 @@ pub const FORMAT_VERSION: &str = "1";
 pub const CHECKPOINT_VERSION: &str = "2";
 pub const POLICY_FILE: &str = "policy.safetensors";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// The policy of the best evaluation during training (`eval_every`), in the policy format.
+pub const BEST_FILE: &str = "best.safetensors";
+
+/// Which policy of a run directory a command plays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PolicyChoice {
+    /// `policy.safetensors`: the policy at the end of training.
+    #[default]
+    Final,
+    /// `best.safetensors`: the best evaluation during training.
+    Best,
+}
+
+impl std::str::FromStr for PolicyChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "final" => Ok(PolicyChoice::Final),
+            "best" => Ok(PolicyChoice::Best),
+            _ => Err(format!("`{s}` is not one of: final, best")),
+        }
+    }
+}
+
+/// The run directory of a policy path: the directory itself, or the folder holding the file
+/// (where a run's `config.toml` sits beside `policy.safetensors` and `best.safetensors`).
+pub fn run_dir_of(path: &Path) -> std::path::PathBuf {
+    if path.is_dir() {
+        return path.to_path_buf();
+    }
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    }
+}
+
+/// The policy file a path names: a file as it is, or in a run directory the file `choice`
+/// picks. A choice given with a file is an error (it would be silently ignored), as is a run
+/// without the file asked for.
+pub fn policy_file(path: &Path, choice: Option<PolicyChoice>) -> Result<std::path::PathBuf> {
+    if !path.is_dir() {
+        if choice.is_some() {
+            bail!(
+                "--policy-choice applies to a run directory, but {} is a file",
+                path.display()
+            );
+        }
+        return Ok(path.to_path_buf());
+    }
+    Ok(match choice.unwrap_or_default() {
+        PolicyChoice::Final => path.join(POLICY_FILE),
+        PolicyChoice::Best => {
+            let best = path.join(BEST_FILE);
+            if !best.exists() {
+                bail!(
+                    "{} has no {BEST_FILE} (train with --eval-every N to keep the best policy)",
+                    path.display()
+                );
+            }
+            best
+        }
+    })
+}
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed to disk, then
 /// renamed over the target. A crash leaves either the old file or the new one, never half of one.
@@ -157,6 +220,17 @@ pub fn save_policy(
     agents: &[(&str, &AgentNets, &AgentParams)],
     cfg: &TrainConfig,
 ) -> Result<()> {
+    save_policy_with(path, agents, cfg, &[])
+}
+
+/// [`save_policy`] with more metadata entries (`best.safetensors` records the evaluation that
+/// chose it, so that a resumed run compares against it).
+pub fn save_policy_with(
+    path: &Path,
+    agents: &[(&str, &AgentNets, &AgentParams)],
+    cfg: &TrainConfig,
+    extra: &[(String, String)],
+) -> Result<()> {
     let Some((_, first, _)) = agents.first() else {
         bail!("a policy file needs at least one agent");
     };
@@ -203,6 +277,7 @@ pub fn save_policy(
             nets.actor.bound.to_string(),
         );
     }
+    metadata.extend(extra.iter().cloned());
     if agents.iter().any(|(name, _, _)| *name == ADVERSARY) {
         metadata.insert(
             "adversary.action_scale".to_string(),
@@ -339,11 +414,13 @@ fn read_agent(
 
 /// Reads a policy file, or `DIR/policy.safetensors` when given a run directory.
 pub fn load_policy(path: &Path) -> Result<PolicyFile> {
-    let file = if path.is_dir() {
-        path.join(POLICY_FILE)
-    } else {
-        path.to_path_buf()
-    };
+    load_policy_choice(path, None)
+}
+
+/// Reads a policy file, or the policy of a run directory that `choice` picks (default final):
+/// see [`policy_file`].
+pub fn load_policy_choice(path: &Path, choice: Option<PolicyChoice>) -> Result<PolicyFile> {
+    let file = policy_file(path, choice)?;
     let bytes =
         std::fs::read(&file).with_context(|| format!("cannot read policy {}", file.display()))?;
     parse_policy(&bytes).with_context(|| format!("{} is not a valid ara3c policy", file.display()))

@@ -33,6 +33,7 @@ pub(super) fn best_response(c: &mut Ctx<'_>) -> Result<()> {
                 attack::attack(
                     &AttackSettings {
                         run: dir.clone(),
+                        policy_choice: None,
                         difficulty: DIFFICULTY,
                         episodes: s.attack_episodes,
                         seed: seed as u64,
