@@ -25,35 +25,42 @@ settings_for() {
   case $1 in
     a3c) printf '%s\n' "constant|--eval-every 500" "linear|--eval-every 500 --lr-schedule linear" ;;
     ar-a3c) printf '%s\n' "constant|--eval-every 500" "linear|--eval-every 500 --lr-schedule linear" \
-      "constant,select_on=adversary|--eval-every 500 --select-on adversary" ;;
+      "constant+select_on=adversary|--eval-every 500 --select-on adversary" ;;
   esac
 }
 
-echo "algo,setting,seed,final,best,best_episode,best_score_in_training,train_seconds" > "$OUT/runs.csv"
+echo "algo,setting,seed,final,best,final_vs_own,best_vs_own,best_episode,best_score_in_training,train_seconds" > "$OUT/runs.csv"
 for algo in $ALGOS; do
   while IFS='|' read -r name flags; do
     for seed in $(seq 0 $((SEEDS - 1))); do
-      dir="$OUT/$algo-${name//[,=]/-}-seed$seed"
+      dir="$OUT/$algo-${name//[+=]/-}-seed$seed"
       rm -rf "$dir"
       # shellcheck disable=SC2086
       "$B" train --algo "$algo" --seed "$seed" --out "$dir" --quiet $flags
       final=$(mean_of "$("$B" eval --policy "$dir" --json)")
       best=$(mean_of "$("$B" eval --policy "$dir" --policy-choice best --json)")
+      # AR-A3C: also against the run's own adversary at its D (what select_on=adversary selects on).
+      fo="" bo=""
+      if [ "$algo" != a3c ]; then
+        fo=$(mean_of "$("$B" eval --policy "$dir" --adversary own --json)")
+        bo=$(mean_of "$("$B" eval --policy "$dir" --policy-choice best --adversary own --json)")
+      fi
       read -r be bs secs < <(jq -r '"\(.best_episode) \(.best_score) \(.wall_seconds)"' "$dir/summary.json")
-      echo "$algo,$name,$seed,$final,$best,$be,$bs,$secs" >> "$OUT/runs.csv"
+      echo "$algo,$name,$seed,$final,$best,$fo,$bo,$be,$bs,$secs" >> "$OUT/runs.csv"
     done
   done < <(settings_for "$algo")
 done
 
 echo "per run: $OUT/runs.csv"
 echo
-echo "| algo | setting (all with --eval-every 500) | final >= $THRESHOLD | best >= $THRESHOLD | final mean | best mean |"
-echo "|---|---|---|---|---|---|"
+echo "| algo | setting (all with --eval-every 500) | final >= $THRESHOLD | best >= $THRESHOLD | final mean | best mean | final vs own adversary | best vs own adversary |"
+echo "|---|---|---|---|---|---|---|---|"
 awk -F, -v t=$THRESHOLD 'NR > 1 {
     k = $1 "|" $2; n[k]++; if (!(k in order)) { order[k] = ++m; keys[m] = k }
-    f[k] += ($4 >= t); b[k] += ($5 >= t); fs[k] += $4; bs[k] += $5 }
+    f[k] += ($4 >= t); b[k] += ($5 >= t); fs[k] += $4; bs[k] += $5; fo[k] += $6; bo[k] += $7 }
   END { for (i = 1; i <= m; i++) { k = keys[i]; split(k, p, "|");
-    printf "| %s | %s | %d/%d | %d/%d | %.1f | %.1f |\n", p[1], p[2], f[k], n[k], b[k], n[k], fs[k]/n[k], bs[k]/n[k] } }' "$OUT/runs.csv"
+    own = (p[1] == "a3c") ? "| - | - |" : sprintf("| %.1f | %.1f |", fo[k]/n[k], bo[k]/n[k])
+    printf "| %s | %s | %d/%d | %d/%d | %.1f | %.1f %s\n", p[1], p[2], f[k], n[k], b[k], n[k], fs[k]/n[k], bs[k]/n[k], own } }' "$OUT/runs.csv"
 
 if [ "$REPEATS" -gt 0 ]; then
   echo

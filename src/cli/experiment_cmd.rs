@@ -58,7 +58,7 @@ fn entries(runs: &[PathBuf], args: &EvalArgs, by_algo: bool) -> Result<Vec<sweep
             let (actor, settings, opponent) = prepare(r, args)?;
             let label = r.display().to_string();
             let group = if by_algo {
-                run::read_run_config(r)
+                run::read_run_config(&run::policy::run_dir_of(r))
                     .map(|c| c.algo.to_string())
                     .unwrap_or_else(|_| label.clone())
             } else {

@@ -313,7 +313,7 @@ config_struct! {
         ///
         /// The same initial states every time (common random numbers), so evaluations compare
         /// snapshots, not draws; kept small because it runs on the run loop's thread.
-        eval_episodes: usize = 20, Int;
+        eval_episodes: usize = 50, Int;
         /// The evaluation that picks the best policy: clean | adversary (its own, at D) | random (at D).
         ///
         /// Selecting on the clean return alone can pick a brittle policy: one that happens to
