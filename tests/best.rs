@@ -348,6 +348,8 @@ fn the_command_line_chooses_the_final_or_the_best_policy() {
         "a3c",
         "--episodes",
         "20",
+        "--workers",
+        "1",
         "--eval-every",
         "10",
         "--eval-episodes",
