@@ -7,14 +7,15 @@
 use crate::env::EnvSpec;
 use crate::nn::optim::{OptimizerState, RmsProp};
 use crate::nn::{Critic, GaussianActor};
-use crate::run::config::TrainConfig;
+use crate::run::config::{ActionRobust, TrainConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 /// The name of the agent that controls the system (the one a policy file is played by).
 pub const PROTAGONIST: &str = "protagonist";
-/// The name of the agent that disturbs it.
+/// The name of the agent that disturbs it (the first of a population: the others are
+/// `adversary1`, `adversary2`, …, see [`super::methods::adversary_name`]).
 pub const ADVERSARY: &str = "adversary";
 
 /// The two networks of one agent (protagonist or adversary). Architecture only; weights live in
@@ -31,9 +32,15 @@ impl AgentNets {
         Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
     }
 
-    /// The adversary's networks: normalised actions in [−1, 1], scaled by D·max_torque.
+    /// The adversary's networks: normalised actions in [−1, 1], scaled by D·max_torque; under
+    /// action-robust training (`action_robust = pr | nr`) actions in the protagonist's space,
+    /// bounded by its bound (the max torque), which the worker mixes into the applied action.
     pub fn adversary(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
-        Self::with_bound(cfg, spec.obs_dim, spec.adversary_dim, 1.0)
+        if cfg.action_robust == ActionRobust::None {
+            Self::with_bound(cfg, spec.obs_dim, spec.adversary_dim, 1.0)
+        } else {
+            Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
+        }
     }
 
     fn with_bound(cfg: &TrainConfig, obs_dim: usize, action_dim: usize, bound: f64) -> Self {
@@ -109,7 +116,8 @@ impl GlobalAgent {
 /// One named agent of a training state: its architecture and its global network.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Agent {
-    /// `protagonist` or `adversary` (the names a policy file knows).
+    /// `protagonist`, `adversary` (the names a policy file knows) or, in a population,
+    /// `adversary1`, `adversary2`, ….
     pub name: &'static str,
     pub nets: AgentNets,
     pub global: GlobalAgent,

@@ -24,14 +24,18 @@
 //! a fixed rescaling.
 
 use super::agents::{
-    f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, ADVERSARY, PROTAGONIST,
+    f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST,
 };
-use super::schedule::{difficulty_at, learners_at};
+use super::methods::{
+    adversary_name, draw_adversary, population, robust_action, training_spec, TrainingEnv,
+    EPISODE_STREAM,
+};
+use super::schedule::{adapt, difficulty_at, is_adaptive, learners_at};
 use super::{joined, lock, EpisodeRecord, Event, TrainState};
-use crate::env::{registry, Env, EnvSpec};
+use crate::env::{registry, EnvSpec};
 use crate::nn::optim::clip_grad_norm;
 use crate::nn::Workspace;
-use crate::run::config::{TrainConfig, Truncation};
+use crate::run::config::{ActionRobust, TrainConfig, Truncation};
 use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -50,22 +54,25 @@ fn episode_rng(seed: u64, episode: u64, stream: u64) -> ChaCha8Rng {
 }
 
 /// A fresh run: weights N(0, init_std), biases 0, RMSProp accumulators 1; the protagonist and,
-/// for AR-A3C, the adversary, drawn in that order from one stream of the seed.
+/// for AR-A3C, the adversary (or the population `adversary`, `adversary1`, …), drawn in that
+/// order from one stream of the seed.
 pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
+    let spec = &training_spec(cfg, spec);
     let mut rng = episode_rng(cfg.seed, u64::MAX / 4, 0);
     let mut agent = |name, nets: AgentNets| {
         let global = GlobalAgent::new(&nets, cfg, &mut rng);
         Agent { name, nets, global }
     };
     let mut agents = vec![agent(PROTAGONIST, AgentNets::protagonist(cfg, spec))];
-    if cfg.has_adversary() {
-        agents.push(agent(ADVERSARY, AgentNets::adversary(cfg, spec)));
+    for i in 0..population(cfg) {
+        agents.push(agent(adversary_name(i), AgentNets::adversary(cfg, spec)));
     }
     TrainState {
         agents,
         next_episode: 0,
         global_steps: 0,
         moving_average: None,
+        difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
         wall_seconds: 0.0,
     }
 }
@@ -77,13 +84,16 @@ struct Ledger {
     watermark: usize,
     global_steps: u64,
     moving_average: Option<f64>,
+    /// The adaptive curriculum's D for the next episode claimed (unused otherwise).
+    difficulty: f64,
     since_checkpoint: usize,
 }
 
 /// The global network as the workers share it, one lock per agent.
 struct Global {
     protagonist: Mutex<GlobalAgent>,
-    adversary: Option<Mutex<GlobalAgent>>,
+    /// The adversaries (none for A3C, one for AR-A3C, n for a population).
+    adversaries: Vec<Mutex<GlobalAgent>>,
     /// The agents' architectures, for the snapshots.
     protagonist_nets: AgentNets,
     adversary_nets: Option<AgentNets>,
@@ -277,6 +287,7 @@ impl Shared<'_> {
         next_episode: usize,
         global_steps: u64,
         moving_average: Option<f64>,
+        difficulty: f64,
     ) -> Result<TrainState> {
         let g = &self.global;
         let mut agents = vec![Agent {
@@ -284,24 +295,28 @@ impl Shared<'_> {
             nets: g.protagonist_nets.clone(),
             global: lock(&g.protagonist)?.clone(),
         }];
-        if let (Some(adv), Some(nets)) = (&g.adversary, &g.adversary_nets) {
-            agents.push(Agent {
-                name: ADVERSARY,
-                nets: nets.clone(),
-                global: lock(adv)?.clone(),
-            });
+        if let Some(nets) = &g.adversary_nets {
+            for (i, adv) in g.adversaries.iter().enumerate() {
+                agents.push(Agent {
+                    name: adversary_name(i),
+                    nets: nets.clone(),
+                    global: lock(adv)?.clone(),
+                });
+            }
         }
         Ok(TrainState {
             agents,
             next_episode,
             global_steps,
             moving_average,
+            difficulty: is_adaptive(self.cfg).then_some(difficulty),
             wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
         })
     }
 
-    /// Takes the next episode index, or None when the run is complete or asked to stop.
-    fn claim_episode(&self) -> Option<usize> {
+    /// Takes the next episode index and the ledger's D (the adaptive curriculum's), or None
+    /// when the run is complete or asked to stop.
+    fn claim_episode(&self) -> Option<(usize, f64)> {
         if self.stop.load(Ordering::Relaxed) || self.failed.load(Ordering::Relaxed) {
             return None;
         }
@@ -310,7 +325,7 @@ impl Shared<'_> {
             return None;
         }
         l.next_to_assign += 1;
-        Some(l.next_to_assign - 1)
+        Some((l.next_to_assign - 1, l.difficulty))
     }
 
     /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
@@ -322,6 +337,9 @@ impl Shared<'_> {
             Some(prev) => 0.9 * prev + 0.1 * record.protagonist_return,
         };
         l.moving_average = Some(ma);
+        if is_adaptive(self.cfg) {
+            l.difficulty = adapt(self.cfg, l.difficulty, ma);
+        }
         l.finished_above_watermark.insert(record.episode);
         loop {
             let w = l.watermark;
@@ -338,7 +356,8 @@ impl Shared<'_> {
         let _ = self.events.send(Event::Episode(record));
         if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
             l.since_checkpoint = 0;
-            let snap = self.snapshot(l.watermark, l.global_steps, l.moving_average)?;
+            let snap =
+                self.snapshot(l.watermark, l.global_steps, l.moving_average, l.difficulty)?;
             let _ = self.events.send(Event::Checkpoint(Box::new(snap)));
         }
         Ok(())
@@ -348,28 +367,49 @@ impl Shared<'_> {
 /// One worker: claims episodes until the run is done, acting and learning.
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
     let cfg = shared.cfg;
-    let mut env: Box<dyn Env> = registry::make(&cfg.env, &cfg.physics, &cfg.perturb, 0.0)?;
+    let mut envs = TrainingEnv::new(cfg)?;
     let global = &shared.global;
     let mut protagonist = Learner::new(
         global.protagonist_nets.clone(),
         &*lock(&global.protagonist)?,
         cfg,
     );
-    let mut adversary = match (&global.adversary, &global.adversary_nets) {
+    // One adversary learner whatever the population: a population member's weights are
+    // pulled into it when the member is drawn.
+    let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
         (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), &*lock(a)?, cfg)),
         _ => None,
     };
+    let robust = cfg.action_robust;
+    let adaptive = is_adaptive(cfg);
     let obs_dim = spec.obs_dim;
     let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * obs_dim);
     let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max);
     let mut obs: Vec<f32> = Vec::with_capacity(obs_dim);
     let mut next_obs: Vec<f32> = Vec::with_capacity(obs_dim);
     let mut a_p = vec![0.0f64; spec.action_dim];
-    let mut a_a = vec![0.0f64; spec.adversary_dim];
+    let adv_dim = global
+        .adversary_nets
+        .as_ref()
+        .map_or(spec.adversary_dim, |n| n.actor.action_dim);
+    let mut a_a = vec![0.0f64; adv_dim];
     let mut a_env = vec![0.0f64; spec.adversary_dim];
+    // The applied action under action-robust training.
+    let mut a_mix = vec![0.0f64; spec.action_dim];
 
-    while let Some(episode) = shared.claim_episode() {
-        let difficulty = difficulty_at(cfg, episode);
+    while let Some((episode, ledger_d)) = shared.claim_episode() {
+        let difficulty = if adaptive {
+            ledger_d
+        } else {
+            difficulty_at(cfg, episode)
+        };
+        let mut ep_rng = episode_rng(cfg.seed, episode as u64, EPISODE_STREAM);
+        let member = draw_adversary(cfg, &mut ep_rng);
+        let adv_global = global.adversaries.get(member);
+        if let (Some(adv), Some(g), true) = (adversary.as_mut(), adv_global, population(cfg) > 1) {
+            adv.pull(g)?;
+        }
+        let env = envs.for_episode(cfg, &mut ep_rng)?;
         env.set_difficulty(difficulty)?;
         let adv_scale = env.spec().adversary_bound;
         let (p_learns, a_learns) = learners_at(cfg, episode);
@@ -382,17 +422,22 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         loop {
             let p_rng = (!cfg.freeze_protagonist).then_some(&mut p_rng);
             protagonist.act(&obs, p_rng, &mut a_p);
-            let adv_action: &[f64] = match adversary.as_mut() {
+            let (applied, adv_action): (&[f64], &[f64]) = match adversary.as_mut() {
                 Some(adv) => {
                     adv.act(&obs, Some(&mut a_rng), &mut a_a);
-                    for (e, &a) in a_env.iter_mut().zip(&a_a) {
-                        *e = a * adv_scale;
+                    if robust == ActionRobust::None {
+                        for (e, &a) in a_env.iter_mut().zip(&a_a) {
+                            *e = a * adv_scale;
+                        }
+                        (&a_p, &a_env)
+                    } else {
+                        robust_action(robust, cfg.alpha, &a_p, &a_a, &mut ep_rng, &mut a_mix);
+                        (&a_mix, &[])
                     }
-                    &a_env
                 }
-                None => &[],
+                None => (&a_p, &[]),
             };
-            let step = env.step(&a_p, adv_action)?;
+            let step = env.step(applied, adv_action)?;
             let (done, terminated) = (step.terminated || step.truncated, step.terminated);
             ret += step.reward;
             steps += 1;
@@ -417,7 +462,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                 } else {
                     protagonist.skip_batch();
                 }
-                if let (Some(adv), Some(global)) = (adversary.as_mut(), &shared.global.adversary) {
+                if let (Some(adv), Some(global)) = (adversary.as_mut(), adv_global) {
                     if a_learns {
                         for r in &mut rewards {
                             *r = -*r;
@@ -439,9 +484,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         if !p_learns {
             protagonist.pull(&shared.global.protagonist)?;
         }
-        if let (Some(adv), Some(global), false) =
-            (adversary.as_mut(), &shared.global.adversary, a_learns)
-        {
+        if let (Some(adv), Some(global), false) = (adversary.as_mut(), adv_global, a_learns) {
             adv.pull(global)?;
         }
         shared.finish_episode(EpisodeRecord {
@@ -459,13 +502,13 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
     Ok(())
 }
 
-/// The config's agents out of a state: the protagonist, then the adversary when one plays, each
-/// with the networks the config describes.
+/// The config's agents out of a state: the protagonist, then the adversaries when they play
+/// (`adversary`, `adversary1`, …), each with the networks the config describes.
 fn split_agents(
     cfg: &TrainConfig,
     spec: &EnvSpec,
     agents: Vec<Agent>,
-) -> Result<(Agent, Option<Agent>)> {
+) -> Result<(Agent, Vec<Agent>)> {
     let mismatch = || {
         anyhow!(
             "the training state's agents do not match algo = {} and the config's networks",
@@ -477,16 +520,17 @@ fn split_agents(
         .next()
         .filter(|p| p.name == PROTAGONIST && p.nets == AgentNets::protagonist(cfg, spec))
         .ok_or_else(mismatch)?;
-    let adversary = agents.next();
-    let adversary_fits = match (&adversary, cfg.has_adversary()) {
-        (None, false) => true,
-        (Some(a), true) => a.name == ADVERSARY && a.nets == AgentNets::adversary(cfg, spec),
-        _ => false,
-    };
-    if !adversary_fits || agents.next().is_some() {
+    let adversaries: Vec<Agent> = agents.collect();
+    let nets = AgentNets::adversary(cfg, spec);
+    let fits = adversaries.len() == population(cfg)
+        && adversaries
+            .iter()
+            .enumerate()
+            .all(|(i, a)| a.name == adversary_name(i) && a.nets == nets);
+    if !fits {
         return Err(mismatch());
     }
-    Ok((protagonist, adversary))
+    Ok((protagonist, adversaries))
 }
 
 /// Trains from `state` until `cfg.episodes` episodes are finished or `stop` is set, on
@@ -499,15 +543,18 @@ pub fn train(
     events: Sender<Event>,
 ) -> Result<TrainState> {
     cfg.validate()?;
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
-    let (protagonist, adversary) = split_agents(cfg, &spec, state.agents)?;
+    let spec = training_spec(cfg, &registry::spec(&cfg.env, &cfg.physics)?);
+    let (protagonist, adversaries) = split_agents(cfg, &spec, state.agents)?;
     let shared = Shared {
         cfg,
         global: Global {
             protagonist: Mutex::new(protagonist.global),
             protagonist_nets: protagonist.nets,
-            adversary_nets: adversary.as_ref().map(|a| a.nets.clone()),
-            adversary: adversary.map(|a| Mutex::new(a.global)),
+            adversary_nets: adversaries.first().map(|a| a.nets.clone()),
+            adversaries: adversaries
+                .into_iter()
+                .map(|a| Mutex::new(a.global))
+                .collect(),
         },
         ledger: Mutex::new(Ledger {
             next_to_assign: state.next_episode,
@@ -515,6 +562,7 @@ pub fn train(
             watermark: state.next_episode,
             global_steps: state.global_steps,
             moving_average: state.moving_average,
+            difficulty: state.difficulty.unwrap_or(cfg.difficulty_start),
             since_checkpoint: 0,
         }),
         stop,
@@ -548,7 +596,7 @@ pub fn train(
         r?;
     }
     let l = lock(&shared.ledger)?;
-    let (watermark, steps, ma) = (l.watermark, l.global_steps, l.moving_average);
+    let (watermark, steps, ma, d) = (l.watermark, l.global_steps, l.moving_average, l.difficulty);
     drop(l);
-    shared.snapshot(watermark, steps, ma)
+    shared.snapshot(watermark, steps, ma, d)
 }

@@ -12,6 +12,7 @@
 
 pub mod agents;
 pub mod ar_a3c;
+pub mod methods;
 pub mod schedule;
 
 use crate::env::{registry, EnvSpec};
@@ -37,6 +38,9 @@ pub struct TrainState {
     /// Moving average of the protagonist's return, as the original code kept it
     /// (0.9·previous + 0.1·return).
     pub moving_average: Option<f64>,
+    /// The adaptive curriculum's current D (the next episode's), `None` under any other
+    /// curriculum (where D is a function of the episode).
+    pub difficulty: Option<f64>,
     /// Wall seconds spent training, over all sessions of the run.
     pub wall_seconds: f64,
 }

@@ -1,12 +1,46 @@
 //! What changes over a run's episodes: the adversary's difficulty (the curriculum) and which
 //! agents learn (the schedule). Algorithm logic, read from the config's settings; pure functions
 //! of the episode index, so that any worker, and a resumed run, agree on them without state.
+//! The one exception is the adaptive curriculum, whose D is state: it lives in the ledger and
+//! the [`super::TrainState`] (and so in the checkpoint), and [`adapt`] moves it.
 
-use crate::run::config::{Curriculum, Schedule, TrainConfig};
+use crate::run::config::{ActionRobust, Curriculum, Schedule, TrainConfig};
 
-/// The difficulty D for episode `episode` (0-based) of the run; 0 when no adversary plays.
+/// Whether D is a state that [`adapt`] moves (the adaptive curriculum with an adversary that
+/// pushes through the environment) rather than a function of the episode.
+pub fn is_adaptive(cfg: &TrainConfig) -> bool {
+    cfg.curriculum == Curriculum::Adaptive
+        && cfg.has_adversary()
+        && cfg.action_robust == ActionRobust::None
+}
+
+/// Adaptive difficulty: the D of the next episode, from the current `d` and the moving average
+/// `ma` of the protagonist's raw return. Above the band the task is too easy, so D rises by
+/// `adaptive_step`; below it D falls; inside it D stays. D stays in [`difficulty_start`,
+/// `difficulty`].
+///
+/// How it works / source: a target-band controller on the adversary's strength, keeping it
+/// "challenging yet solvable" — the remedy the robust-RL literature gives for an adversary
+/// too strong to learn against (see `../shared/REFERENCES.md`, known failure modes; cf. the
+/// success-rate-driven curricula of Wang et al. 2019, POET, and adaptive budgets in robust RL).
+/// One worker: episode e reads the D left by episode e − 1, so the run is deterministic.
+pub fn adapt(cfg: &TrainConfig, d: f64, ma: f64) -> f64 {
+    let (low, high) = (cfg.adaptive_band[0], cfg.adaptive_band[1]);
+    let next = if ma > high {
+        d + cfg.adaptive_step
+    } else if ma < low {
+        d - cfg.adaptive_step
+    } else {
+        d
+    };
+    next.clamp(cfg.difficulty_start, cfg.difficulty)
+}
+
+/// The difficulty D for episode `episode` (0-based) of the run; 0 when no adversary pushes
+/// through the environment (no adversary, or an action-robust one, whose strength is alpha).
+/// For the adaptive curriculum this is the starting D (the ledger holds the current one).
 pub fn difficulty_at(cfg: &TrainConfig, episode: usize) -> f64 {
-    if !cfg.has_adversary() {
+    if !cfg.has_adversary() || cfg.action_robust != ActionRobust::None {
         return 0.0;
     }
     let (d0, d1) = (cfg.difficulty_start, cfg.difficulty);
@@ -19,6 +53,7 @@ pub fn difficulty_at(cfg: &TrainConfig, episode: usize) -> f64 {
     };
     match cfg.curriculum {
         Curriculum::Constant => d1,
+        Curriculum::Adaptive => d0,
         Curriculum::Linear => {
             d0 + (d1 - d0) * frac(episode as f64, cfg.episodes.saturating_sub(1) as f64)
         }
@@ -80,6 +115,38 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(difficulty_at(&a3c, 10), 0.0);
+    }
+
+    #[test]
+    fn adaptive_difficulty_moves_toward_the_band_and_stays_in_range() {
+        let cfg = TrainConfig {
+            curriculum: Curriculum::Adaptive,
+            difficulty_start: 0.1,
+            difficulty: 0.3,
+            adaptive_band: vec![-400.0, -200.0],
+            adaptive_step: 0.05,
+            ..Default::default()
+        };
+        assert!(is_adaptive(&cfg));
+        assert_eq!(difficulty_at(&cfg, 123), 0.1);
+        assert!(
+            (adapt(&cfg, 0.1, -150.0) - 0.15).abs() < 1e-12,
+            "too easy: harder"
+        );
+        assert_eq!(adapt(&cfg, 0.15, -300.0), 0.15, "in the band: unchanged");
+        assert!(
+            (adapt(&cfg, 0.15, -500.0) - 0.1).abs() < 1e-12,
+            "too hard: easier"
+        );
+        assert_eq!(adapt(&cfg, 0.1, -900.0), 0.1, "clamped below");
+        assert_eq!(adapt(&cfg, 0.3, -100.0), 0.3, "clamped above");
+        let pr = TrainConfig {
+            action_robust: ActionRobust::Pr,
+            curriculum: Curriculum::Constant,
+            ..cfg
+        };
+        assert!(!is_adaptive(&pr));
+        assert_eq!(difficulty_at(&pr, 0), 0.0, "action-robust: alpha, not D");
     }
 
     #[test]

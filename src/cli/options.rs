@@ -149,6 +149,12 @@ pub fn prepare(policy_path: &Path, args: &EvalArgs) -> Result<(Actor, EvalSettin
             Opponent::Inverse { k: args.inverse_k }
         }
         "own" => {
+            if let Some(mode) = file.metadata.get("action_robust") {
+                bail!(
+                    "--adversary own: {} was trained action-robust ({mode}): its adversary mixes into the protagonist's action and cannot push through the environment; use random, inverse or an ar-a3c run's adversary",
+                    policy_path.display()
+                );
+            }
             let adv = file.adversary.clone().ok_or_else(|| {
                 anyhow::anyhow!(
                     "--adversary own: {} has no adversary (trained with --algo a3c)",

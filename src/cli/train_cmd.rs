@@ -4,6 +4,7 @@ use super::args::TrainFlags;
 use super::options::PhysicsArgs;
 use anyhow::Result;
 use ara3c::run::config::TrainConfig;
+use ara3c::run::presets;
 use ara3c::run::{self, RunOptions};
 use clap::Args;
 use std::path::PathBuf;
@@ -18,8 +19,11 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Start from a named preset: paper (the paper's settings, as `reproduce` uses them) or robust (the recommended robust recipe); --config and flags override it.
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes may change).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "preset"])]
     resume: Option<PathBuf>,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
@@ -37,10 +41,13 @@ pub struct TrainCmd {
 }
 
 pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let base = match (&cmd.resume, &cmd.config) {
-        (Some(dir), _) => run::read_run_config(dir)?,
-        (None, Some(path)) => TrainConfig::from_toml_file(path)?,
-        (None, None) => TrainConfig::default(),
+    let preset = cmd.preset.as_deref().map(presets::preset).transpose()?;
+    let base = match (&cmd.resume, &cmd.config, preset) {
+        (Some(dir), _, _) => run::read_run_config(dir)?,
+        (None, Some(path), Some(p)) => TrainConfig::from_toml_file_over(&p, path)?,
+        (None, Some(path), None) => TrainConfig::from_toml_file(path)?,
+        (None, None, Some(p)) => p,
+        (None, None, None) => TrainConfig::default(),
     };
     // The flags given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(cmd.fields.0.clone())?;

@@ -22,6 +22,7 @@ pub mod params;
 pub mod pendulum;
 pub mod perturb;
 pub mod point_mass;
+pub mod randomize;
 pub mod registry;
 pub mod wrappers;
 

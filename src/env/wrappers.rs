@@ -401,3 +401,82 @@ impl Env for ActionDelay {
         self.inner.set_external_force(force)
     }
 }
+
+/// The spec of `spec`'s environment seen through [`ObsHistory`] with `k` observations.
+pub fn stacked_spec(spec: &EnvSpec, k: usize) -> EnvSpec {
+    let mut s = spec.clone();
+    s.obs_dim *= k.max(1);
+    s
+}
+
+/// The agent sees the last `k` observations stacked, newest first: `[o_t, o_{t-1}, …,
+/// o_{t-k+1}]` (`k × obs_dim` values). At an episode's start every slot holds the first
+/// observation (there is nothing older), as Gymnasium's `FrameStackObservation` pads.
+///
+/// How it works / source: a policy with a short memory can infer the dynamics it is in, which
+/// is what makes domain randomisation pay (Peng et al. 2018 use a recurrent policy; stacked
+/// frames are the feed-forward form, as in DQN's frame stacking). Training (`obs_history = k`)
+/// and evaluation (the policy file's `obs_history`) both wrap the environment in it.
+pub struct ObsHistory {
+    inner: Box<dyn Env>,
+    k: usize,
+    spec: EnvSpec,
+    stack: Vec<f64>,
+}
+
+impl ObsHistory {
+    pub fn new(inner: Box<dyn Env>, k: usize) -> Self {
+        let k = k.max(1);
+        let spec = stacked_spec(inner.spec(), k);
+        ObsHistory {
+            stack: vec![0.0; spec.obs_dim],
+            inner,
+            k,
+            spec,
+        }
+    }
+}
+
+impl Env for ObsHistory {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        let obs = self.inner.reset(seed)?;
+        fill(&mut self.stack, obs);
+        Ok(&self.stack)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        let dim = self.stack.len() / self.k;
+        let step = self.inner.step(protagonist, adversary)?;
+        self.stack.copy_within(..dim * (self.k - 1), dim);
+        self.stack[..dim].copy_from_slice(&step.obs[..dim]);
+        Ok(Step {
+            obs: &self.stack,
+            ..step
+        })
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        let obs = self.inner.set_state(state)?;
+        fill(&mut self.stack, obs);
+        Ok(&self.stack)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)?;
+        // The adversary's bound lives in the spec.
+        self.spec.adversary_bound = self.inner.spec().adversary_bound;
+        Ok(())
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}

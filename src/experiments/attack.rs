@@ -8,7 +8,7 @@ use crate::algo::{self, agents::PROTAGONIST};
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::stats::Stats;
-use crate::run::config::{Algo, Curriculum, Schedule, TrainConfig};
+use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor};
 use crate::run::{self, RunOptions, Summary};
 use anyhow::{bail, Result};
@@ -49,10 +49,16 @@ pub struct AttackReport {
 }
 
 /// The attacker's training config: the run's own settings, with only the adversary learning.
+/// Whatever method trained the run, the attacker is one adversary pushing through the
+/// environment at D on the run's nominal physics (no population, no action-robust mixing, no
+/// randomisation); the observation history stays, since the protagonist reads it.
 pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
     TrainConfig {
         algo: Algo::ArA3c,
         difficulty: s.difficulty,
+        adversaries: 1,
+        action_robust: ActionRobust::None,
+        randomize: Default::default(),
         curriculum: Curriculum::Constant,
         schedule: Schedule::Simultaneous,
         freeze_protagonist: true,

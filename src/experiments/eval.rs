@@ -7,6 +7,7 @@
 
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
+use crate::env::wrappers::ObsHistory;
 use crate::env::{registry, Env};
 use crate::experiments::stats::Stats;
 use crate::run::policy::Actor;
@@ -152,12 +153,16 @@ pub fn play_episode(
 
 /// Builds the evaluation environment and checks the policy fits it.
 pub fn make_env(settings: &EvalSettings, protagonist: &Actor) -> Result<Box<dyn Env>> {
-    let env = registry::make(
+    let mut env = registry::make(
         &settings.env,
         &settings.physics,
         &settings.perturb,
         settings.difficulty,
     )?;
+    // A policy trained on stacked observations (`obs_history`) reads them here too.
+    if protagonist.agent.obs_history > 1 {
+        env = Box::new(ObsHistory::new(env, protagonist.agent.obs_history));
+    }
     let spec = env.spec();
     if protagonist.obs_dim() != spec.obs_dim || protagonist.action_dim() != spec.action_dim {
         bail!(

@@ -9,6 +9,7 @@
 use crate::checks;
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
+use crate::env::randomize::Randomize;
 use crate::env::registry;
 use crate::fields::{self, Field, Kind};
 use crate::nn::Activation;
@@ -50,6 +51,26 @@ pub enum Curriculum {
     Linear,
     /// D rises in `difficulty_levels` equal steps from `difficulty_start` to `difficulty`.
     Steps,
+    /// D starts at `difficulty_start` and moves by `adaptive_step` after every episode: up while
+    /// the moving average of the protagonist's return is above `adaptive_band`, down while it is
+    /// below, clamped to [`difficulty_start`, `difficulty`] (see `algo::schedule::adapt`).
+    Adaptive,
+}
+
+/// Action-robust training (Tessler, Efroni, Mannor 2019, "Action Robust Reinforcement Learning
+/// and Applications in Continuous Control"): the adversary acts in the protagonist's action
+/// space and its action is mixed into the one applied, instead of pushing through the
+/// environment's adversary channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionRobust {
+    /// The adversary (if any) pushes through the environment, bounded by D·max_torque.
+    None,
+    /// Probabilistic robust MDP: with probability `alpha` the adversary's action replaces the
+    /// protagonist's on that step.
+    Pr,
+    /// Noisy robust MDP: the applied action is (1 − alpha)·a + alpha·ā on every step.
+    Nr,
 }
 
 /// What the time limit means to the learner.
@@ -82,7 +103,13 @@ macro_rules! kebab_enum_text {
 }
 kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
-kebab_enum_text!(Curriculum { Constant = "constant", Linear = "linear", Steps = "steps" });
+kebab_enum_text!(Curriculum {
+    Constant = "constant",
+    Linear = "linear",
+    Steps = "steps",
+    Adaptive = "adaptive"
+});
+kebab_enum_text!(ActionRobust { None = "none", Pr = "pr", Nr = "nr" });
 kebab_enum_text!(Truncation { Bootstrap = "bootstrap", Terminal = "terminal" });
 
 /// Declares a config struct whose fields are each written once: doc comment (its first line is
@@ -257,14 +284,42 @@ config_struct! {
         ///
         /// [code: last used 0.2]
         difficulty: f64 = 0.2, Float;
-        /// Difficulty curriculum: constant | linear | steps.
+        /// Difficulty curriculum: constant | linear | steps | adaptive.
         ///
-        /// "Multi-level training", the paper's future work.
+        /// "Multi-level training", the paper's future work; `adaptive` steers D from the
+        /// protagonist's recent return toward `adaptive_band`.
         curriculum: Curriculum = Curriculum::Constant, Text;
         /// Starting difficulty D0 of a curriculum.
         difficulty_start: f64 = 0.0, Float;
         /// Levels of the steps curriculum.
         difficulty_levels: usize = 5, Int;
+        /// Target band LOW,HIGH of the moving average of the raw return (adaptive curriculum).
+        ///
+        /// Above HIGH the task is too easy and D rises, below LOW it falls: the adversary stays
+        /// "challenging yet solvable". The default suits the pendulum (a balanced swing-up scores
+        /// about −150; −400 is a swing-up that barely holds).
+        adaptive_band: Vec<f64> = vec![-400.0, -200.0], Range;
+        /// Change of D per episode outside the band (adaptive curriculum).
+        adaptive_step: f64 = 0.01, Float;
+        /// Adversaries in the population: one drawn per episode, each learning from its own episodes.
+        ///
+        /// RAP (Vinitsky et al. 2020). 1 = the single adversary of AR-A3C. Agents are named
+        /// `adversary`, `adversary1`, …; the policy file's `adversary` is the first.
+        adversaries: usize = 1, Int;
+        /// Action-robust training: none | pr (the adversary's action replaces, with probability alpha) | nr (blend).
+        ///
+        /// Tessler et al. 2019. Under pr/nr the adversary acts in the protagonist's action space
+        /// (bound = max torque), alpha sets its strength and D is not used.
+        action_robust: ActionRobust = ActionRobust::None, Text;
+        /// Strength alpha of action-robust training, in [0, 1].
+        ///
+        /// [Tessler et al. 2019: 0.1]
+        alpha: f64 = 0.1, Float;
+        /// Observations stacked for the agents (the last k, newest first; 1 = no history).
+        ///
+        /// Lets a policy infer the dynamics it is in under `[randomize]`; recorded in the policy
+        /// file, so evaluation stacks the same way.
+        obs_history: usize = 1, Int;
         /// Train only the adversary against a fixed protagonist playing its mean (`ara3c attack` does this for you).
         ///
         /// The best-response attack (not in the paper).
@@ -280,6 +335,11 @@ config_struct! {
         ///
         /// A table; its flags are the perturbation flags.
         perturb: Perturbations = Perturbations::default(), NoFlag;
+        /// Domain randomisation: environment parameters drawn uniformly per episode, e.g. `m = [0.5, 2.0]`.
+        ///
+        /// A table from a float parameter of the environment (see `ara3c env list`) to its
+        /// range [low, high]; drawn from the episode's random stream over `[physics]`.
+        randomize: Randomize = Randomize::default(), NoFlag;
     }
 }
 
@@ -362,6 +422,8 @@ impl TrainConfig {
             ("alternate_every", self.alternate_every),
             ("difficulty_levels", self.difficulty_levels),
             ("checkpoint_every", self.checkpoint_every),
+            ("adversaries", self.adversaries),
+            ("obs_history", self.obs_history),
         ];
         for (name, v) in positive_int {
             if v == 0 {
@@ -371,6 +433,7 @@ impl TrainConfig {
         if self.workers > 256 {
             return Err(field_error("workers", "at most 256 threads"));
         }
+        self.validate_methods()?;
         let positive = [
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
@@ -416,6 +479,85 @@ impl TrainConfig {
                 ));
             }
         }
+        Ok(())
+    }
+
+    /// The checks of the robust-training options (population, action-robust, adaptive
+    /// curriculum, domain randomisation, observation history).
+    fn validate_methods(&self) -> Result<()> {
+        use crate::algo::methods::MAX_ADVERSARIES;
+        if self.adversaries > MAX_ADVERSARIES {
+            return Err(field_error(
+                "adversaries",
+                format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
+            ));
+        }
+        if self.obs_history > 64 {
+            return Err(field_error(
+                "obs_history",
+                format!("at most 64 observations, got {}", self.obs_history),
+            ));
+        }
+        if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
+            return Err(field_error(
+                "alpha",
+                format!("must lie in [0, 1], got {}", self.alpha),
+            ));
+        }
+        match self.adaptive_band[..] {
+            [low, high] if low.is_finite() && high.is_finite() && low < high => {}
+            [low, high] if low.is_finite() && high.is_finite() => {
+                return Err(field_error(
+                    "adaptive_band",
+                    format!(
+                        "[{low}, {high}] cannot be met: it must be [low, high] with low < high"
+                    ),
+                ))
+            }
+            _ => {
+                return Err(field_error(
+                    "adaptive_band",
+                    format!(
+                        "must be two finite numbers [low, high], got {:?}",
+                        self.adaptive_band
+                    ),
+                ))
+            }
+        }
+        if let Some((name, why)) =
+            checks::first_not_positive(&[("adaptive_step", self.adaptive_step)])
+        {
+            return Err(field_error(name, why));
+        }
+        if self.curriculum == Curriculum::Adaptive && self.difficulty_start > self.difficulty {
+            return Err(field_error(
+                "difficulty_start",
+                format!(
+                    "the adaptive curriculum keeps D in [difficulty_start, difficulty], but {} > {}",
+                    self.difficulty_start, self.difficulty
+                ),
+            ));
+        }
+        if self.action_robust != ActionRobust::None {
+            if !self.has_adversary() {
+                return Err(field_error(
+                    "action_robust",
+                    format!("{} needs an adversary (algo = ar-a3c)", self.action_robust),
+                ));
+            }
+            if self.curriculum != Curriculum::Constant {
+                return Err(field_error(
+                    "curriculum",
+                    format!(
+                        "action_robust = {} sets the adversary's strength with alpha, not D: use curriculum = constant",
+                        self.action_robust
+                    ),
+                ));
+            }
+        }
+        self.randomize
+            .validate(&self.env, &self.physics)
+            .map_err(|e| field_error("randomize", e))?;
         Ok(())
     }
 

@@ -11,6 +11,7 @@
 pub mod config;
 pub mod observer;
 pub mod policy;
+pub mod presets;
 
 use crate::algo::{self, joined, EpisodeRecord, Event, TrainState};
 use crate::env::registry;

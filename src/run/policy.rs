@@ -17,7 +17,7 @@
 use crate::algo::agents::{f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY};
 use crate::algo::TrainState;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
-use crate::run::config::TrainConfig;
+use crate::run::config::{ActionRobust, TrainConfig};
 use anyhow::{anyhow, bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
@@ -140,6 +140,9 @@ fn canonicalise_header(bytes: &mut [u8]) -> Result<()> {
 pub struct StoredAgent {
     pub nets: AgentNets,
     pub params: AgentParams,
+    /// Observations the networks read stacked (metadata `obs_history`, 1 when absent): the
+    /// environment must be wrapped in `ObsHistory` with this many (evaluation does so).
+    pub obs_history: usize,
 }
 
 /// A policy file's contents.
@@ -204,11 +207,36 @@ pub fn save_policy(
         );
     }
     if agents.iter().any(|(name, _, _)| *name == ADVERSARY) {
-        metadata.insert(
-            "adversary.action_scale".to_string(),
-            "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
-                .to_string(),
-        );
+        let scale = match cfg.action_robust {
+            ActionRobust::None => {
+                "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
+                    .to_string()
+            }
+            ActionRobust::Pr => format!(
+                "action-robust (pr): the adversary acts in the protagonist's action space; with probability alpha = {} its action replaces the protagonist's",
+                cfg.alpha
+            ),
+            ActionRobust::Nr => format!(
+                "action-robust (nr): the adversary acts in the protagonist's action space; the applied action is (1 - alpha) * a + alpha * adversary, alpha = {}",
+                cfg.alpha
+            ),
+        };
+        metadata.insert("adversary.action_scale".to_string(), scale);
+    }
+    // The robust-training options, only when set: a default run's file is unchanged.
+    let adversaries = agents
+        .iter()
+        .filter(|(name, _, _)| name.starts_with(ADVERSARY))
+        .count();
+    if adversaries > 1 {
+        metadata.insert("adversaries".to_string(), adversaries.to_string());
+    }
+    if cfg.action_robust != ActionRobust::None {
+        metadata.insert("action_robust".to_string(), cfg.action_robust.to_string());
+        metadata.insert("alpha".to_string(), cfg.alpha.to_string());
+    }
+    if cfg.obs_history > 1 {
+        metadata.insert("obs_history".to_string(), cfg.obs_history.to_string());
     }
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
@@ -325,6 +353,18 @@ fn read_agent(
         .ok_or_else(|| {
             anyhow!("metadata `{agent}.action_bound` is missing or not a positive number")
         })?;
+    let obs_history: usize = match meta.get("obs_history") {
+        None => 1,
+        Some(k) => k
+            .parse()
+            .ok()
+            .filter(|&k| k >= 1 && obs_dim % k == 0)
+            .ok_or_else(|| {
+                anyhow!(
+                    "metadata `obs_history` is {k:?}, not a count dividing the {obs_dim} inputs"
+                )
+            })?,
+    };
     let actor = GaussianActor::new(obs_dim, a_heads[0], &a_hidden, activation, bound);
     let critic = Critic::new(obs_dim, &c_hidden, activation);
     let params = AgentParams {
@@ -334,6 +374,7 @@ fn read_agent(
     Ok(StoredAgent {
         nets: AgentNets { actor, critic },
         params,
+        obs_history,
     })
 }
 
@@ -427,6 +468,11 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
             env!("CARGO_PKG_VERSION").to_string(),
         ),
     ]);
+    let mut metadata = metadata;
+    if let Some(d) = state.difficulty {
+        // The adaptive curriculum's current D: part of the run's state.
+        metadata.insert("difficulty".to_string(), format!("{d:?}"));
+    }
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
 
@@ -528,6 +574,11 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
         _ => Some(parse_num("moving_average")?),
     };
     state.wall_seconds = parse_num("wall_seconds")?;
+    if meta.contains_key("difficulty") {
+        state.difficulty = Some(parse_num("difficulty")?);
+    } else if state.difficulty.is_some() {
+        bail!("metadata `difficulty` (the adaptive curriculum's D) is missing");
+    }
     Ok(state)
 }
 

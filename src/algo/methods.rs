@@ -1,0 +1,205 @@
+//! The robust-training methods layered on AR-A3C's worker, each switched by a config option and
+//! off by default (then the worker does exactly what plain AR-A3C / A3C does, bit for bit):
+//!
+//! - **Population of adversaries** (`adversaries = n`; Vinitsky et al. 2020, "Robust
+//!   Reinforcement Learning using Adversarial Populations", RAP): n adversaries with their own
+//!   weights and optimisers, named [`adversary_name`]`(i)`; each episode draws one uniformly from
+//!   the episode's random stream ([`draw_adversary`]); it plays and learns from that episode
+//!   only. A single adversary's protagonist is exploitable by a new adversary; a population is
+//!   harder to overfit to.
+//! - **Action-robust MDPs** (`action_robust = "pr" | "nr"`, `alpha`; Tessler, Efroni, Mannor
+//!   2019, "Action Robust Reinforcement Learning and Applications in Continuous Control"): the
+//!   adversary acts in the protagonist's action space and [`robust_action`] mixes the two
+//!   actions before the environment's step. PR: with probability α the adversary's action is
+//!   applied instead of the protagonist's; NR: (1 − α)·a + α·ā is applied. The environment's
+//!   adversary channel stays empty and D is not used (progress records D = 0). Both agents learn
+//!   by policy gradient from their own sampled actions (the protagonist from r, the adversary
+//!   from −r); on a PR step where an agent's action was not applied its score-function term has
+//!   zero mean, so the gradient stays unbiased (Tessler et al. train DDPG-style instead).
+//! - **Domain randomisation** (`[randomize]`; see [`crate::env::randomize`]): [`TrainingEnv`]
+//!   rebuilds the episode's environment from freshly drawn parameters.
+//! - **Observation history** (`obs_history = k`; [`crate::env::wrappers::ObsHistory`]): the
+//!   agents read the last k observations; [`training_spec`] is the spec they see.
+//! - **Adaptive difficulty** (`curriculum = "adaptive"`): in [`super::schedule::adapt`].
+//!
+//! Random streams: stream 3 of an episode (the episode stream) is drawn in a fixed order: the
+//! adversary's index (when n > 1), then the randomised parameters (in name order), then one
+//! coin per step under PR. Streams 0–2 (reset, protagonist, adversary) are untouched, so with
+//! every option at its default a run is the same as before these options existed.
+
+use crate::env::params::EnvParams;
+use crate::env::wrappers::{stacked_spec, ObsHistory};
+use crate::env::{registry, Env, EnvSpec};
+use crate::run::config::{ActionRobust, TrainConfig};
+use anyhow::Result;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// The episode's random stream that the methods draw from (0–2 are reset and actions).
+pub const EPISODE_STREAM: u64 = 3;
+
+/// The largest population of adversaries.
+pub const MAX_ADVERSARIES: usize = 16;
+
+const ADVERSARY_NAMES: [&str; MAX_ADVERSARIES] = [
+    "adversary",
+    "adversary1",
+    "adversary2",
+    "adversary3",
+    "adversary4",
+    "adversary5",
+    "adversary6",
+    "adversary7",
+    "adversary8",
+    "adversary9",
+    "adversary10",
+    "adversary11",
+    "adversary12",
+    "adversary13",
+    "adversary14",
+    "adversary15",
+];
+
+/// The name of adversary `i` of the population: `adversary`, `adversary1`, `adversary2`, …
+/// (the first keeps the name the policy format knows). `i < MAX_ADVERSARIES`.
+pub fn adversary_name(i: usize) -> &'static str {
+    ADVERSARY_NAMES[i]
+}
+
+/// How many adversaries the run trains: `cfg.adversaries` with an adversary, else none.
+pub fn population(cfg: &TrainConfig) -> usize {
+    if cfg.has_adversary() {
+        cfg.adversaries
+    } else {
+        0
+    }
+}
+
+/// The population member that plays this episode: uniform over `0..n`, one draw of the
+/// episode stream; no draw at all for a single adversary.
+pub fn draw_adversary(cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> usize {
+    match population(cfg) {
+        0 | 1 => 0,
+        n => rng.random_range(0..n),
+    }
+}
+
+/// The spec the agents see: the environment's, with `obs_history` observations stacked.
+pub fn training_spec(cfg: &TrainConfig, spec: &EnvSpec) -> EnvSpec {
+    if cfg.obs_history > 1 {
+        stacked_spec(spec, cfg.obs_history)
+    } else {
+        spec.clone()
+    }
+}
+
+/// Builds environment `cfg.env` with `params` and the run's perturbations, wrapped in the
+/// observation history when `obs_history > 1`.
+fn build(cfg: &TrainConfig, params: &EnvParams) -> Result<Box<dyn Env>> {
+    let env = registry::make(&cfg.env, params, &cfg.perturb, 0.0)?;
+    Ok(if cfg.obs_history > 1 {
+        Box::new(ObsHistory::new(env, cfg.obs_history))
+    } else {
+        env
+    })
+}
+
+/// A worker's environment: built once, or, under domain randomisation, rebuilt for every
+/// episode from parameters drawn over `[physics]`. Building a pendulum is a table parse and a
+/// few allocations, a few microseconds against an episode's ~100 µs of training (measured in
+/// `tests/methods.rs`'s notes and the README), so it is not cached.
+pub struct TrainingEnv {
+    env: Box<dyn Env>,
+    params: EnvParams,
+}
+
+impl TrainingEnv {
+    pub fn new(cfg: &TrainConfig) -> Result<Self> {
+        Ok(TrainingEnv {
+            env: build(cfg, &cfg.physics)?,
+            params: cfg.physics.clone(),
+        })
+    }
+
+    /// The environment of the next episode: the same one, or under `[randomize]` a new one
+    /// with parameters drawn from `rng` (the episode stream).
+    pub fn for_episode(&mut self, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Result<&mut dyn Env> {
+        if !cfg.randomize.is_empty() {
+            cfg.randomize.draw(&cfg.physics, rng, &mut self.params);
+            self.env = build(cfg, &self.params)?;
+        }
+        Ok(self.env.as_mut())
+    }
+}
+
+/// The action applied under action-robust training, written to `out`: PR — the adversary's
+/// `a_a` with probability `alpha` (one coin from `rng`), else the protagonist's `a_p`; NR —
+/// `(1 − alpha)·a_p + alpha·a_a`. With `ActionRobust::None` it copies `a_p` (the worker does
+/// not call it then).
+#[inline]
+pub fn robust_action(
+    mode: ActionRobust,
+    alpha: f64,
+    a_p: &[f64],
+    a_a: &[f64],
+    rng: &mut ChaCha8Rng,
+    out: &mut [f64],
+) {
+    match mode {
+        ActionRobust::None => out.copy_from_slice(a_p),
+        ActionRobust::Pr => {
+            let replaced = rng.random::<f64>() < alpha;
+            out.copy_from_slice(if replaced { a_a } else { a_p });
+        }
+        ActionRobust::Nr => {
+            for ((o, &p), &a) in out.iter_mut().zip(a_p).zip(a_a) {
+                *o = (1.0 - alpha) * p + alpha * a;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn pr_replaces_with_probability_alpha_and_nr_blends() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut out = [0.0];
+        let mut replaced = 0;
+        for _ in 0..10_000 {
+            robust_action(ActionRobust::Pr, 0.1, &[1.0], &[-2.0], &mut rng, &mut out);
+            assert!(out[0] == 1.0 || out[0] == -2.0);
+            replaced += (out[0] == -2.0) as usize;
+        }
+        assert!((800..1200).contains(&replaced), "{replaced} of 10000");
+        robust_action(ActionRobust::Pr, 0.0, &[1.0], &[-2.0], &mut rng, &mut out);
+        assert_eq!(out, [1.0]);
+        robust_action(ActionRobust::Pr, 1.0, &[1.0], &[-2.0], &mut rng, &mut out);
+        assert_eq!(out, [-2.0]);
+        robust_action(ActionRobust::Nr, 0.25, &[1.0], &[-2.0], &mut rng, &mut out);
+        assert_eq!(out, [0.75 * 1.0 + 0.25 * -2.0]);
+    }
+
+    #[test]
+    fn population_names_and_draws() {
+        assert_eq!(adversary_name(0), "adversary");
+        assert_eq!(adversary_name(2), "adversary2");
+        let cfg = TrainConfig {
+            adversaries: 3,
+            ..Default::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut seen = [0; 3];
+        for _ in 0..300 {
+            seen[draw_adversary(&cfg, &mut rng)] += 1;
+        }
+        assert!(seen.iter().all(|&c| c > 50), "{seen:?}");
+        let one = TrainConfig::default();
+        let before = rng.clone();
+        assert_eq!(draw_adversary(&one, &mut rng), 0);
+        assert_eq!(rng, before, "a single adversary draws nothing");
+    }
+}

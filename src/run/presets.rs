@@ -1,0 +1,74 @@
+//! Named presets of `ara3c train --preset NAME`: overlays over the defaults, applied before a
+//! `--config` file and the flags (which override them).
+//!
+//! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
+//!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
+//!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
+//! - `robust`: the current best guess at a robust recipe, AR-A3C with a linear curriculum of D
+//!   from 0 to 0.6 (the only setting that held at 95 % in `docs/results.md`). The robustness
+//!   study (issue 9, section 3) decides the final recipe.
+//!
+//! Without a preset, `ara3c train --algo a3c` is plain A3C with the defaults.
+
+use super::config::TrainConfig;
+use anyhow::{anyhow, Result};
+
+/// A named overlay: TOML over the defaults.
+pub struct Preset {
+    pub name: &'static str,
+    pub description: &'static str,
+    pub toml: &'static str,
+}
+
+pub const PRESETS: &[Preset] = &[
+    Preset {
+        name: "paper",
+        description:
+            "the paper's settings, as `ara3c reproduce` uses them (AR-A3C on pendulum-v0, D = 0.2)",
+        toml: "algo = \"ar-a3c\"\nenv = \"pendulum-v0\"\ndifficulty = 0.2\n",
+    },
+    Preset {
+        name: "robust",
+        description: "AR-A3C with a linear curriculum of D from 0 to 0.6 (current best guess)",
+        toml:
+            "algo = \"ar-a3c\"\ncurriculum = \"linear\"\ndifficulty_start = 0.0\ndifficulty = 0.6\n",
+    },
+];
+
+/// The names of the presets, comma-separated.
+pub fn names() -> String {
+    PRESETS
+        .iter()
+        .map(|p| p.name)
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The config of preset `name`: its overlay over the defaults.
+pub fn preset(name: &str) -> Result<TrainConfig> {
+    let p = PRESETS
+        .iter()
+        .find(|p| p.name == name)
+        .ok_or_else(|| anyhow!("unknown preset `{name}` (presets: {})", names()))?;
+    let overlay: toml::Table = toml::from_str(p.toml).expect("a preset is valid TOML");
+    TrainConfig::default()
+        .with_overrides(overlay)
+        .map_err(|e| anyhow!("preset {name}: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_unknown_ones_are_refused() {
+        for p in PRESETS {
+            preset(p.name).unwrap().validate().unwrap();
+        }
+        let err = preset("fast").unwrap_err().to_string();
+        assert!(
+            err.contains("fast") && err.contains("paper, robust"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,325 @@
+//! The robust-training methods (issue 9, section 2): for each option, one worker and one seed
+//! give the same bytes twice, a run split and resumed equals the uninterrupted one, the option
+//! has the effect it claims, and bad values are one-line errors naming the field.
+
+use ara3c::experiments::eval::{self, EvalSettings, Opponent};
+use ara3c::experiments::reproduce::paper_config;
+use ara3c::run::config::{ActionRobust, Algo, Curriculum, TrainConfig};
+use ara3c::run::policy::{self, Actor};
+use ara3c::run::{self, presets, RunOptions};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+fn train(cfg: &TrainConfig, dir: &Path) -> run::Summary {
+    let opts = RunOptions {
+        out: dir.to_path_buf(),
+        quiet: true,
+        ..Default::default()
+    };
+    run::train_run(cfg.clone(), &opts, &AtomicBool::new(false)).unwrap()
+}
+
+fn small(toml: &str) -> TrainConfig {
+    let cfg = TrainConfig::from_toml_str(toml).unwrap();
+    let cfg = TrainConfig {
+        episodes: 30,
+        workers: 1,
+        seed: 5,
+        checkpoint_every: 10,
+        ..cfg
+    };
+    cfg.validate().unwrap();
+    cfg
+}
+
+/// progress.csv without its wall-time column.
+fn progress_without_wall(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(2);
+            f.join(",")
+        })
+        .collect()
+}
+
+/// The difficulty column of progress.csv.
+fn difficulties(dir: &Path) -> Vec<f64> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+fn policy_bytes(dir: &Path) -> Vec<u8> {
+    std::fs::read(dir.join(policy::POLICY_FILE)).unwrap()
+}
+
+/// Twice with one worker ⇒ the same policy and progress bytes; 20 episodes and a resume to 30
+/// ⇒ the same as 30 at once. Returns the uninterrupted run's directory (inside `tmp`).
+fn deterministic_and_resumable(cfg: &TrainConfig, tmp: &Path) -> std::path::PathBuf {
+    let (a, b, split) = (tmp.join("a"), tmp.join("b"), tmp.join("split"));
+    train(cfg, &a);
+    train(cfg, &b);
+    assert_eq!(policy_bytes(&a), policy_bytes(&b), "same seed, same policy");
+    let rows = progress_without_wall(&a);
+    assert_eq!(rows.len(), 31);
+    assert_eq!(rows, progress_without_wall(&b), "same seed, same progress");
+    train(
+        &TrainConfig {
+            episodes: 20,
+            ..cfg.clone()
+        },
+        &split,
+    );
+    let opts = RunOptions {
+        out: split.clone(),
+        resume: true,
+        quiet: true,
+        ..Default::default()
+    };
+    let s = run::train_run(cfg.clone(), &opts, &AtomicBool::new(false)).unwrap();
+    assert_eq!(s.episodes_finished, 30);
+    assert_eq!(policy_bytes(&a), policy_bytes(&split), "resume is exact");
+    assert_eq!(rows, progress_without_wall(&split), "resume is exact");
+    a
+}
+
+#[test]
+fn population_of_adversaries_is_exact_and_stores_every_member() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small("adversaries = 3");
+    let dir = deterministic_and_resumable(&cfg, tmp.path());
+    let ckpt = std::fs::read(dir.join(policy::CHECKPOINT_FILE)).unwrap();
+    let text = String::from_utf8_lossy(&ckpt[..4096.min(ckpt.len())]);
+    assert!(
+        text.contains("protagonist,adversary,adversary1,adversary2"),
+        "the checkpoint lists every agent"
+    );
+    let file = policy::load_policy(&dir).unwrap();
+    assert_eq!(
+        file.metadata.get("adversaries").map(String::as_str),
+        Some("3")
+    );
+    assert!(file.adversary.is_some(), "the first member is `adversary`");
+    // Each member learned from its own episodes: no two end equal, and all moved from their
+    // initial weights.
+    let bytes = policy_bytes(&dir);
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    for agent in ["adversary", "adversary1", "adversary2"] {
+        assert!(header
+            .get(format!("{agent}.actor.mu.weight"))
+            .is_some_and(|t| t["shape"] == serde_json::json!([1, 200])));
+    }
+    // A population of one is the single adversary, bit for bit.
+    let (one, plain) = (tmp.path().join("one"), tmp.path().join("plain"));
+    train(&small("adversaries = 1"), &one);
+    train(&small(""), &plain);
+    assert_eq!(policy_bytes(&one), policy_bytes(&plain));
+    assert_ne!(policy_bytes(&one), policy_bytes(&dir));
+}
+
+#[test]
+fn action_robust_pr_and_nr_are_exact_and_use_alpha_not_d() {
+    for mode in ["pr", "nr"] {
+        let tmp = tempfile::tempdir().unwrap();
+        let cfg = small(&format!("action_robust = \"{mode}\"\nalpha = 0.2"));
+        let dir = deterministic_and_resumable(&cfg, tmp.path());
+        assert!(
+            difficulties(&dir).iter().all(|&d| d == 0.0),
+            "{mode}: D is not used"
+        );
+        let file = policy::load_policy(&dir).unwrap();
+        let m = |k: &str| file.metadata.get(k).cloned();
+        assert_eq!(m("action_robust").as_deref(), Some(mode));
+        assert_eq!(m("alpha").as_deref(), Some("0.2"));
+        // The adversary acts in the protagonist's action space.
+        assert_eq!(m("adversary.action_bound").as_deref(), Some("2"));
+        assert_eq!(file.adversary.unwrap().nets.actor.bound, 2.0);
+    }
+    // alpha = 0 under PR: the adversary never acts, so the protagonist's returns are those of
+    // plain A3C's episodes (the same reset and action streams).
+    let tmp = tempfile::tempdir().unwrap();
+    let (pr0, a3c) = (tmp.path().join("pr0"), tmp.path().join("a3c"));
+    train(&small("action_robust = \"pr\"\nalpha = 0.0"), &pr0);
+    train(&small("algo = \"a3c\""), &a3c);
+    let returns = |dir: &Path| -> Vec<String> {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(4).unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(returns(&pr0), returns(&a3c));
+}
+
+#[test]
+fn domain_randomisation_is_exact_and_changes_the_dynamics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small("algo = \"a3c\"\n[randomize]\nm = [0.5, 2.0]\nlength = [0.7, 1.3]");
+    let dir = deterministic_and_resumable(&cfg, tmp.path());
+    let plain = tmp.path().join("plain");
+    train(&small("algo = \"a3c\""), &plain);
+    assert_ne!(
+        progress_without_wall(&dir),
+        progress_without_wall(&plain),
+        "randomised physics give other returns"
+    );
+    // Combined with an adversary and a population.
+    let tmp2 = tempfile::tempdir().unwrap();
+    deterministic_and_resumable(
+        &small("adversaries = 2\n[randomize]\nm = [0.5, 2.0]\ndamping = [0.0, 0.1]"),
+        tmp2.path(),
+    );
+}
+
+#[test]
+fn adaptive_difficulty_is_exact_moves_d_and_checkpoints_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Every return of an untrained policy is far below the band's low end... (falls) and far
+    // above a band set below it (rises).
+    let rising = small(
+        "curriculum = \"adaptive\"\ndifficulty_start = 0.1\ndifficulty = 0.5\nadaptive_band = [-1e9, -1e8]\nadaptive_step = 0.01",
+    );
+    let dir = deterministic_and_resumable(&rising, tmp.path());
+    let d = difficulties(&dir);
+    assert_eq!(d[0], 0.1);
+    assert!(d.windows(2).all(|w| w[1] > w[0]), "too easy: D rises {d:?}");
+    assert!((d[29] - 0.39).abs() < 1e-9, "{d:?}");
+    let tmp = tempfile::tempdir().unwrap();
+    let falling = TrainConfig {
+        adaptive_band: vec![1e8, 1e9],
+        difficulty_start: 0.0,
+        ..rising
+    };
+    let dir = deterministic_and_resumable(&falling, tmp.path());
+    assert!(
+        difficulties(&dir).iter().all(|&d| d == 0.0),
+        "too hard: D stays at its floor"
+    );
+}
+
+#[test]
+fn observation_history_is_exact_and_evaluation_stacks_the_same_way() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small("obs_history = 3\n[randomize]\nm = [0.8, 1.2]");
+    let dir = deterministic_and_resumable(&cfg, tmp.path());
+    let file = policy::load_policy(&dir).unwrap();
+    assert_eq!(file.protagonist.obs_history, 3);
+    assert_eq!(file.protagonist.nets.actor.mlp.input_dim(), 9);
+    let mut actor = Actor::new(file.protagonist);
+    let settings = EvalSettings {
+        env: cfg.env.clone(),
+        physics: cfg.physics.clone(),
+        perturb: cfg.perturb.clone(),
+        difficulty: 0.0,
+        episodes: 3,
+        seed: 0,
+        stochastic: false,
+    };
+    let report = eval::evaluate(&mut actor, &mut Opponent::None, &settings).unwrap();
+    assert_eq!(report.returns.len(), 3);
+    // The attack keeps the history too (the protagonist reads it).
+    let attack = ara3c::experiments::attack::attack_config(
+        &cfg,
+        &ara3c::experiments::attack::AttackSettings {
+            run: dir.clone(),
+            out: tmp.path().join("attack"),
+            difficulty: 0.2,
+            episodes: 5,
+            seed: 0,
+            eval_episodes: 2,
+            eval_seed: 0,
+            quiet: true,
+        },
+    );
+    assert_eq!(attack.obs_history, 3);
+    assert!(attack.randomize.is_empty() && attack.adversaries == 1);
+}
+
+#[test]
+fn defaults_leave_every_method_off() {
+    let d = TrainConfig::default();
+    assert_eq!(d.adversaries, 1);
+    assert_eq!(d.action_robust, ActionRobust::None);
+    assert_eq!(d.alpha, 0.1);
+    assert_eq!(d.obs_history, 1);
+    assert!(d.randomize.is_empty());
+    assert_eq!(d.curriculum, Curriculum::Constant);
+    // `--algo a3c` alone: plain A3C with today's defaults.
+    let a3c = TrainConfig::default()
+        .with_overrides(toml::from_str("algo = \"a3c\"").unwrap())
+        .unwrap();
+    assert_eq!(
+        a3c,
+        TrainConfig {
+            algo: Algo::A3c,
+            ..Default::default()
+        }
+    );
+}
+
+#[test]
+fn presets_paper_is_what_reproduce_trains_and_robust_is_a_curriculum() {
+    let paper = presets::preset("paper").unwrap();
+    assert_eq!(
+        paper,
+        paper_config(Algo::ArA3c, 0, TrainConfig::default().episodes)
+    );
+    let robust = presets::preset("robust").unwrap();
+    assert_eq!(
+        (
+            robust.algo,
+            robust.curriculum,
+            robust.difficulty_start,
+            robust.difficulty
+        ),
+        (Algo::ArA3c, Curriculum::Linear, 0.0, 0.6)
+    );
+}
+
+#[test]
+fn bad_method_settings_are_one_line_errors_naming_the_field() {
+    for (toml, field) in [
+        ("alpha = 1.5", "alpha"),
+        ("alpha = -0.1", "alpha"),
+        ("alpha = nan", "alpha"),
+        ("adversaries = 0", "adversaries"),
+        ("adversaries = 17", "adversaries"),
+        ("obs_history = 0", "obs_history"),
+        ("adaptive_band = [-100.0, -200.0]", "adaptive_band"),
+        ("adaptive_band = [-100.0, -100.0]", "adaptive_band"),
+        ("adaptive_band = [-100.0, nan]", "adaptive_band"),
+        ("adaptive_band = [-100.0]", "adaptive_band"),
+        ("adaptive_step = 0", "adaptive_step"),
+        (
+            "curriculum = \"adaptive\"\ndifficulty_start = 0.5\ndifficulty = 0.2",
+            "difficulty_start",
+        ),
+        ("algo = \"a3c\"\naction_robust = \"pr\"", "action_robust"),
+        (
+            "action_robust = \"nr\"\ncurriculum = \"linear\"",
+            "curriculum",
+        ),
+        ("[randomize]\nm = [2.0, 1.0]", "`m`"),
+        ("[randomize]\nm = [1.0, 1.0]", "`m`"),
+        ("[randomize]\nm = []", "`m`"),
+        ("[randomize]\nmass = [1.0, 2.0]", "`mass`"),
+        ("[randomize]\ntime_limit = [100.0, 200.0]", "`time_limit`"),
+        ("[randomize]\nlength = [-1.0, 1.0]", "`length`"),
+    ] {
+        let cfg = TrainConfig::from_toml_str(toml).unwrap();
+        let err = format!("{:#}", cfg.validate().unwrap_err());
+        assert!(err.contains(field) && !err.contains('\n'), "{toml}: {err}");
+    }
+    let err = TrainConfig::from_toml_str("action_robust = \"xy\"")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("action_robust") || err.contains("pr"), "{err}");
+}
