@@ -338,3 +338,46 @@ fn a3c_relu_without_adversary_matches_the_doc_and_the_reader() {
     check_header(&path, &cfg, false);
     compare(&dir, &path);
 }
+
+#[test]
+fn a_population_stores_every_adversary_and_the_reader_still_reads_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("population");
+    let cfg = TrainConfig {
+        episodes: 20,
+        workers: 1,
+        seed: 3,
+        adversaries: 3,
+        ..Default::default()
+    };
+    let path = train(cfg.clone(), &dir);
+    let mut h = header(&path);
+    let meta = h.remove("__metadata__").unwrap();
+    assert_eq!(meta["adversaries"], "3");
+    let mut expected = BTreeMap::new();
+    for agent in ["protagonist", "adversary", "adversary1", "adversary2"] {
+        expected_tensors(
+            agent,
+            3,
+            1,
+            &cfg.actor_hidden,
+            &cfg.critic_hidden,
+            &mut expected,
+        );
+        if agent != "protagonist" {
+            assert_eq!(meta[format!("{agent}.action_bound")], "1");
+        }
+    }
+    let found: BTreeMap<String, Vec<usize>> = h
+        .iter()
+        .map(|(n, info)| {
+            (
+                n.clone(),
+                serde_json::from_value(info["shape"].clone()).unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(found, expected);
+    // `adversary` is the population's first member; the reader sees protagonist + adversary.
+    compare(&dir, &path);
+}

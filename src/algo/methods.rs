@@ -105,9 +105,9 @@ fn build(cfg: &TrainConfig, params: &EnvParams) -> Result<Box<dyn Env>> {
 }
 
 /// A worker's environment: built once, or, under domain randomisation, rebuilt for every
-/// episode from parameters drawn over `[physics]`. Building a pendulum is a table parse and a
-/// few allocations, a few microseconds against an episode's ~100 µs of training (measured in
-/// `tests/methods.rs`'s notes and the README), so it is not cached.
+/// episode from parameters drawn over `[physics]`. Drawing and building a pendulum (a table
+/// parse and a few allocations) measured 5 µs per episode (release build, loaded 2-core
+/// machine), about 1 % of an episode's training (200 steps at ~2 µs), so it is not cached.
 pub struct TrainingEnv {
     env: Box<dyn Env>,
     params: EnvParams,
