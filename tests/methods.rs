@@ -292,6 +292,7 @@ fn bad_method_settings_are_one_line_errors_naming_the_field() {
         ("alpha = nan", "alpha"),
         ("adversaries = 0", "adversaries"),
         ("adversaries = 17", "adversaries"),
+        ("algo = \"a3c\"\nadversaries = 2", "adversaries"),
         ("obs_history = 0", "obs_history"),
         ("adaptive_band = [-100.0, -200.0]", "adaptive_band"),
         ("adaptive_band = [-100.0, -100.0]", "adaptive_band"),
@@ -322,4 +323,91 @@ fn bad_method_settings_are_one_line_errors_naming_the_field() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("action_robust") || err.contains("pr"), "{err}");
+}
+
+#[test]
+fn the_command_line_takes_presets_and_the_method_flags() {
+    let bin = env!("CARGO_BIN_EXE_ara3c");
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(bin).args(args).output().unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    let (code, stdout, _) = run(&["train", "--preset", "robust", "--print-config"]);
+    assert_eq!(code, Some(0));
+    let cfg = TrainConfig::from_toml_str(&stdout).unwrap();
+    assert_eq!((cfg.curriculum, cfg.difficulty), (Curriculum::Linear, 0.6));
+    let (_, stdout, _) = run(&[
+        "train",
+        "--preset",
+        "paper",
+        "--adversaries",
+        "2",
+        "--action-robust",
+        "nr",
+        "--alpha",
+        "0.3",
+        "--obs-history",
+        "2",
+        "--print-config",
+    ]);
+    let cfg = TrainConfig::from_toml_str(&stdout).unwrap();
+    assert_eq!(cfg.env, "pendulum-v0");
+    assert_eq!(
+        (
+            cfg.adversaries,
+            cfg.action_robust,
+            cfg.alpha,
+            cfg.obs_history
+        ),
+        (2, ActionRobust::Nr, 0.3, 2)
+    );
+    for (args, words) in [
+        (vec!["train", "--preset", "fast", "--print-config"], "fast"),
+        (vec!["train", "--alpha", "2", "--print-config"], "alpha"),
+        (
+            vec!["train", "--adaptive-band", "-100,-200", "--print-config"],
+            "adaptive_band",
+        ),
+    ] {
+        let (code, _, stderr) = run(&args);
+        assert_eq!(code, Some(1), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(words) && stderr.trim().lines().count() == 1,
+            "{args:?}: {stderr}"
+        );
+    }
+}
+
+#[test]
+fn obs_history_stacks_newest_first_and_pads_with_the_first_observation() {
+    use ara3c::env::params::EnvParams;
+    use ara3c::env::perturb::Perturbations;
+    use ara3c::env::registry;
+    use ara3c::env::wrappers::ObsHistory;
+    use ara3c::env::Env;
+    let make = || {
+        registry::make(
+            "pendulum-v1",
+            &EnvParams::new(),
+            &Perturbations::default(),
+            0.2,
+        )
+    };
+    let (mut plain, mut stacked) = (make().unwrap(), ObsHistory::new(make().unwrap(), 3));
+    assert_eq!(stacked.spec().obs_dim, 9);
+    let o0 = plain.reset(Some(4)).unwrap().to_vec();
+    let s0 = stacked.reset(Some(4)).unwrap().to_vec();
+    assert_eq!(s0, [o0.clone(), o0.clone(), o0.clone()].concat());
+    let o1 = plain.step(&[1.0], &[]).unwrap().obs.to_vec();
+    let s1 = stacked.step(&[1.0], &[]).unwrap().obs.to_vec();
+    assert_eq!(s1, [o1.clone(), o0.clone(), o0.clone()].concat());
+    let o2 = plain.step(&[-1.0], &[]).unwrap().obs.to_vec();
+    let s2 = stacked.step(&[-1.0], &[]).unwrap().obs.to_vec();
+    assert_eq!(s2, [o2, o1, o0].concat());
+    stacked.set_difficulty(0.5).unwrap();
+    assert_eq!(stacked.spec().adversary_bound, 0.5 * 2.0);
 }

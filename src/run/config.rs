@@ -492,6 +492,15 @@ impl TrainConfig {
                 format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
             ));
         }
+        if self.adversaries > 1 && !self.has_adversary() {
+            return Err(field_error(
+                "adversaries",
+                format!(
+                    "a population of {} needs adversaries (algo = ar-a3c)",
+                    self.adversaries
+                ),
+            ));
+        }
         if self.obs_history > 64 {
             return Err(field_error(
                 "obs_history",
