@@ -88,7 +88,7 @@ fn settings(cfg: &TrainConfig, difficulty: f64) -> EvalSettings {
     }
 }
 
-fn actor_of(snap: &PolicySnapshot, name: &str) -> Result<Actor> {
+fn actor_of(snap: &PolicySnapshot, name: &str, obs_history: usize) -> Result<Actor> {
     let (_, nets, params) = snap
         .agents
         .iter()
@@ -97,6 +97,8 @@ fn actor_of(snap: &PolicySnapshot, name: &str) -> Result<Actor> {
     Ok(Actor::new(StoredAgent {
         nets: nets.clone(),
         params: params.clone(),
+        // The evaluation environment stacks observations as training did.
+        obs_history,
     }))
 }
 
@@ -120,12 +122,13 @@ impl Evaluator {
     /// Evaluates `snap`; writes `best.safetensors` (atomically) when it beats the best so far.
     pub fn evaluate(&mut self, snap: &PolicySnapshot) -> Result<EvalRecord> {
         let cfg = &self.cfg;
-        let mut protagonist = actor_of(snap, PROTAGONIST)?;
+        let mut protagonist = actor_of(snap, PROTAGONIST, cfg.obs_history)?;
         let clean = evaluate(&mut protagonist, &mut Opponent::None, &settings(cfg, 0.0))?.stats;
         let (selected, difficulty) = match cfg.select_on {
             SelectOn::Clean => (clean, 0.0),
             SelectOn::Adversary => {
-                let mut opp = Opponent::Trained(Box::new(actor_of(snap, ADVERSARY)?));
+                let mut opp =
+                    Opponent::Trained(Box::new(actor_of(snap, ADVERSARY, cfg.obs_history)?));
                 let s = settings(cfg, cfg.difficulty);
                 (
                     evaluate(&mut protagonist, &mut opp, &s)?.stats,
