@@ -67,6 +67,7 @@ fn wrapped_steps_allocate_nothing() {
     let every = Perturbations {
         obs_noise: 0.1,
         actuator_noise: 0.1,
+        actuator_gain: 0.8,
         impact: Some("3@100:50".parse().unwrap()),
         obs_delay: 3,
         action_delay: 2,

@@ -5,7 +5,9 @@
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::{Pendulum, PendulumConfig, Version};
 use ara3c::env::perturb::{Impact, Perturbations};
-use ara3c::env::wrappers::{ActionDelay, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise};
+use ara3c::env::wrappers::{
+    ActionDelay, ActuatorGain, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise,
+};
 use ara3c::env::{registry, Env, EnvError};
 
 fn pendulum(cfg: PendulumConfig) -> Box<dyn Env> {
@@ -46,6 +48,7 @@ fn zero_perturbation_is_the_unwrapped_environment_bit_for_bit() {
         let mut wrapped: Vec<Box<dyn Env>> = vec![
             Box::new(ObsNoise::new(zero(), 0.0).unwrap()),
             Box::new(ActuatorNoise::new(zero(), 0.0).unwrap()),
+            Box::new(ActuatorGain::new(zero(), 1.0).unwrap()),
             Box::new(ObsDelay::new(zero(), 0)),
             Box::new(ActionDelay::new(zero(), 0)),
         ];
@@ -271,6 +274,7 @@ fn steps_after_a_wrapped_error_still_error_cleanly_and_change_nothing() {
     let all = Perturbations {
         obs_noise: 0.1,
         actuator_noise: 0.1,
+        actuator_gain: 0.8,
         impact: Some("2@1:3".parse().unwrap()),
         obs_delay: 2,
         action_delay: 2,
@@ -294,4 +298,33 @@ fn steps_after_a_wrapped_error_still_error_cleanly_and_change_nothing() {
     }
     env.reset(None).unwrap();
     assert!(env.step(&[0.0], &[]).is_ok());
+}
+
+#[test]
+fn actuator_gain_scales_the_applied_command_and_is_off_at_one() {
+    assert!(Perturbations::default().is_none());
+    assert_eq!(Perturbations::default().actuator_gain, 1.0);
+    let weak = Perturbations {
+        actuator_gain: 0.7,
+        ..Default::default()
+    };
+    let mut plain = make("pendulum-v1", Perturbations::default());
+    let mut env = make("pendulum-v1", weak);
+    plain.reset(Some(3)).unwrap();
+    env.reset(Some(3)).unwrap();
+    for t in 0..50 {
+        let a = (t as f64 * 0.2).sin() * 2.0;
+        let want = plain.step(&[0.7 * a], &[]).unwrap().obs.to_vec();
+        let got = env.step(&[a], &[]).unwrap();
+        assert_eq!(got.obs, &want[..], "step {t}");
+        assert_eq!(got.applied_protagonist, &[0.7 * a]);
+    }
+    let bad = Perturbations {
+        actuator_gain: -0.1,
+        ..Default::default()
+    };
+    assert!(bad.validate().unwrap_err().to_string().contains("actuator_gain"));
+    // Old config files (no actuator_gain key) read as a healthy motor.
+    let old: Perturbations = toml::from_str("obs_noise = 0.1").unwrap();
+    assert_eq!(old.actuator_gain, 1.0);
 }

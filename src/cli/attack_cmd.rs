@@ -60,6 +60,7 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
         eval_seed: cmd.eval_seed,
         out: out.clone(),
         quiet: cmd.quiet || cmd.json,
+        workers: None,
     };
     if !settings.quiet {
         eprintln!(

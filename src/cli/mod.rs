@@ -9,6 +9,7 @@ mod experiment_cmd;
 pub(crate) mod fields;
 mod options;
 mod reproduce_cmd;
+mod robustness_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -42,6 +43,8 @@ enum Command {
     Recover(Box<experiment_cmd::RecoverCmd>),
     /// Training curves across seeds, or an episode trace with a phase portrait (PNG + CSV).
     Plot(Box<experiment_cmd::PlotCmd>),
+    /// The robustness card: one fixed battery of shifted worlds, disturbances and sensing faults.
+    Robustness(Box<robustness_cmd::RobustnessCmd>),
     /// Regenerate the paper's figures with several seeds: PNGs, CSVs and REPORT.md.
     Reproduce(reproduce_cmd::ReproduceCmd),
     /// Measure training throughput (environment steps per second).
@@ -61,6 +64,7 @@ pub fn run() -> Result<ExitCode> {
         Command::Sweep(cmd) => experiment_cmd::run_sweep(*cmd),
         Command::Recover(cmd) => experiment_cmd::run_recover(*cmd),
         Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
+        Command::Robustness(cmd) => robustness_cmd::run(*cmd, stop),
         Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, stop),
         Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
     }

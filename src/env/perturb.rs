@@ -8,7 +8,7 @@
 //! [`Perturbations::wrap`] returns the environment as it is, so the reference dynamics run
 //! unwrapped (the golden checks stay bit for bit).
 
-use super::wrappers::{ActionDelay, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise};
+use super::wrappers::{ActionDelay, ActuatorGain, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise};
 use super::{Env, EnvError};
 use crate::checks;
 use crate::fields::{Field, Kind};
@@ -123,7 +123,7 @@ mod optional_impact {
 }
 
 /// The perturbations of an episode; all off by default.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Perturbations {
     /// Std of Gaussian noise added to each observation value (sensor noise).
@@ -131,6 +131,9 @@ pub struct Perturbations {
     /// Std of Gaussian noise added to each protagonist action value before the actuator (the
     /// paper's "system inherent noise").
     pub actuator_noise: f64,
+    /// The motor delivers this fraction of the protagonist's command (1 = a healthy motor;
+    /// 0.8 = gain loss to 80 %). The robustness card's actuator test.
+    pub actuator_gain: f64,
     /// An external force over a step range.
     #[serde(with = "optional_impact")]
     pub impact: Option<Impact>,
@@ -138,6 +141,19 @@ pub struct Perturbations {
     pub obs_delay: usize,
     /// The protagonist's action reaches the system this many steps late.
     pub action_delay: usize,
+}
+
+impl Default for Perturbations {
+    fn default() -> Self {
+        Perturbations {
+            obs_noise: 0.0,
+            actuator_noise: 0.0,
+            actuator_gain: 1.0,
+            impact: None,
+            obs_delay: 0,
+            action_delay: 0,
+        }
+    }
 }
 
 fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
@@ -167,6 +183,12 @@ impl Perturbations {
                 "std of Gaussian noise on each protagonist action value",
             ),
             Field::new(
+                "actuator_gain",
+                Kind::Float,
+                1,
+                "fraction of the protagonist's command the motor delivers (1 = healthy)",
+            ),
+            Field::new(
                 "impact",
                 Kind::Parsed,
                 "none",
@@ -192,6 +214,7 @@ impl Perturbations {
         let non_negative = [
             ("obs_noise", self.obs_noise),
             ("actuator_noise", self.actuator_noise),
+            ("actuator_gain", self.actuator_gain),
         ];
         if let Some((name, why)) = checks::first_negative(&non_negative) {
             return Err(invalid(name, why));
@@ -222,10 +245,11 @@ impl Perturbations {
         match name {
             "obs_noise" => self.obs_noise = value,
             "actuator_noise" => self.actuator_noise = value,
+            "actuator_gain" => self.actuator_gain = value,
             _ => {
                 return Err(invalid(
                     name,
-                    "not a numeric perturbation (obs_noise, actuator_noise)",
+                    "not a numeric perturbation (obs_noise, actuator_noise, actuator_gain)",
                 ))
             }
         }
@@ -248,13 +272,16 @@ impl Perturbations {
     }
 
     /// Wraps `env` in the active perturbations, innermost first: the impact (a force on the
-    /// system), actuator noise (at the motor), observation noise (at the sensor), then the
+    /// system), the actuator's gain (the motor's strength), actuator noise (at the motor), observation noise (at the sensor), then the
     /// delays (in transit between agent and system). With none active `env` is returned as is.
     pub fn wrap(&self, env: Box<dyn Env>) -> Result<Box<dyn Env>, EnvError> {
         self.validate()?;
         let mut env = env;
         if let Some(impact) = self.impact {
             env = Box::new(ImpactForce::new(env, impact)?);
+        }
+        if self.actuator_gain != 1.0 {
+            env = Box::new(ActuatorGain::new(env, self.actuator_gain)?);
         }
         if self.actuator_noise > 0.0 {
             env = Box::new(ActuatorNoise::new(env, self.actuator_noise)?);

@@ -177,6 +177,61 @@ impl Env for ActuatorNoise {
     }
 }
 
+/// The motor delivers `gain` × the protagonist's command (a weakened or miscalibrated actuator:
+/// 0.8 = the motor gives 80 % of what is asked), before the environment clips it. The applied
+/// action the step reports is the scaled one. Deterministic, so it needs no random stream.
+pub struct ActuatorGain {
+    inner: Box<dyn Env>,
+    gain: f64,
+    action: Vec<f64>,
+}
+
+impl ActuatorGain {
+    pub fn new(inner: Box<dyn Env>, gain: f64) -> Result<Self, EnvError> {
+        check_std("actuator_gain", gain)?;
+        let action = vec![0.0; inner.spec().action_dim];
+        Ok(ActuatorGain {
+            inner,
+            gain,
+            action,
+        })
+    }
+}
+
+impl Env for ActuatorGain {
+    fn spec(&self) -> &EnvSpec {
+        self.inner.spec()
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
+        self.inner.reset(seed)
+    }
+
+    fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
+        check_action("protagonist", protagonist, self.action.len())?;
+        for (a, &p) in self.action.iter_mut().zip(protagonist) {
+            *a = self.gain * p;
+        }
+        self.inner.step(&self.action, adversary)
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.inner.set_state(state)
+    }
+
+    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+        self.inner.set_difficulty(difficulty)
+    }
+
+    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+        self.inner.set_external_force(force)
+    }
+}
+
 /// An external force `impact.torque` on the steps of `impact` (counted from the reset), through
 /// [`Env::set_external_force`]: it bypasses the actuator, so it is neither clipped nor in the
 /// action cost. An environment that takes no external force refuses the wrapper when it is built.

@@ -32,6 +32,9 @@ pub struct AttackSettings {
     /// Where the attacker's run goes.
     pub out: PathBuf,
     pub quiet: bool,
+    /// Worker threads of the attacker's training (None: the run's own). One worker makes the
+    /// attack, and so the robustness card's exploitability, repeat bit for bit.
+    pub workers: Option<usize>,
 }
 
 /// Returns of the protagonist without an adversary, against its own co-trained adversary (if it
@@ -58,6 +61,7 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         freeze_protagonist: true,
         episodes: s.episodes,
         seed: s.seed,
+        workers: s.workers.unwrap_or(run_cfg.workers),
         ..run_cfg.clone()
     }
 }

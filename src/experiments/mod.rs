@@ -7,5 +7,6 @@ pub mod figures;
 pub mod plot;
 pub mod recover;
 pub mod reproduce;
+pub mod robustness;
 pub mod stats;
 pub mod sweep;

@@ -115,6 +115,29 @@ pub fn stacked_charts(path: &std::path::Path, charts: &[Chart]) -> anyhow::Resul
     root.present().map_err(|e| plot_err(path, e))
 }
 
+/// Width and height of one panel of a [`grid_charts`] PNG, in pixels.
+pub const GRID_PANEL: (u32, u32) = (560, 340);
+
+/// Several charts in a grid of `columns` columns (row by row), e.g. the robustness card's one
+/// panel per test. Why a grid: a dozen stacked full-width panels make an image too tall to read.
+pub fn grid_charts(path: &std::path::Path, charts: &[Chart], columns: usize) -> anyhow::Result<()> {
+    if charts.is_empty() {
+        bail!("grid chart {}: no charts given", path.display());
+    }
+    let ranges = charts.iter().map(validate).collect::<Result<Vec<_>>>()?;
+    ensure_font()?;
+    let columns = columns.clamp(1, charts.len());
+    let rows = charts.len().div_ceil(columns);
+    let (w, h) = (GRID_PANEL.0 * columns as u32, GRID_PANEL.1 * rows as u32);
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let panels = root.split_evenly((rows, columns));
+    for ((panel, chart), r) in panels.iter().zip(charts).zip(ranges) {
+        draw_chart(panel, chart, r).map_err(|e| plot_err(path, e))?;
+    }
+    root.present().map_err(|e| plot_err(path, e))
+}
+
 /// Pixel size of a [`stacked_charts`] image with `n` panels.
 pub fn stacked_size(n: usize) -> (u32, u32) {
     let h = PANEL_HEIGHT.saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));

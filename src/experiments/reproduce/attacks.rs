@@ -40,6 +40,7 @@ pub(super) fn best_response(c: &mut Ctx<'_>) -> Result<()> {
                         eval_seed: EVAL_SEED,
                         out: out.clone(),
                         quiet: true,
+                        workers: None,
                     },
                     stop,
                 )

@@ -57,6 +57,31 @@ pub fn difference(a: &[f64], b: &[f64]) -> Difference {
     }
 }
 
+/// Paired difference of `a` and `b` (a − b), each a value per seed: pairs are the seeds both
+/// have, the difference is the mean of the per-seed differences and its 95 % interval is the
+/// paired t-interval. Why paired: both values of a seed were measured on the same evaluation
+/// start states (and for training methods, from the same seed), so the seed's own luck cancels
+/// and the interval is narrower than [`difference`]'s for the same data. No interval with
+/// fewer than [`MIN_SEEDS`] pairs.
+pub fn paired_difference(a: &[(u64, f64)], b: &[(u64, f64)]) -> Difference {
+    let pairs: Vec<(f64, f64)> = a
+        .iter()
+        .filter_map(|&(seed, x)| b.iter().find(|(s, _)| *s == seed).map(|&(_, y)| (x, y)))
+        .collect();
+    let a_values: Vec<f64> = pairs.iter().map(|p| p.0).collect();
+    let b_values: Vec<f64> = pairs.iter().map(|p| p.1).collect();
+    let diffs: Vec<f64> = pairs.iter().map(|(x, y)| x - y).collect();
+    let (diff, half) = crate::experiments::stats::mean_ci95(&diffs);
+    Difference {
+        a: mean(&a_values),
+        b: mean(&b_values),
+        diff,
+        ci95: (diffs.len() >= MIN_SEEDS).then_some((diff - half, diff + half)),
+        a_values,
+        b_values,
+    }
+}
+
 impl Difference {
     /// Seeds i for which AR-A3C's value beats A3C's of the same seed, out of the seeds both have.
     pub fn seeds_better(&self, higher_is_better: bool) -> (usize, usize) {
@@ -169,6 +194,23 @@ pub(super) fn write_claims(report: &mut String, claims: &[Claim]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn paired_difference_pairs_by_seed_and_cancels_the_seed() {
+        // Seed effects of ±100 that both groups share cancel: the interval is tight.
+        let a = [(0, 110.0), (1, -90.0), (2, 10.0), (3, 50.0)];
+        let b = [(3, 40.0), (1, -100.0), (0, 100.0), (2, 1.0), (7, 5.0)];
+        let d = paired_difference(&a, &b);
+        assert_eq!(d.a_values, vec![110.0, -90.0, 10.0, 50.0]);
+        assert_eq!(d.b_values, vec![100.0, -100.0, 1.0, 40.0]);
+        assert!((d.diff - 9.75).abs() < 1e-12);
+        let (lo, hi) = d.ci95.unwrap();
+        assert!(lo > 8.0 && hi < 11.5, "{lo} {hi}");
+        assert_eq!(verdict(&d, true), "held");
+        let same = paired_difference(&a, &a);
+        assert_eq!((same.diff, same.ci95), (0.0, Some((0.0, 0.0))));
+        assert!(paired_difference(&a[..1], &b).ci95.is_none());
+    }
 
     #[test]
     fn one_seed_gives_no_interval_and_no_verdict() {

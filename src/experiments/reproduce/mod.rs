@@ -14,10 +14,13 @@
 mod attacks;
 mod claims;
 mod impact;
+mod study;
 mod sweeps;
 mod training;
 
-pub use claims::{difference, Difference};
+pub use study::{study, Method, StudySettings, METHODS};
+
+pub use claims::{difference, paired_difference, Difference};
 
 use crate::env::perturb::Impact;
 use crate::env::registry;
@@ -136,26 +139,39 @@ fn cached<T: Serialize + for<'de> Deserialize<'de>>(
     key: serde_json::Value,
     compute: impl FnOnce() -> Result<T>,
 ) -> Result<T> {
+    cached_json(s.quiet, path, key, compute)
+}
+
+/// [`cached`] for any caller (the robustness card and study): `quiet` silences the note that
+/// a stale result is recomputed.
+pub(crate) fn cached_json<T: Serialize + for<'de> Deserialize<'de>>(
+    quiet: bool,
+    path: &Path,
+    key: serde_json::Value,
+    compute: impl FnOnce() -> Result<T>,
+) -> Result<T> {
     if let Ok(text) = std::fs::read_to_string(path) {
         match serde_json::from_str::<CacheEntry<T>>(&text) {
             Ok(entry) if entry.key == key => return Ok(entry.value),
-            _ => say(
-                s,
-                &format!(
-                    "  {} was computed with other settings or policies: recomputing",
-                    path.display()
-                ),
+            _ if !quiet => eprintln!(
+                "  {} was computed with other settings or policies: recomputing",
+                path.display()
             ),
+            _ => {}
         }
     }
     let value = compute()?;
     let entry = CacheEntry { key, value };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     write_atomic(path, serde_json::to_string_pretty(&entry)?.as_bytes())?;
     Ok(entry.value)
 }
 
 /// A digest of a run's policy file: cached results name the exact policies they measured.
-fn fingerprint(dir: &Path) -> Result<String> {
+pub(crate) fn fingerprint(dir: &Path) -> Result<String> {
     let path = dir.join(policy::POLICY_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
     Ok(policy::sha256_hex(&bytes))

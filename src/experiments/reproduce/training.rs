@@ -4,8 +4,8 @@
 use super::*;
 
 /// Trains one run, reusing it when finished and resuming it when interrupted.
-fn ensure_trained(
-    s: &ReproduceSettings,
+pub(super) fn ensure_trained(
+    quiet: bool,
     cfg: TrainConfig,
     dir: &Path,
     stop: &AtomicBool,
@@ -34,7 +34,7 @@ fn ensure_trained(
     let opts = RunOptions {
         out: dir.to_path_buf(),
         resume,
-        quiet: s.quiet,
+        quiet,
         log_json: false,
     };
     let summary = run::train_run(cfg, &opts, stop)?;
@@ -61,7 +61,7 @@ pub(super) fn training(c: &mut Ctx<'_>) -> Result<()> {
             let dir = run_dir(s, algo, seed);
             summaries.push((
                 algo,
-                ensure_trained(s, run_config(s, algo, seed), &dir, stop)?,
+                ensure_trained(s.quiet, run_config(s, algo, seed), &dir, stop)?,
             ));
         }
     }

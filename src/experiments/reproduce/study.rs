@@ -1,0 +1,279 @@
+//! `ara3c reproduce --study robustness`: every training method at equal environment steps over
+//! several seeds, each run measured by the robustness card, written as cards, figures and
+//! `REPORT.md` with paired 95 % intervals against A3C and against domain randomisation.
+//!
+//! Why a table of methods: a method is a name and a TOML overlay over the training defaults,
+//! so adding one is one row, and every method gets the same seeds, episodes, card and report.
+//! Equal environment steps: every method trains the same number of episodes, and a pendulum
+//! episode is always `time_limit` steps (it never terminates early); the report prints each
+//! method's measured steps so a method that changed that would show.
+//!
+//! Resumable as `reproduce` is: finished runs are reused, interrupted ones resume, and each
+//! run's card is cached under a key of the card's version, its settings and the policy's
+//! fingerprint.
+
+use super::training::ensure_trained;
+use super::*;
+use crate::experiments::robustness::{self, Card, CardSettings, PolicyCard, CARD_VERSION};
+
+/// A training method of the study: its name and its changes to the training defaults.
+pub struct Method {
+    pub name: &'static str,
+    /// TOML over [`TrainConfig::default`] (`seed` and `episodes` are set per run).
+    pub overlay: &'static str,
+    /// One line for the report.
+    pub about: &'static str,
+}
+
+/// The methods, in report order. The first is the baseline every method is paired against,
+/// with `dr` (when present) as the second baseline.
+pub const METHODS: &[Method] = &[
+    Method {
+        name: "a3c",
+        overlay: r#"algo = "a3c""#,
+        about: "plain A3C, no adversary (the baseline users compare against)",
+    },
+    Method {
+        name: "ar-a3c",
+        overlay: r#"algo = "ar-a3c"
+difficulty = 0.2
+curriculum = "constant"
+schedule = "simultaneous""#,
+        about: "AR-A3C at the paper's settings: D = 0.2, constant, simultaneous updates",
+    },
+    Method {
+        name: "ar-a3c-linear",
+        overlay: r#"algo = "ar-a3c"
+difficulty = 0.6
+difficulty_start = 0.0
+curriculum = "linear""#,
+        about: "AR-A3C with D rising linearly from 0 to 0.6 (best in docs/results.md)",
+    },
+    // PLACEHOLDERS: the methods of issue 9 §2, enabled at merge once their config fields exist
+    // (the field names below are a guess; replace them with the real ones).
+    // Method { name: "dr", overlay: r#"algo = "a3c"
+    // [randomize]
+    // m = [0.5, 2.0]"#, about: "domain randomisation of the physics, no adversary" },
+    // Method { name: "ar-a3c+dr", overlay: "…", about: "AR-A3C with domain randomisation" },
+    // Method { name: "adaptive", overlay: "…", about: "AR-A3C, D adapted to a return band" },
+    // Method { name: "population", overlay: "…", about: "AR-A3C with a population of adversaries (RAP)" },
+    // Method { name: "pr-mdp", overlay: "…", about: "probabilistic action-robust MDP, α = 0.1" },
+    // Method { name: "nr-mdp", overlay: "…", about: "noisy action-robust MDP, α = 0.1" },
+];
+
+/// The two baselines of the report's paired intervals.
+const BASELINES: [&str; 2] = ["a3c", "dr"];
+
+/// What the study runs.
+#[derive(Clone, Debug)]
+pub struct StudySettings {
+    pub out: PathBuf,
+    pub seeds: usize,
+    /// Training episodes per run, the same for every method.
+    pub episodes: usize,
+    pub card: CardSettings,
+    /// Changes to the training defaults under every method's overlay (e.g. `workers = 1`).
+    pub base: TrainConfig,
+    pub quiet: bool,
+}
+
+impl StudySettings {
+    /// The study as the issue asks: 8 seeds, the default episode count, the full card.
+    pub fn full(out: PathBuf, seeds: usize) -> Self {
+        StudySettings {
+            out,
+            seeds,
+            episodes: TrainConfig::default().episodes,
+            card: CardSettings::default(),
+            base: TrainConfig::default(),
+            quiet: false,
+        }
+    }
+
+    /// A reduced study for tests: fewer training episodes, a lighter card.
+    pub fn quick(out: PathBuf, seeds: usize) -> Self {
+        StudySettings {
+            episodes: 1000,
+            card: CardSettings {
+                episodes: 3,
+                seed: 0,
+                attack_episodes: 200,
+            },
+            ..Self::full(out, seeds)
+        }
+    }
+}
+
+/// The training config of `method` for `seed`.
+pub fn method_config(s: &StudySettings, m: &Method, seed: usize) -> Result<TrainConfig> {
+    let overlay: toml::Table = toml::from_str(m.overlay)
+        .map_err(|e| anyhow::anyhow!("method {}: {}", m.name, e.message()))?;
+    let mut cfg = s
+        .base
+        .with_overrides(overlay)
+        .with_context(|| format!("method {}", m.name))?;
+    cfg.seed = seed as u64;
+    cfg.episodes = s.episodes;
+    cfg.validate().with_context(|| format!("method {}", m.name))?;
+    Ok(cfg)
+}
+
+fn study_run_dir(s: &StudySettings, m: &Method, seed: usize) -> PathBuf {
+    s.out.join("runs").join(format!("{}-seed{seed}", m.name))
+}
+
+/// Runs the study into `s.out`; returns the report's path.
+pub fn study(s: &StudySettings, stop: &AtomicBool) -> Result<PathBuf> {
+    if s.seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    std::fs::create_dir_all(&s.out)
+        .with_context(|| format!("cannot create {}", s.out.display()))?;
+    let env = s.base.env.clone();
+    let battery = robustness::battery(&env)?;
+    let total = METHODS.len() * s.seeds;
+    let mut cards: Vec<PolicyCard> = vec![];
+    for (i, (m, seed)) in METHODS
+        .iter()
+        .flat_map(|m| (0..s.seeds).map(move |k| (m, k)))
+        .enumerate()
+    {
+        if stop.load(Ordering::Relaxed) {
+            bail!("interrupted; run the same command again to continue");
+        }
+        let dir = study_run_dir(s, m, seed);
+        if !s.quiet {
+            eprintln!("[{}/{total}] {} seed {seed}: training", i + 1, m.name);
+        }
+        ensure_trained(s.quiet, method_config(s, m, seed)?, &dir, stop)?;
+        if !s.quiet {
+            eprintln!("[{}/{total}] {} seed {seed}: robustness card", i + 1, m.name);
+        }
+        cards.push(robustness::policy_card_cached(
+            &dir, m.name, &battery, &s.card, &s.out, s.quiet, stop,
+        )?);
+    }
+    let baselines: Vec<String> = BASELINES.iter().map(|b| b.to_string()).collect();
+    let card = robustness::assemble(&battery, &s.card, cards, &baselines);
+    card.write(&s.out)?;
+    let path = s.out.join("REPORT.md");
+    write_atomic(&path, report(s, &card).as_bytes())?;
+    Ok(path)
+}
+
+fn metric<'a>(card: &'a Card, method: &str, name: &str) -> Option<&'a robustness::MetricSummary> {
+    card.method(method)?.metrics.iter().find(|m| m.metric == name)
+}
+
+fn cell(card: &Card, method: &str, name: &str) -> String {
+    match metric(card, method, name) {
+        Some(m) => match m.ci95 {
+            Some((lo, hi)) => format!("{:.1} [{:.1}, {:.1}]", m.mean, lo, hi),
+            None => format!("{:.1}", m.mean),
+        },
+        None => "-".into(),
+    }
+}
+
+fn versus(card: &Card, method: &str, baseline: &str, name: &str) -> String {
+    match card.comparison(method, baseline, name) {
+        Some(c) => {
+            let d = &c.difference;
+            match d.ci95 {
+                Some((lo, hi)) => format!("{:+.1} [{:+.1}, {:+.1}] {}", d.diff, lo, hi, c.verdict),
+                None => format!("{:+.1} ({})", d.diff, c.verdict),
+            }
+        }
+        None => "-".into(),
+    }
+}
+
+/// `REPORT.md`: the settings, the per-method table, the paired intervals against each
+/// baseline, the card's own tables and the figure.
+fn report(s: &StudySettings, card: &Card) -> String {
+    let mut o = String::new();
+    let steps: Vec<String> = METHODS
+        .iter()
+        .map(|m| {
+            let st: Vec<String> = unique_in_order(
+                card.policies
+                    .iter()
+                    .filter(|p| p.method == m.name)
+                    .map(|p| p.env_steps.map_or("?".into(), |n| n.to_string())),
+            );
+            format!("{} {}", m.name, st.join("/"))
+        })
+        .collect();
+    let _ = writeln!(
+        o,
+        "# Robustness study\n\nara3c {}; robustness card v{CARD_VERSION}; {} seeds per method; {} training episodes \
+         per run on `{}` (environment steps per run: {}); the card: {} episodes per condition, evaluation seed {}, \
+         best-response attacker {} episodes at D = {}. Intervals are 95% t-intervals across seeds; paired \
+         differences pair each method's seed k with the baseline's seed k. Each run's config is in runs/*/config.toml; \
+         the battery is docs/robustness.md.\n",
+        env!("CARGO_PKG_VERSION"),
+        s.seeds,
+        s.episodes,
+        s.base.env,
+        steps.join(", "),
+        s.card.episodes,
+        s.card.seed,
+        s.card.attack_episodes,
+        robustness::ATTACK_DIFFICULTY
+    );
+    let _ = writeln!(o, "## Methods\n");
+    for m in METHODS {
+        let _ = writeln!(o, "- `{}`: {}.", m.name, m.about);
+    }
+    let _ = writeln!(
+        o,
+        "\n## Per method\n\nMean [95% CI across seeds]. Clean return, card score and worst case: higher is better; \
+         exploitability (return lost to a fresh best-response attacker) and wall time: lower is better.\n\n\
+         | method | seeds | clean return | card score | worst case | exploitability | wall s |\n|---|---|---|---|---|---|---|"
+    );
+    for m in METHODS {
+        let runs = card.method(m.name).map_or(0, |x| x.runs);
+        let _ = writeln!(
+            o,
+            "| {} | {runs} | {} | {} | {} | {} | {} |",
+            m.name,
+            cell(card, m.name, "clean"),
+            cell(card, m.name, "score"),
+            cell(card, m.name, "worst"),
+            cell(card, m.name, "exploitability"),
+            cell(card, m.name, "wall seconds")
+        );
+    }
+    for b in BASELINES {
+        let _ = writeln!(o, "\n## Against {b} (paired by seed)\n");
+        if card.method(b).is_none() {
+            let _ = writeln!(
+                o,
+                "`{b}` is not in this study yet (its row in `METHODS` is a placeholder): no comparison.\n"
+            );
+            continue;
+        }
+        let _ = writeln!(
+            o,
+            "method − {b}, mean [95% CI] and verdict (better/worse: the interval excludes 0).\n\n\
+             | method | clean return | card score | worst case | exploitability |\n|---|---|---|---|---|"
+        );
+        for m in METHODS.iter().filter(|m| m.name != b) {
+            let _ = writeln!(
+                o,
+                "| {} | {} | {} | {} | {} |",
+                m.name,
+                versus(card, m.name, b, "clean"),
+                versus(card, m.name, b, "score"),
+                versus(card, m.name, b, "worst"),
+                versus(card, m.name, b, "exploitability")
+            );
+        }
+    }
+    let _ = writeln!(
+        o,
+        "\n## The card\n\n![robustness card](card.png)\n\n{}\nData: card.json, conditions.csv; each run's card in policies/, its attacker in attacks/.",
+        card.markdown()
+    );
+    o
+}
