@@ -323,7 +323,11 @@ fn actuator_gain_scales_the_applied_command_and_is_off_at_one() {
         actuator_gain: -0.1,
         ..Default::default()
     };
-    assert!(bad.validate().unwrap_err().to_string().contains("actuator_gain"));
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("actuator_gain"));
     // Old config files (no actuator_gain key) read as a healthy motor.
     let old: Perturbations = toml::from_str("obs_noise = 0.1").unwrap();
     assert_eq!(old.actuator_gain, 1.0);

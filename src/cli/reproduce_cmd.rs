@@ -78,7 +78,10 @@ pub fn run_reproduce(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
 }
 
 fn run_study(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let out = cmd.out.clone().unwrap_or_else(|| PathBuf::from("robustness"));
+    let out = cmd
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("robustness"));
     let seeds = cmd.seeds.unwrap_or(8);
     let mut s = if cmd.quick {
         StudySettings::quick(out, seeds)

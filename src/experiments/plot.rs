@@ -322,6 +322,53 @@ fn title_size<DB: DrawingBackend>(
         .unwrap_or(11)
 }
 
+/// The corner of the plot where the legend covers the fewest data points (upper right when
+/// tied), so that it hides no curve where a free corner exists.
+fn legend_corner(chart: &Chart, ((x0, x1), (y0, y1)): (Range, Range)) -> SeriesLabelPosition {
+    // The legend's box, as fractions of the plot: about 45 % wide and 12 % high per line.
+    let (w, h) = (0.45, (0.08 * chart.series.len() as f64 + 0.05).min(0.6));
+    let corners = [
+        (
+            SeriesLabelPosition::UpperRight,
+            (1.0 - w, 1.0),
+            (1.0 - h, 1.0),
+        ),
+        (SeriesLabelPosition::UpperLeft, (0.0, w), (1.0 - h, 1.0)),
+        (SeriesLabelPosition::LowerRight, (1.0 - w, 1.0), (0.0, h)),
+        (SeriesLabelPosition::LowerLeft, (0.0, w), (0.0, h)),
+    ];
+    let inside = |(fx, fy): (f64, f64), (ax, bx): (f64, f64), (ay, by): (f64, f64)| {
+        fx >= ax && fx <= bx && fy >= ay && fy <= by
+    };
+    let mut best = (usize::MAX, SeriesLabelPosition::UpperRight);
+    for (pos, xs, ys) in corners {
+        let mut hits = 0;
+        for s in &chart.series {
+            // Each segment sampled at a few points, so a line crossing the box counts.
+            for (wx, wy) in s.x.windows(2).zip(s.y.windows(2)) {
+                let ((xa, xb), (ya, yb)) = ((wx[0], wx[1]), (wy[0], wy[1]));
+                for t in [0.0, 0.25, 0.5, 0.75, 1.0] {
+                    let (x, y) = (xa + t * (xb - xa), ya + t * (yb - ya));
+                    let f = ((x - x0) / (x1 - x0), (y - y0) / (y1 - y0));
+                    if f.0.is_finite() && f.1.is_finite() && inside(f, xs, ys) {
+                        hits += 1;
+                    }
+                }
+            }
+            if s.x.len() == 1 {
+                let f = ((s.x[0] - x0) / (x1 - x0), (s.y[0] - y0) / (y1 - y0));
+                if inside(f, xs, ys) {
+                    hits += 1;
+                }
+            }
+        }
+        if hits < best.0 {
+            best = (hits, pos);
+        }
+    }
+    best.1
+}
+
 fn draw_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     chart: &Chart,
@@ -393,7 +440,7 @@ fn draw_chart<DB: DrawingBackend>(
 
     if chart.series.len() > 1 {
         ctx.configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(legend_corner(chart, ((x0, x1), (y0, y1))))
             .label_font((FAMILY, 14))
             .background_style(WHITE.mix(0.85))
             .border_style(RGBColor(160, 160, 160))

@@ -140,21 +140,62 @@ pub struct Condition {
     pub impulse: Option<Impulse>,
 }
 
-/// The tests in figure order: name, category, axis label.
-pub const GROUPS: &[(&str, Category, &str)] = &[
-    ("mass", Category::ParameterShifts, "m / nominal"),
-    ("length", Category::ParameterShifts, "length / nominal"),
-    ("gravity", Category::ParameterShifts, "g / nominal"),
-    ("damping", Category::ParameterShifts, "damping (N m s/rad)"),
-    ("friction", Category::ParameterShifts, "friction (N m)"),
-    ("joint", Category::ParameterShifts, "combination"),
-    ("random torque", Category::Disturbances, "D"),
-    ("inverse force", Category::Disturbances, "D"),
-    ("impulse", Category::Disturbances, "torque (N m)"),
-    ("observation noise", Category::SensingActuation, "std"),
-    ("observation delay", Category::SensingActuation, "steps"),
-    ("action delay", Category::SensingActuation, "steps"),
-    ("actuator gain", Category::SensingActuation, "gain"),
+/// The tests in figure order: name, category, axis label, and where the nominal world (the
+/// clean return) sits on that axis (none for the joint grid, whose axis is a count).
+pub const GROUPS: &[(&str, Category, &str, Option<f64>)] = &[
+    ("mass", Category::ParameterShifts, "m / nominal", Some(1.0)),
+    (
+        "length",
+        Category::ParameterShifts,
+        "length / nominal",
+        Some(1.0),
+    ),
+    (
+        "gravity",
+        Category::ParameterShifts,
+        "g / nominal",
+        Some(1.0),
+    ),
+    (
+        "damping",
+        Category::ParameterShifts,
+        "damping (N m s/rad)",
+        Some(0.0),
+    ),
+    (
+        "friction",
+        Category::ParameterShifts,
+        "friction (N m)",
+        Some(0.0),
+    ),
+    ("joint", Category::ParameterShifts, "combination", None),
+    ("random torque", Category::Disturbances, "D", Some(0.0)),
+    ("inverse force", Category::Disturbances, "D", Some(0.0)),
+    ("impulse", Category::Disturbances, "torque (N m)", Some(0.0)),
+    (
+        "observation noise",
+        Category::SensingActuation,
+        "std",
+        Some(0.0),
+    ),
+    (
+        "observation delay",
+        Category::SensingActuation,
+        "steps",
+        Some(0.0),
+    ),
+    (
+        "action delay",
+        Category::SensingActuation,
+        "steps",
+        Some(0.0),
+    ),
+    (
+        "actuator gain",
+        Category::SensingActuation,
+        "gain",
+        Some(1.0),
+    ),
 ];
 
 /// The battery of one environment.
@@ -210,7 +251,11 @@ pub fn battery(env: &str) -> Result<Battery> {
         impulse: None,
     };
     let shifts = Category::ParameterShifts;
-    for (group, key, value) in [("mass", "m", m), ("length", "length", length), ("gravity", "g", g)] {
+    for (group, key, value) in [
+        ("mass", "m", m),
+        ("length", "length", length),
+        ("gravity", "g", g),
+    ] {
         for f in scale_factors() {
             let mut c = base(shifts, group, format!("×{f:.2}"), f);
             c.physics.set(key, value * f);
@@ -288,7 +333,12 @@ pub fn battery(env: &str) -> Result<Battery> {
         out.push(c);
     }
     for gain in ACTUATOR_GAIN {
-        let mut c = base(sense, "actuator gain", format!("{:.0} %", gain * 100.0), gain);
+        let mut c = base(
+            sense,
+            "actuator gain",
+            format!("{:.0} %", gain * 100.0),
+            gain,
+        );
         c.perturb.actuator_gain = gain;
         out.push(c);
     }
@@ -468,7 +518,14 @@ fn condition_returns(
                 let mut one = settings.clone();
                 one.perturb.impact = Some(impulse_of(imp, s.seed, i));
                 let mut env = eval::make_env(&one, actor)?;
-                eval::play_episode(env.as_mut(), actor, &mut opponent(c.adversary), &one, i, None)
+                eval::play_episode(
+                    env.as_mut(),
+                    actor,
+                    &mut opponent(c.adversary),
+                    &one,
+                    i,
+                    None,
+                )
             })
             .collect::<Result<Vec<f64>>>()?,
     };
@@ -702,7 +759,11 @@ pub fn metrics(p: &PolicyCard) -> Vec<(&'static str, Option<f64>, bool)> {
     for c in &p.categories {
         out.push((c.category.label(), Some(c.score.mean), true));
     }
-    out.push(("exploitability", p.exploitability.as_ref().map(|e| e.drop), false));
+    out.push((
+        "exploitability",
+        p.exploitability.as_ref().map(|e| e.drop),
+        false,
+    ));
     out.push(("wall seconds", p.wall_seconds, false));
     out
 }
@@ -711,7 +772,11 @@ fn verdict(d: &Difference, higher_is_better: bool) -> String {
     match d.ci95 {
         None => "no interval (fewer than 2 paired seeds)".into(),
         Some((lo, hi)) => {
-            let (lo, hi) = if higher_is_better { (lo, hi) } else { (-hi, -lo) };
+            let (lo, hi) = if higher_is_better {
+                (lo, hi)
+            } else {
+                (-hi, -lo)
+            };
             if lo > 0.0 {
                 "better".into()
             } else if hi < 0.0 {
@@ -744,8 +809,7 @@ pub fn assemble(
                 .iter()
                 .enumerate()
                 .filter_map(|(k, &name)| {
-                    let values: Vec<f64> =
-                        runs.iter().filter_map(|p| metrics(p)[k].1).collect();
+                    let values: Vec<f64> = runs.iter().filter_map(|p| metrics(p)[k].1).collect();
                     (!values.is_empty()).then(|| {
                         let (mean, half) = mean_ci95(&values);
                         MetricSummary {
@@ -832,7 +896,11 @@ pub fn run_card(
             );
         }
         let cfg = run::read_run_config(&p.run)?;
-        labelled.push((p.label.clone().unwrap_or(cfg.algo.to_string()), cfg.env, &p.run));
+        labelled.push((
+            p.label.clone().unwrap_or(cfg.algo.to_string()),
+            cfg.env,
+            &p.run,
+        ));
     }
     let env = labelled[0].1.clone();
     let battery = battery(&env)?;
@@ -855,7 +923,9 @@ pub fn run_card(
                 run.display()
             );
         }
-        cards.push(policy_card_cached(run, method, &battery, s, out, quiet, stop)?);
+        cards.push(policy_card_cached(
+            run, method, &battery, s, out, quiet, stop,
+        )?);
     }
     let baselines = if baselines.is_empty() {
         vec![labelled[0].0.clone()]
@@ -950,9 +1020,7 @@ impl Card {
                 cats.join(" | "),
                 f1(p.score),
                 f1(p.worst),
-                p.exploitability
-                    .as_ref()
-                    .map_or("-".into(), |e| f1(e.drop))
+                p.exploitability.as_ref().map_or("-".into(), |e| f1(e.drop))
             );
         }
         let names: Vec<&str> = self.methods.iter().map(|m| m.method.as_str()).collect();
@@ -962,7 +1030,7 @@ impl Card {
             names.join(" | "),
             "---|".repeat(names.len())
         );
-        for &(group, cat, _) in GROUPS {
+        for &(group, cat, _, _) in GROUPS {
             let cells: Vec<String> = names
                 .iter()
                 .map(|m| {
@@ -1065,12 +1133,13 @@ impl Card {
     }
 
     /// The figure's panels: one per test, in [`GROUPS`] order, a line per method (the mean over
-    /// its runs) with a 95 % band across runs.
+    /// its runs) with a 95 % band across runs; each line starts from the clean return at the
+    /// nominal world's place on the axis, so the panel shows the fall from nominal.
     pub fn charts(&self) -> Vec<Chart> {
         let names = unique_in_order(self.policies.iter().map(|p| p.method.as_str()));
         GROUPS
             .iter()
-            .filter_map(|&(group, cat, axis)| {
+            .filter_map(|&(group, cat, axis, nominal)| {
                 let idx: Vec<usize> = (0..self.battery.len())
                     .filter(|&i| self.battery[i].group == group)
                     .collect();
@@ -1082,24 +1151,42 @@ impl Card {
                     .map(|m| {
                         let runs: Vec<&PolicyCard> =
                             self.policies.iter().filter(|p| p.method == *m).collect();
+                        // (x, values across runs), the nominal point first, sorted by x.
+                        let mut points: Vec<(f64, Vec<f64>)> = idx
+                            .iter()
+                            .map(|&i| {
+                                (
+                                    self.battery[i].x,
+                                    runs.iter().map(|p| p.conditions[i]).collect(),
+                                )
+                            })
+                            .collect();
+                        if let Some(x) = nominal {
+                            points.push((x, runs.iter().map(|p| p.clean.mean).collect()));
+                        }
+                        points.sort_by(|a, b| a.0.total_cmp(&b.0));
                         let (mut y, mut lo, mut hi) = (vec![], vec![], vec![]);
-                        for &i in &idx {
-                            let v: Vec<f64> = runs.iter().map(|p| p.conditions[i]).collect();
-                            let (mu, half) = mean_ci95(&v);
+                        for (_, v) in &points {
+                            let (mu, half) = mean_ci95(v);
                             y.push(mu);
                             lo.push(mu - half);
                             hi.push(mu + half);
                         }
+                        let n = runs.len();
                         Series {
-                            label: format!("{m} ({} runs)", runs.len()),
-                            x: idx.iter().map(|&i| self.battery[i].x).collect(),
+                            label: format!("{m} ({n} run{})", if n == 1 { "" } else { "s" }),
+                            x: points.iter().map(|p| p.0).collect(),
                             y,
-                            band: (runs.len() >= 2).then_some((lo, hi)),
+                            band: (n >= 2).then_some((lo, hi)),
                         }
                     })
                     .collect();
+                let title = match nominal {
+                    Some(_) => format!("{}: {group} (incl. nominal)", cat.label()),
+                    None => format!("{}: {group}", cat.label()),
+                };
                 Some(Chart {
-                    title: format!("{}: {group}", cat.label()),
+                    title,
                     x_label: axis.into(),
                     y_label: "mean return".into(),
                     series,
@@ -1116,7 +1203,10 @@ impl Card {
             serde_json::to_string_pretty(self)?.as_bytes(),
         )?;
         write_atomic(&out.join("card.md"), self.markdown().as_bytes())?;
-        write_atomic(&out.join("conditions.csv"), self.conditions_csv().as_bytes())?;
+        write_atomic(
+            &out.join("conditions.csv"),
+            self.conditions_csv().as_bytes(),
+        )?;
         plot::grid_charts(&out.join("card.png"), &self.charts(), 3)
     }
 }
@@ -1149,11 +1239,18 @@ mod tests {
         assert_eq!(b.conditions.len(), 64);
         // Every group is in the figure's table, in its category.
         for c in &b.conditions {
-            assert!(GROUPS.iter().any(|&(g, cat, _)| g == c.group && cat == c.category));
+            assert!(GROUPS
+                .iter()
+                .any(|&(g, cat, _, _)| g == c.group && cat == c.category));
         }
         let f = scale_factors();
         assert!((f[0] - 0.5).abs() < 1e-12 && (f[5] - 2.0).abs() < 1e-12);
-        let top_damping = b.conditions.iter().filter(|c| c.group == "damping").last().unwrap();
+        let top_damping = b
+            .conditions
+            .iter()
+            .filter(|c| c.group == "damping")
+            .last()
+            .unwrap();
         assert!((top_damping.x - 0.3).abs() < 1e-12);
         // The same battery every time (the joint grid's seed is fixed), and every world builds.
         assert_eq!(battery("pendulum-v1").unwrap().conditions, b.conditions);
@@ -1169,8 +1266,14 @@ mod tests {
     #[test]
     fn other_environments_are_refused_in_one_line() {
         let e = battery("point-mass").unwrap_err().to_string();
-        assert!(e.contains("no battery for point-mass") && !e.contains('\n'), "{e}");
-        assert!(battery("nope").unwrap_err().to_string().contains("unknown environment"));
+        assert!(
+            e.contains("no battery for point-mass") && !e.contains('\n'),
+            "{e}"
+        );
+        assert!(battery("nope")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown environment"));
     }
 
     #[test]

@@ -163,8 +163,7 @@ pub(crate) fn cached_json<T: Serialize + for<'de> Deserialize<'de>>(
     let value = compute()?;
     let entry = CacheEntry { key, value };
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     write_atomic(path, serde_json::to_string_pretty(&entry)?.as_bytes())?;
     Ok(entry.value)

@@ -114,7 +114,8 @@ pub fn method_config(s: &StudySettings, m: &Method, seed: usize) -> Result<Train
         .with_context(|| format!("method {}", m.name))?;
     cfg.seed = seed as u64;
     cfg.episodes = s.episodes;
-    cfg.validate().with_context(|| format!("method {}", m.name))?;
+    cfg.validate()
+        .with_context(|| format!("method {}", m.name))?;
     Ok(cfg)
 }
 
@@ -147,7 +148,11 @@ pub fn study(s: &StudySettings, stop: &AtomicBool) -> Result<PathBuf> {
         }
         ensure_trained(s.quiet, method_config(s, m, seed)?, &dir, stop)?;
         if !s.quiet {
-            eprintln!("[{}/{total}] {} seed {seed}: robustness card", i + 1, m.name);
+            eprintln!(
+                "[{}/{total}] {} seed {seed}: robustness card",
+                i + 1,
+                m.name
+            );
         }
         cards.push(robustness::policy_card_cached(
             &dir, m.name, &battery, &s.card, &s.out, s.quiet, stop,
@@ -162,7 +167,10 @@ pub fn study(s: &StudySettings, stop: &AtomicBool) -> Result<PathBuf> {
 }
 
 fn metric<'a>(card: &'a Card, method: &str, name: &str) -> Option<&'a robustness::MetricSummary> {
-    card.method(method)?.metrics.iter().find(|m| m.metric == name)
+    card.method(method)?
+        .metrics
+        .iter()
+        .find(|m| m.metric == name)
 }
 
 fn cell(card: &Card, method: &str, name: &str) -> String {
