@@ -1146,6 +1146,24 @@ impl Card {
                 if idx.is_empty() {
                     return None;
                 }
+                // Bands are cut at the runs' own range (plus a tenth of it): with two or three
+                // runs a t-interval is many times wider than the data and would flatten every
+                // line; cut, it still shows where the interval runs off the panel.
+                let mut all: Vec<f64> = self
+                    .policies
+                    .iter()
+                    .flat_map(|p| idx.iter().map(|&i| p.conditions[i]))
+                    .collect();
+                if nominal.is_some() {
+                    all.extend(self.policies.iter().map(|p| p.clean.mean));
+                }
+                let (lo_all, hi_all) = all
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                        (a.min(v), b.max(v))
+                    });
+                let pad = 0.1 * (hi_all - lo_all);
+                let clip = |v: f64| v.clamp(lo_all - pad, hi_all + pad);
                 let series = names
                     .iter()
                     .map(|m| {
@@ -1169,8 +1187,8 @@ impl Card {
                         for (_, v) in &points {
                             let (mu, half) = mean_ci95(v);
                             y.push(mu);
-                            lo.push(mu - half);
-                            hi.push(mu + half);
+                            lo.push(clip(mu - half));
+                            hi.push(clip(mu + half));
                         }
                         let n = runs.len();
                         Series {
