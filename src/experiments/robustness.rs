@@ -597,7 +597,7 @@ pub fn policy_card(
                     .conditions
                     .iter()
                     .zip(&returns)
-                    .filter(|(c, _)| c.category == cat && group.is_none_or(|g| c.group == g))
+                    .filter(|(c, _)| c.category == cat && group.map_or(true, |g| c.group == g))
                     .map(|(_, r)| r)
                     .collect()
             };
@@ -1263,12 +1263,7 @@ mod tests {
         }
         let f = scale_factors();
         assert!((f[0] - 0.5).abs() < 1e-12 && (f[5] - 2.0).abs() < 1e-12);
-        let top_damping = b
-            .conditions
-            .iter()
-            .filter(|c| c.group == "damping")
-            .last()
-            .unwrap();
+        let top_damping = b.conditions.iter().rfind(|c| c.group == "damping").unwrap();
         assert!((top_damping.x - 0.3).abs() < 1e-12);
         // The same battery every time (the joint grid's seed is fixed), and every world builds.
         assert_eq!(battery("pendulum-v1").unwrap().conditions, b.conditions);
