@@ -314,10 +314,15 @@ fn actuator_gain_scales_the_applied_command_and_is_off_at_one() {
     env.reset(Some(3)).unwrap();
     for t in 0..50 {
         let a = (t as f64 * 0.2).sin() * 2.0;
-        let want = plain.step(&[0.7 * a], &[]).unwrap().obs.to_vec();
+        let want = plain.step(&[0.7 * a], &[]).unwrap();
+        let want = (want.obs.to_vec(), want.applied_protagonist.to_vec());
         let got = env.step(&[a], &[]).unwrap();
-        assert_eq!(got.obs, &want[..], "step {t}");
-        assert_eq!(got.applied_protagonist, &[0.7 * a]);
+        // The applied action is the scaled command (as v1 rounds it, to float32).
+        assert_eq!(
+            (got.obs.to_vec(), got.applied_protagonist.to_vec()),
+            want,
+            "step {t}"
+        );
     }
     let bad = Perturbations {
         actuator_gain: -0.1,
