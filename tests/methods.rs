@@ -237,6 +237,7 @@ fn observation_history_is_exact_and_evaluation_stacks_the_same_way() {
             eval_episodes: 2,
             eval_seed: 0,
             policy_choice: None,
+            workers: None,
             quiet: true,
         },
     );

@@ -35,6 +35,9 @@ pub struct AttackSettings {
     /// Where the attacker's run goes.
     pub out: PathBuf,
     pub quiet: bool,
+    /// Worker threads of the attacker's training (None: the run's own). One worker makes the
+    /// attack, and so the robustness card's exploitability, repeat bit for bit.
+    pub workers: Option<usize>,
 }
 
 /// Returns of the protagonist without an adversary, against its own co-trained adversary (if it
@@ -71,6 +74,7 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         // "best" to keep.
         eval_every: 0,
         select_on: crate::run::config::SelectOn::Clean,
+        workers: s.workers.unwrap_or(run_cfg.workers),
         ..run_cfg.clone()
     }
 }
