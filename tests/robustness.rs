@@ -244,7 +244,8 @@ fn the_quick_study_writes_the_report_and_reuses_finished_work() {
         "| ar-a3c-linear | 2 |",
         "## Against a3c (paired by seed)",
         "## Against dr (paired by seed)",
-        "`dr` is not in this study yet",
+        "| dr | 2 |",
+        "| pr-mdp | 2 |",
         "![robustness card](card.png)",
     ] {
         assert!(report.contains(needle), "{needle} missing from\n{report}");
@@ -265,7 +266,7 @@ fn the_quick_study_writes_the_report_and_reuses_finished_work() {
     }
     // Equal environment steps: 60 episodes × 200 steps for every method.
     assert!(
-        report.contains("a3c 12000, ar-a3c 12000, ar-a3c-linear 12000"),
+        report.contains("a3c 12000, ar-a3c 12000, ar-a3c-linear 12000, dr 12000"),
         "{report}"
     );
     // Run again: runs and cards are reused, so the report is the same.
@@ -273,7 +274,11 @@ fn the_quick_study_writes_the_report_and_reuses_finished_work() {
         .unwrap()
         .map(|e| e.unwrap().path())
         .collect();
-    assert_eq!(cards.len(), 6);
+    // One card per method and seed.
+    assert_eq!(
+        cards.len(),
+        2 * ara3c::experiments::reproduce::study::METHODS.len()
+    );
     let stamp = |p: &PathBuf| std::fs::metadata(p).and_then(|m| m.modified()).unwrap();
     let before: Vec<_> = cards.iter().map(stamp).collect();
     ok(&args);

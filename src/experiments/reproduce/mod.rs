@@ -14,7 +14,7 @@
 mod attacks;
 mod claims;
 mod impact;
-mod study;
+pub mod study;
 mod sweeps;
 mod training;
 

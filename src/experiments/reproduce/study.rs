@@ -49,16 +49,62 @@ difficulty_start = 0.0
 curriculum = "linear""#,
         about: "AR-A3C with D rising linearly from 0 to 0.6 (best in docs/results.md)",
     },
-    // PLACEHOLDERS: the methods of issue 9 §2, enabled at merge once their config fields exist
-    // (the field names below are a guess; replace them with the real ones).
-    // Method { name: "dr", overlay: r#"algo = "a3c"
-    // [randomize]
-    // m = [0.5, 2.0]"#, about: "domain randomisation of the physics, no adversary" },
-    // Method { name: "ar-a3c+dr", overlay: "…", about: "AR-A3C with domain randomisation" },
-    // Method { name: "adaptive", overlay: "…", about: "AR-A3C, D adapted to a return band" },
-    // Method { name: "population", overlay: "…", about: "AR-A3C with a population of adversaries (RAP)" },
-    // Method { name: "pr-mdp", overlay: "…", about: "probabilistic action-robust MDP, α = 0.1" },
-    // Method { name: "nr-mdp", overlay: "…", about: "noisy action-robust MDP, α = 0.1" },
+    Method {
+        name: "dr",
+        overlay: r#"algo = "a3c"
+obs_history = 3
+[randomize]
+m = [0.75, 1.5]
+length = [0.8, 1.25]
+damping = [0.0, 0.05]"#,
+        about: "domain randomisation (mass, length, damping drawn per episode, inside the card's range) with 3 stacked observations, no adversary",
+    },
+    Method {
+        name: "ar-a3c+dr",
+        overlay: r#"algo = "ar-a3c"
+curriculum = "linear"
+difficulty_start = 0.0
+difficulty = 0.6
+obs_history = 3
+[randomize]
+m = [0.75, 1.5]
+length = [0.8, 1.25]
+damping = [0.0, 0.05]"#,
+        about: "AR-A3C with the linear curriculum to D = 0.6, combined with the same domain randomisation",
+    },
+    Method {
+        name: "adaptive",
+        overlay: r#"algo = "ar-a3c"
+curriculum = "adaptive"
+difficulty_start = 0.0
+difficulty = 0.8
+adaptive_band = [-400.0, -200.0]
+adaptive_step = 0.005"#,
+        about: "AR-A3C, D raised or lowered to keep the return's moving average in [-400, -200]",
+    },
+    Method {
+        name: "population",
+        overlay: r#"algo = "ar-a3c"
+adversaries = 3
+curriculum = "linear"
+difficulty_start = 0.0
+difficulty = 0.6"#,
+        about: "AR-A3C with a population of 3 adversaries (RAP), D rising linearly to 0.6",
+    },
+    Method {
+        name: "pr-mdp",
+        overlay: r#"algo = "ar-a3c"
+action_robust = "pr"
+alpha = 0.1"#,
+        about: "probabilistic action-robust MDP (Tessler et al. 2019), alpha = 0.1",
+    },
+    Method {
+        name: "nr-mdp",
+        overlay: r#"algo = "ar-a3c"
+action_robust = "nr"
+alpha = 0.1"#,
+        about: "noisy action-robust MDP (Tessler et al. 2019), alpha = 0.1",
+    },
 ];
 
 /// The two baselines of the report's paired intervals.
@@ -284,4 +330,28 @@ fn report(s: &StudySettings, card: &Card) -> String {
         card.markdown()
     );
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_method_is_a_valid_config_with_the_same_step_budget() {
+        let s = StudySettings::quick(PathBuf::from("/nonexistent"), 2);
+        let mut names = vec![];
+        for m in METHODS {
+            let cfg = method_config(&s, m, 1).unwrap();
+            assert_eq!((cfg.seed, cfg.episodes), (1, s.episodes), "{}", m.name);
+            names.push(m.name);
+        }
+        for baseline in BASELINES {
+            assert!(
+                names.contains(&baseline),
+                "baseline {baseline} is not a method"
+            );
+        }
+        let unique = crate::experiments::stats::unique_in_order(names.iter());
+        assert_eq!(unique.len(), names.len(), "method names repeat");
+    }
 }
