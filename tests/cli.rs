@@ -692,3 +692,51 @@ fn resume_of_finished_unstarted_and_edited_runs() {
         stderr(&o)
     );
 }
+
+/// Long commands other than `train` stop on the first SIGTERM too: exit 130, a line saying what
+/// was done, and (for a sweep) the finished points saved.
+#[test]
+fn eval_and_sweep_stop_on_a_signal_with_their_partial_result() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", r]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp.path().join("sweep");
+    for (args, needle) in [
+        (
+            vec!["eval", "--policy", r, "--episodes", "100000000"],
+            "evaluation stopped after",
+        ),
+        (
+            vec![
+                "sweep",
+                "--policy",
+                r,
+                "--param",
+                "m=0.5:2:1000",
+                "--episodes",
+                "2000",
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "sweep stopped after",
+        ),
+    ] {
+        let child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args(&args)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(1500));
+        let pid = child.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        let o = child.wait_with_output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(130), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    assert!(csv.starts_with("policy,group,m,"), "{csv}");
+}

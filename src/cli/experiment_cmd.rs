@@ -94,11 +94,37 @@ pub fn run_sweep(cmd: SweepCmd) -> Result<ExitCode> {
         ProgressStyle::with_template("{bar:30} {pos}/{len} evaluations | ETA {eta}")
             .expect("template"),
     );
-    let points = sweep::run(&mut entries, &cmd.param, |done, total| {
+    let result = sweep::run(&mut entries, &cmd.param, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
-    })?;
+    });
     bar.finish_and_clear();
+    let (points, partial) = match result {
+        Ok(points) => (points, None),
+        Err(e) => match e.downcast::<sweep::Partial>() {
+            Ok(p) => {
+                let what = p.to_string();
+                (p.points, Some(what))
+            }
+            Err(e) => return Err(e),
+        },
+    };
+    if let Some(what) = partial {
+        // Interrupted: keep what was measured, then exit 130.
+        std::fs::create_dir_all(&cmd.out)
+            .with_context(|| format!("cannot create {}", cmd.out.display()))?;
+        write(
+            &cmd.out.join("sweep.csv"),
+            &sweep::points_csv(&cmd.param.param, &points),
+        )?;
+        return Err(ara3c::interrupt::Interrupted {
+            saved: format!(
+                "{what}; the finished points are in {}",
+                cmd.out.join("sweep.csv").display()
+            ),
+        }
+        .into());
+    }
     let groups = sweep::aggregate(&points);
     let name = &cmd.param.param;
     write(

@@ -11,7 +11,7 @@ use crate::experiments::stats::Stats;
 use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor};
 use crate::run::{self, RunOptions, Summary};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -96,18 +96,49 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         );
     }
     protagonist.global.params = file.protagonist.params.clone();
+    // An attacker run of these settings already in `out` (stopped by a signal, or finished) is
+    // continued or reused: the same command finishes an interrupted attack.
+    let resume = s.out.join(run::CONFIG_FILE).exists()
+        && {
+            let saved = run::read_run_config(&s.out)?;
+            crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
+                format!(
+                    "{} holds an attack with other settings: choose another --out",
+                    s.out.display()
+                )
+            })?;
+            // The frozen protagonist in its checkpoint must be this policy (the run may have been
+            // trained further since): an attack on another version is not continued.
+            let ckpt = s.out.join(policy::CHECKPOINT_FILE);
+            if ckpt.exists() {
+                let saved = policy::load_checkpoint(&ckpt, &cfg, state.clone())?;
+                let frozen = saved.agent(PROTAGONIST).map(|a| &a.global.params);
+                if frozen != Some(&file.protagonist.params) {
+                    bail!(
+                    "{} holds an attack on another version of this policy: delete it or choose another --out",
+                    s.out.display()
+                );
+                }
+            }
+            true
+        };
     let opts = RunOptions {
         out: s.out.clone(),
-        resume: false,
+        resume,
         quiet: s.quiet,
         log_json: false,
     };
-    let training = run::train_run_from(cfg.clone(), &opts, stop, Some(state))?;
+    let training = run::train_run_from(cfg.clone(), &opts, stop, (!resume).then_some(state))?;
     if training.interrupted {
-        bail!(
-            "the attack was interrupted; its run is in {} (resume with ara3c train --resume)",
-            s.out.display()
-        );
+        return Err(crate::interrupt::Interrupted {
+            saved: format!(
+                "the attack stopped after {} of {} attacker episodes, checkpoint saved in {}; run the same command again to continue",
+                training.episodes_finished,
+                training.episodes_planned,
+                s.out.display()
+            ),
+        }
+        .into());
     }
 
     // The attack's training curve: the frozen protagonist's return as the attacker learns.

@@ -187,9 +187,25 @@ pub fn evaluate(
         bail!("--episodes must be at least 1");
     }
     let mut env = make_env(settings, protagonist)?;
-    let returns = (0..settings.episodes)
-        .map(|i| play_episode(env.as_mut(), protagonist, opponent, settings, i, None))
-        .collect::<Result<Vec<f64>>>()?;
+    let mut returns = Vec::with_capacity(settings.episodes);
+    for i in 0..settings.episodes {
+        // Ctrl-C / SIGTERM: stop between episodes, saying what was measured so far.
+        crate::interrupt::check(|| match Stats::of(&returns) {
+            Some(st) => format!(
+                "evaluation stopped after {i} of {} episodes (mean return so far {:.1})",
+                settings.episodes, st.mean
+            ),
+            None => "evaluation stopped before its first episode ended".to_string(),
+        })?;
+        returns.push(play_episode(
+            env.as_mut(),
+            protagonist,
+            opponent,
+            settings,
+            i,
+            None,
+        )?);
+    }
     let stats =
         Stats::of(&returns).ok_or_else(|| anyhow::anyhow!("an episode's return is not finite"))?;
     Ok(EvalReport { returns, stats })

@@ -109,6 +109,12 @@ pub fn recover(
     let mut recovery_seconds = vec![];
     let mut returns = vec![];
     for ep in 0..s.episodes {
+        crate::interrupt::check(|| {
+            format!(
+                "recovery measurement stopped after {ep} of {} episodes",
+                s.episodes
+            )
+        })?;
         let mut trace = Vec::with_capacity(steps);
         returns.push(eval::play_episode(
             env.as_mut(),

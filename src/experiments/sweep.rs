@@ -131,7 +131,17 @@ pub struct Point {
     pub stats: Stats,
 }
 
-/// Evaluates every entry at every value; `progress` is called after each point.
+/// A sweep stopped by Ctrl-C / SIGTERM: the points finished before the stop, for the caller to
+/// save (a partial result is never cached as if it were whole).
+#[derive(Debug, thiserror::Error)]
+#[error("sweep stopped after {} of {total} points", points.len())]
+pub struct Partial {
+    pub points: Vec<Point>,
+    pub total: usize,
+}
+
+/// Evaluates every entry at every value; `progress` is called after each point. A stop request
+/// ends it with a [`Partial`] error holding the finished points.
 pub fn run(
     entries: &mut [Entry],
     spec: &SweepSpec,
@@ -146,7 +156,17 @@ pub fn run(
     for e in entries.iter_mut() {
         for &v in &values {
             let settings = spec.apply(&e.settings, v)?;
-            let report = eval::evaluate(&mut e.actor, &mut e.opponent, &settings)?;
+            let report = match eval::evaluate(&mut e.actor, &mut e.opponent, &settings) {
+                Ok(r) => r,
+                Err(err)
+                    if err
+                        .downcast_ref::<crate::interrupt::Interrupted>()
+                        .is_some() =>
+                {
+                    return Err(Partial { points: out, total }.into());
+                }
+                Err(err) => return Err(err),
+            };
             out.push(Point {
                 label: e.label.clone(),
                 group: e.group.clone(),

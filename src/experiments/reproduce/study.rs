@@ -186,7 +186,10 @@ pub fn study(s: &StudySettings, stop: &AtomicBool) -> Result<PathBuf> {
         .enumerate()
     {
         if stop.load(Ordering::Relaxed) {
-            bail!("interrupted; run the same command again to continue");
+            return Err(crate::interrupt::Interrupted {
+                saved: "run the same command again to continue".into(),
+            }
+            .into());
         }
         let dir = study_run_dir(s, m, seed);
         if !s.quiet {

@@ -40,7 +40,16 @@ fn sweep_stage(
                 });
             }
         }
-        sweep::run(&mut entries, spec, |_, _| {})
+        sweep::run(&mut entries, spec, |_, _| {}).map_err(|e| {
+            match e.downcast::<sweep::Partial>() {
+                // A partial sweep is never cached: the next run measures it whole.
+                Ok(p) => crate::interrupt::Interrupted {
+                    saved: format!("{p}; run the same command again to continue"),
+                }
+                .into(),
+                Err(e) => e,
+            }
+        })
     })?;
     let groups = sweep::aggregate(&points);
     std::fs::write(

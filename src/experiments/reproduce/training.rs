@@ -39,7 +39,10 @@ pub(super) fn ensure_trained(
     };
     let summary = run::train_run(cfg, &opts, stop)?;
     if summary.interrupted {
-        bail!("interrupted; run the same command again to continue");
+        return Err(crate::interrupt::Interrupted {
+            saved: "run the same command again to continue".into(),
+        }
+        .into());
     }
     Ok(summary)
 }
@@ -52,7 +55,10 @@ pub(super) fn training(c: &mut Ctx<'_>) -> Result<()> {
     for algo in ALGOS {
         for seed in 0..s.seeds {
             if stop.load(Ordering::Relaxed) {
-                bail!("interrupted; run the same command again to continue");
+                return Err(crate::interrupt::Interrupted {
+                    saved: "run the same command again to continue".into(),
+                }
+                .into());
             }
             say(
                 s,
