@@ -81,7 +81,7 @@ pub fn to_value(kind: Kind, text: &str) -> Result<toml::Value, String> {
             t.parse::<u64>()
                 .ok()
                 .and_then(|n| i64::try_from(n).ok())
-                .ok_or_else(|| format!("`{t}` is not a whole number >= 0"))?,
+                .ok_or_else(|| format!("`{t}` is not a whole number in 0..={}", i64::MAX))?,
         ),
         Kind::Bool => toml::Value::Boolean(match t {
             "" | "true" => true,

@@ -740,3 +740,40 @@ fn eval_and_sweep_stop_on_a_signal_with_their_partial_result() {
     let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
     assert!(csv.starts_with("policy,group,m,"), "{csv}");
 }
+
+/// Found by a review: an adversary trained on another environment, and a seed too large for a
+/// config file, were panics; both are one-line errors now.
+#[test]
+fn mismatched_adversary_and_oversized_seed_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (pend, pm) = (tmp.path().join("pend"), tmp.path().join("pm"));
+    for (dir, env) in [(&pend, "pendulum-v1"), (&pm, "point-mass")] {
+        let o = ara3c(&[
+            "train",
+            "--env",
+            env,
+            "--episodes",
+            "10",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    for (a, b) in [(&pend, &pm), (&pm, &pend)] {
+        let o = ara3c(&[
+            "eval",
+            "--policy",
+            a.to_str().unwrap(),
+            "--adversary",
+            b.to_str().unwrap(),
+            "--episodes",
+            "2",
+        ]);
+        assert_clear_error(&o, "another environment");
+    }
+    let cfg = tmp.path().join("seed.toml");
+    std::fs::write(&cfg, "seed = 18446744073709551615\n").unwrap();
+    let o = ara3c(&["train", "--config", cfg.to_str().unwrap(), "--print-config"]);
+    assert_clear_error(&o, "seed");
+}

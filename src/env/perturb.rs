@@ -242,18 +242,27 @@ impl Perturbations {
 
     /// Sets float field `name` to `value` (what a sweep does); the error lists the float fields.
     pub fn set_float(&mut self, name: &str, value: f64) -> Result<(), EnvError> {
-        match name {
-            "obs_noise" => self.obs_noise = value,
-            "actuator_noise" => self.actuator_noise = value,
-            "actuator_gain" => self.actuator_gain = value,
+        // By the field table, not a list kept here: a new float perturbation is sweepable as
+        // soon as its field is declared.
+        let fields = Self::fields();
+        match fields.iter().find(|f| f.name == name) {
+            Some(f) if f.kind == crate::fields::Kind::Float => {
+                let table = toml::Table::from_iter([(name.to_string(), toml::Value::Float(value))]);
+                *self = self.merged(&table)?;
+                Ok(())
+            }
             _ => {
-                return Err(invalid(
+                let floats: Vec<&str> = fields
+                    .iter()
+                    .filter(|f| f.kind == crate::fields::Kind::Float)
+                    .map(|f| f.name)
+                    .collect();
+                Err(invalid(
                     name,
-                    "not a numeric perturbation (obs_noise, actuator_noise, actuator_gain)",
+                    format!("not a numeric perturbation ({})", floats.join(", ")),
                 ))
             }
         }
-        Ok(())
     }
 
     /// Merges `overrides` (a `[perturb]` table, e.g. from flags) over these perturbations.
@@ -301,6 +310,24 @@ impl Perturbations {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn every_float_field_is_settable_by_name_and_others_are_refused() {
+        let mut p = Perturbations::default();
+        for f in Perturbations::fields() {
+            if f.kind == crate::fields::Kind::Float {
+                p.set_float(f.name, 0.5).unwrap();
+            } else {
+                let err = p.set_float(f.name, 1.0).unwrap_err().to_string();
+                assert!(err.contains("not a numeric perturbation"), "{err}");
+            }
+        }
+        assert_eq!((p.obs_noise, p.actuator_gain), (0.5, 0.5));
+        // Setting does not judge the value; validation (before any wrapping) does.
+        p.set_float("obs_noise", -1.0).unwrap();
+        assert!(p.validate().is_err());
+    }
+
     use super::*;
 
     #[test]

@@ -8,7 +8,6 @@
 
 use super::params::EnvParams;
 use super::perturb::Perturbations;
-use super::{bandit, pendulum, point_mass};
 use super::{Env, EnvError, EnvSpec};
 use crate::fields::Field;
 
@@ -28,8 +27,13 @@ pub struct EnvEntry {
 }
 
 /// Every environment, in the order `ara3c env list` shows them.
-pub const ENVIRONMENTS: &[EnvEntry] =
-    &[pendulum::V1, pendulum::V0, bandit::ENTRY, point_mass::ENTRY];
+// Full paths, so that adding an environment is this one line (and its `mod` line).
+pub const ENVIRONMENTS: &[EnvEntry] = &[
+    super::pendulum::V1,
+    super::pendulum::V0,
+    super::bandit::ENTRY,
+    super::point_mass::ENTRY,
+];
 
 /// The entry called `name`.
 pub fn entry(name: &str) -> Result<&'static EnvEntry, EnvError> {

@@ -95,6 +95,19 @@ pub fn play_episode(
     let mut p_rng = eval_rng(settings.seed, episode, 1);
     let mut a_rng = eval_rng(settings.seed, episode, 2);
     let spec = env.spec();
+    if let Opponent::Trained(adv) = opponent {
+        // An adversary trained on another environment (other sizes) is refused, not run.
+        if adv.obs_dim() != spec.obs_dim || adv.action_dim() != spec.adversary_dim {
+            bail!(
+                "the adversary reads {} observations and writes {} actions, but {} gives {} and takes {} (was it trained on another environment?)",
+                adv.obs_dim(),
+                adv.action_dim(),
+                spec.name,
+                spec.obs_dim,
+                spec.adversary_dim
+            );
+        }
+    }
     let (bound, action_dim, adversary_dim) =
         (spec.adversary_bound, spec.action_dim, spec.adversary_dim);
     let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();

@@ -436,8 +436,9 @@ impl TrainConfig {
     /// flags given on the command line. Serde checks the result as it checks a file: an unknown
     /// key or a value of the wrong type is an error that names the key.
     pub fn with_overrides(&self, overrides: toml::Table) -> Result<Self> {
+        self.check_seed()?;
         let apply = |overrides: toml::Table| -> Result<Self, String> {
-            let mut merged = toml::Table::try_from(self).expect("a TrainConfig always serialises");
+            let mut merged = toml::Table::try_from(self).expect("a checked TrainConfig serialises");
             fields::merge(&mut merged, overrides);
             merged
                 .try_into()
@@ -460,6 +461,7 @@ impl TrainConfig {
 
     /// Checks every field; the error names the first invalid one and says what is allowed.
     pub fn validate(&self) -> Result<()> {
+        self.check_seed()?;
         registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
         registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
         self.perturb
@@ -641,6 +643,21 @@ impl TrainConfig {
     /// Whether an adversary acts and learns in this run.
     pub fn has_adversary(&self) -> bool {
         self.algo == Algo::ArA3c
+    }
+
+    /// TOML integers are signed 64-bit: a larger seed cannot be written into `config.toml`.
+    fn check_seed(&self) -> Result<()> {
+        if self.seed > i64::MAX as u64 {
+            return Err(field_error(
+                "seed",
+                format!(
+                    "{} is too large: at most {} (config files hold signed 64-bit integers)",
+                    self.seed,
+                    i64::MAX
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// This config with the environment's parameters resolved (every default filled in), as a

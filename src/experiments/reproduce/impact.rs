@@ -42,11 +42,15 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
                 .collect();
             times.push(t.iter().sum::<f64>() / t.len() as f64);
         }
-        let n = per_step.len() as f64;
-        let x: Vec<f64> = (0..per_step[0].len()).map(|i| i as f64).collect();
-        let y: Vec<f64> = x
-            .iter()
-            .map(|&i| per_step.iter().map(|p| p[i as usize]).sum::<f64>() / n)
+        // Episodes that end early (a task that terminates) make the seeds' curves differ in
+        // length: the mean at each step is over the seeds still running there.
+        let longest = per_step.iter().map(Vec::len).max().unwrap_or(0);
+        let x: Vec<f64> = (0..longest).map(|i| i as f64).collect();
+        let y: Vec<f64> = (0..longest)
+            .map(|i| {
+                let at: Vec<f64> = per_step.iter().filter_map(|p| p.get(i).copied()).collect();
+                at.iter().sum::<f64>() / at.len() as f64
+            })
             .collect();
         rec_series.push(plot::Series {
             label: algo.to_string(),
