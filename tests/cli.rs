@@ -110,6 +110,15 @@ fn readme_train_then_eval() {
     let o = ara3c(&["train", "--episodes", "60", "--out", d]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("done: 60 episodes"), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(cfg.contains("curriculum = \"adaptive\""), "{cfg}");
+    // `--algo a3c` alone stays plain A3C with the defaults.
+    let o = ara3c(&["train", "--algo", "a3c", "--print-config"]);
+    assert!(
+        stdout(&o).contains("curriculum = \"constant\""),
+        "{}",
+        stdout(&o)
+    );
     for f in [
         "config.toml",
         "progress.csv",
@@ -138,7 +147,8 @@ fn readme_train_then_eval() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stdout(&o).contains("adversary: trained, D = 0.2") && stdout(&o).contains("end_mass=0.04"),
+        // The default trains the robust preset: adaptive D up to 0.8, the run's bound.
+        stdout(&o).contains("adversary: trained, D = 0.8") && stdout(&o).contains("end_mass=0.04"),
         "{}",
         stdout(&o)
     );

@@ -245,7 +245,8 @@ fn plot_draws_curves_and_traces() {
         .skip(1)
         .map(|l| l.split(',').nth(5).unwrap().parse().unwrap())
         .collect();
-    assert!(adv.iter().any(|&x| x != 0.0) && adv.iter().all(|x| x.abs() <= 0.4 + 1e-9));
+    // The default run trains the robust preset: D up to 0.8, so torques within 0.8 × 2 N m.
+    assert!(adv.iter().any(|&x| x != 0.0) && adv.iter().all(|x| x.abs() <= 1.6 + 1e-9));
 }
 
 #[test]

@@ -268,7 +268,7 @@ fn defaults_leave_every_method_off() {
 }
 
 #[test]
-fn presets_paper_is_what_reproduce_trains_and_robust_is_a_curriculum() {
+fn presets_paper_is_what_reproduce_trains_and_robust_is_the_adaptive_curriculum() {
     let paper = presets::preset("paper").unwrap();
     assert_eq!(
         paper,
@@ -282,7 +282,7 @@ fn presets_paper_is_what_reproduce_trains_and_robust_is_a_curriculum() {
             robust.difficulty_start,
             robust.difficulty
         ),
-        (Algo::ArA3c, Curriculum::Linear, 0.0, 0.6)
+        (Algo::ArA3c, Curriculum::Adaptive, 0.0, 0.8)
     );
 }
 
@@ -341,7 +341,14 @@ fn the_command_line_takes_presets_and_the_method_flags() {
     let (code, stdout, _) = run(&["train", "--preset", "robust", "--print-config"]);
     assert_eq!(code, Some(0));
     let cfg = TrainConfig::from_toml_str(&stdout).unwrap();
-    assert_eq!((cfg.curriculum, cfg.difficulty), (Curriculum::Linear, 0.6));
+    assert_eq!(
+        (cfg.curriculum, cfg.difficulty),
+        (Curriculum::Adaptive, 0.8)
+    );
+    // No preset, no config, no --algo a3c: the robust preset is the default.
+    let (_, stdout, _) = run(&["train", "--print-config"]);
+    let default = TrainConfig::from_toml_str(&stdout).unwrap();
+    assert_eq!(default, cfg);
     let (_, stdout, _) = run(&[
         "train",
         "--preset",

@@ -19,7 +19,7 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Start from a named preset: paper (the paper's settings, as `reproduce` uses them) or robust (the recommended robust recipe); --config and flags override it.
+    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the robustness study's winner) or paper (the paper's settings, as `reproduce` uses them); --config and flags override it.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes may change).
@@ -41,7 +41,13 @@ pub struct TrainCmd {
 }
 
 pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let preset = cmd.preset.as_deref().map(presets::preset).transpose()?;
+    // With nothing else said, train the robust default; `--algo a3c` alone stays plain A3C.
+    let plain_a3c = cmd.fields.0.get("algo").and_then(|v| v.as_str()) == Some("a3c");
+    let preset_name = cmd.preset.clone().or_else(|| {
+        (cmd.config.is_none() && cmd.resume.is_none() && !plain_a3c)
+            .then(|| presets::DEFAULT_PRESET.to_string())
+    });
+    let preset = preset_name.as_deref().map(presets::preset).transpose()?;
     let base = match (&cmd.resume, &cmd.config, preset) {
         (Some(dir), _, _) => run::read_run_config(dir)?,
         (None, Some(path), Some(p)) => TrainConfig::from_toml_file_over(&p, path)?,

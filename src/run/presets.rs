@@ -4,11 +4,14 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the current best guess at a robust recipe, AR-A3C with a linear curriculum of D
-//!   from 0 to 0.6 (the only setting that held at 95 % in `docs/results.md`). The robustness
-//!   study (issue 9, section 3) decides the final recipe.
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`, 9 methods × 8 seeds
+//!   at equal steps): AR-A3C with the adaptive difficulty, D kept between 0 and 0.8 so that the
+//!   protagonist's moving-average return stays in [−400, −200]. It had the best clean return and
+//!   card score of all methods, better than A3C and than domain randomisation with 95 % paired
+//!   intervals excluding zero. It is what `ara3c train` trains when no preset, config file or
+//!   `--algo a3c` is given.
 //!
-//! Without a preset, `ara3c train --algo a3c` is plain A3C with the defaults.
+//! `ara3c train --algo a3c` is plain A3C with the defaults (no adversary, no randomisation).
 
 use super::config::TrainConfig;
 use anyhow::{anyhow, Result};
@@ -20,6 +23,10 @@ pub struct Preset {
     pub toml: &'static str,
 }
 
+/// The preset `ara3c train` uses when given none (and no `--config`, `--resume` or
+/// `--algo a3c`).
+pub const DEFAULT_PRESET: &str = "robust";
+
 pub const PRESETS: &[Preset] = &[
     Preset {
         name: "paper",
@@ -29,9 +36,8 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with a linear curriculum of D from 0 to 0.6 (current best guess)",
-        toml:
-            "algo = \"ar-a3c\"\ncurriculum = \"linear\"\ndifficulty_start = 0.0\ndifficulty = 0.6\n",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]): the robustness study's winner, and the default of `ara3c train`",
+        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\n",
     },
 ];
 
