@@ -64,11 +64,12 @@ impl GaussianActor {
     ) {
         let a = self.action_dim;
         let bound: T = c(self.bound);
+        let fast = kernels() == Kernels::Fma;
         let rows = ws.out[0][i * a..(i + 1) * a]
             .iter()
             .zip(&ws.out[1][i * a..(i + 1) * a]);
         for ((m, s), (&zmu, &zsig)) in mu.iter_mut().zip(sigma.iter_mut()).zip(rows) {
-            let head = GaussianHead::of(bound, zmu, zsig);
+            let head = GaussianHead::of(bound, zmu, zsig, fast);
             (*m, *s) = (head.mu, head.sigma);
         }
     }
@@ -169,6 +170,7 @@ impl GaussianActor {
         assert_eq!(actions.len(), n * ad, "actions must be [n][action_dim]");
         assert_eq!(advantages.len(), n, "one advantage per sample");
         let bound: T = c(self.bound);
+        let fast = kernels() == Kernels::Fma;
         let half_ln_2pi: T = c(HALF_LN_2PI);
         let half: T = c(0.5);
         let inv_n = T::one() / c(n as f64);
@@ -185,7 +187,7 @@ impl GaussianActor {
                     sigma,
                     tanh: t,
                     exp_neg_abs: e,
-                } = GaussianHead::of(bound, zmu[j], zs);
+                } = GaussianHead::of(bound, zmu[j], zs, fast);
                 let ln_sigma = sigma.ln();
                 let inv_sigma = one / sigma;
                 let u = (actions[j] - mu) * inv_sigma;
@@ -212,7 +214,8 @@ impl GaussianActor {
     }
 }
 
-/// The actor's output transform, written once for acting, the batch path and the gradient:
+/// The actor's output transform, written once for acting, the batch path and the gradient
+/// (at the `fma` level with the polynomial functions of [`fast`](super::fast), within their bound):
 /// μ = bound·tanh(z_μ), σ = softplus(z_σ) + [`SIGMA_FLOOR`]. It also keeps tanh(z_μ) and e^(−|z_σ|), which the
 /// gradient reuses (softplus' derivative, the sigmoid, shares e^(−|z|)); where they are unused
 /// the compiler drops them.
@@ -225,14 +228,25 @@ struct GaussianHead<T> {
 
 impl<T: Scalar> GaussianHead<T> {
     #[inline(always)]
-    fn of(bound: T, zmu: T, zsig: T) -> Self {
-        let tanh = zmu.tanh();
-        let exp_neg_abs = (-zsig.abs()).exp();
-        GaussianHead {
-            mu: bound * tanh,
-            sigma: softplus_given_exp(zsig, exp_neg_abs) + c(SIGMA_FLOOR),
-            tanh,
-            exp_neg_abs,
+    fn of(bound: T, zmu: T, zsig: T, fast: bool) -> Self {
+        if fast {
+            let tanh = zmu.tanh_fast();
+            let exp_neg_abs = (-zsig.abs()).exp_fast();
+            GaussianHead {
+                mu: bound * tanh,
+                sigma: zsig.max(T::zero()) + exp_neg_abs.ln_1p_unit_fast() + c(SIGMA_FLOOR),
+                tanh,
+                exp_neg_abs,
+            }
+        } else {
+            let tanh = zmu.tanh();
+            let exp_neg_abs = (-zsig.abs()).exp();
+            GaussianHead {
+                mu: bound * tanh,
+                sigma: softplus_given_exp(zsig, exp_neg_abs) + c(SIGMA_FLOOR),
+                tanh,
+                exp_neg_abs,
+            }
         }
     }
 }

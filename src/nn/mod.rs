@@ -28,6 +28,7 @@
 //! pre-activations and activations of a batch; after the first call with a
 //! given batch size nothing is allocated.
 
+pub mod fast;
 mod heads;
 pub mod optim;
 
@@ -39,54 +40,205 @@ use std::str::FromStr;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
-/// Whether the AVX2 builds of the kernels run: the CPU has AVX2 and `ARA3C_NO_SIMD` is not set.
-/// The variable exists to prove (in a test) that both builds give the same numbers.
+/// Which build of the kernels runs. Chosen once per process (see [`kernels`]), or per thread
+/// with [`with_kernels`] (the tests' way of running every level in one process).
+///
+/// Determinism holds per level and CPU feature set: the same level on the same CPU gives the same
+/// numbers every time. The two *exact* levels give the same numbers as each other, bit for bit
+/// (the policy file of a run does not depend on which of them trained it); `fma` does not, which
+/// is why it is a level of its own and not a silent upgrade of `avx2`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Kernels {
+    /// The kernels as written, compiled for the build's baseline target (SSE2 on x86-64).
+    Portable,
+    /// The same code compiled a second time with AVX2 enabled: wider vectors, no FMA, the same
+    /// reduction order, so bit-identical to `Portable`.
+    Avx2,
+    /// AVX2 + fused multiply-add, more accumulators in the dot products and polynomial
+    /// tanh / exp / softplus ([`fast`]). Deterministic with itself; differs from the exact
+    /// levels in the last bits, which training does not notice (tested by convergence).
+    Fma,
+}
+
+impl Kernels {
+    /// Every level, exact ones first.
+    pub const ALL: [Kernels; 3] = [Kernels::Portable, Kernels::Avx2, Kernels::Fma];
+
+    /// The name `ARA3C_KERNELS` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernels::Portable => "portable",
+            Kernels::Avx2 => "avx2",
+            Kernels::Fma => "fma",
+        }
+    }
+
+    /// Whether this CPU can run the level.
+    pub fn available(self) -> bool {
+        match self {
+            Kernels::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            #[cfg(target_arch = "x86_64")]
+            Kernels::Fma => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// Whether the level gives the portable kernels' numbers bit for bit.
+    pub fn exact(self) -> bool {
+        !matches!(self, Kernels::Fma)
+    }
+
+    /// The levels this CPU can run.
+    pub fn available_levels() -> Vec<Kernels> {
+        Kernels::ALL.into_iter().filter(|k| k.available()).collect()
+    }
+
+    /// The level used when nothing is asked for: the fastest this CPU runs (measured:
+    /// docs/performance.md).
+    pub fn default_level() -> Kernels {
+        [Kernels::Fma, Kernels::Avx2]
+            .into_iter()
+            .find(|k| k.available())
+            .unwrap_or(Kernels::Portable)
+    }
+
+    /// The level from the environment: `ARA3C_KERNELS=portable|avx2|fma`, else
+    /// `ARA3C_NO_SIMD` (set: portable; the older switch), else [`Kernels::default_level`].
+    /// A name this CPU cannot run, or an unknown one, is an error.
+    pub fn from_env() -> Result<Kernels, String> {
+        if let Some(v) = std::env::var_os("ARA3C_KERNELS") {
+            let v = v.to_string_lossy();
+            let k: Kernels = v.parse()?;
+            return if k.available() {
+                Ok(k)
+            } else {
+                Err(format!("ARA3C_KERNELS={v}: this CPU cannot run the {v} kernels"))
+            };
+        }
+        if std::env::var_os("ARA3C_NO_SIMD").is_some() {
+            return Ok(Kernels::Portable);
+        }
+        Ok(Kernels::default_level())
+    }
+}
+
+impl fmt::Display for Kernels {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Kernels {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let t = s.trim();
+        Kernels::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(t))
+            .ok_or_else(|| format!("unknown kernels '{s}': valid choices are portable, avx2, fma"))
+    }
+}
+
+thread_local! {
+    static KERNELS_OVERRIDE: std::cell::Cell<Option<Kernels>> = const { std::cell::Cell::new(None) };
+}
+
+/// The level the kernels run at on this thread: a [`with_kernels`] override, else the process's
+/// level, read from the environment once ([`Kernels::from_env`]). A bad `ARA3C_KERNELS` is
+/// reported once on standard error and the default level runs: the kernels cannot return an
+/// error, and `ara3c` checks the variable up front ([`check_kernels_env`]) so that it never gets here.
 #[inline]
-pub fn use_avx2() -> bool {
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ON.get_or_init(|| {
-        #[cfg(target_arch = "x86_64")]
-        let has = std::arch::is_x86_feature_detected!("avx2");
-        #[cfg(not(target_arch = "x86_64"))]
-        let has = false;
-        has && std::env::var_os("ARA3C_NO_SIMD").is_none()
+pub fn kernels() -> Kernels {
+    if let Some(k) = KERNELS_OVERRIDE.with(|o| o.get()) {
+        return k;
+    }
+    static LEVEL: std::sync::OnceLock<Kernels> = std::sync::OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        Kernels::from_env().unwrap_or_else(|e| {
+            eprintln!("warning: {e}; using the {} kernels", Kernels::default_level());
+            Kernels::default_level()
+        })
     })
 }
 
-/// Defines a method `$name` that runs `$imp` compiled for AVX2 (as `$avx`) when [`use_avx2`]
-/// allows, else the portable build of the same `$imp`. Only the vector width differs: no FMA is
-/// enabled and every reduction has a fixed order (`dot`), so both give the same numbers.
-macro_rules! avx2_dispatch {
-    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $imp:ident
+/// Checks `ARA3C_KERNELS` / `ARA3C_NO_SIMD`, so that a command can refuse a bad value in one line
+/// before it trains.
+pub fn check_kernels_env() -> Result<Kernels, String> {
+    Kernels::from_env()
+}
+
+/// Runs `f` with the kernels of this thread at `level` (threads it spawns are not affected).
+/// Panics if the CPU cannot run `level`.
+pub fn with_kernels<R>(level: Kernels, f: impl FnOnce() -> R) -> R {
+    assert!(level.available(), "this CPU cannot run the {level} kernels");
+    struct Restore(Option<Kernels>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            KERNELS_OVERRIDE.with(|o| o.set(self.0));
+        }
+    }
+    let _restore = Restore(KERNELS_OVERRIDE.with(|o| o.replace(Some(level))));
+    f()
+}
+
+/// Whether the AVX2 builds of the kernels run (the `avx2` or `fma` level).
+#[inline]
+pub fn use_avx2() -> bool {
+    kernels() != Kernels::Portable
+}
+
+/// Defines a method `$name` that runs `$imp` at the level [`kernels`] says: `$imp::<false>` as
+/// written (portable), compiled for AVX2 (`$avx`, the same numbers: no FMA is enabled and every
+/// reduction has a fixed order), or `$imp::<true>` compiled for AVX2 + FMA (`$fma`). The const
+/// parameter tells the kernels whether to fuse ([`madd`]).
+macro_rules! kernel_dispatch {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $fma:ident / $imp:ident
         $(<$T:ident: $bound:path>)? (&mut $s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
-        avx2_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $imp [$(<$T: $bound>)?]
+        kernel_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $fma $imp [$($T: $bound)?] [$($T)?]
             [&mut $s] $s [$($arg: $ty),*]);
     };
-    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $imp:ident
+    ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $fma:ident / $imp:ident
         $(<$T:ident: $bound:path>)? (&$s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
-        avx2_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $imp [$(<$T: $bound>)?]
+        kernel_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $fma $imp [$($T: $bound)?] [$($T)?]
             [&$s] $s [$($arg: $ty),*]);
     };
-    (@emit [$($doc:tt)*] [$($vis:tt)*] $name:ident $avx:ident $imp:ident [$($gen:tt)*]
-        [$($recv:tt)*] $s:ident [$($arg:ident: $ty:ty),*]) => {
+    (@emit [$($doc:tt)*] [$($vis:tt)*] $name:ident $avx:ident $fma:ident $imp:ident
+        [$($gen:tt)*] [$($garg:ident)?] [$($recv:tt)*] $s:ident [$($arg:ident: $ty:ty),*]) => {
         $($doc)*
-        $($vis)* fn $name $($gen)* ($($recv)* $(, $arg: $ty)*) {
-            #[cfg(target_arch = "x86_64")]
-            if $crate::nn::use_avx2() {
-                // SAFETY: use_avx2() checked that the CPU supports AVX2.
-                return unsafe { $s.$avx($($arg),*) };
+        $($vis)* fn $name <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+            match $crate::nn::kernels() {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the level is only ever one the CPU runs (`Kernels::available`, checked
+                // by `Kernels::from_env` and `with_kernels`), and Avx2 needs AVX2.
+                $crate::nn::Kernels::Avx2 => unsafe { $s.$avx($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above; Fma needs AVX2 and FMA.
+                $crate::nn::Kernels::Fma => unsafe { $s.$fma($($arg),*) },
+                _ => $s.$imp::<$($garg,)? false>($($arg),*),
             }
-            $s.$imp($($arg),*)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
-        unsafe fn $avx $($gen)* ($($recv)* $(, $arg: $ty)*) {
-            $s.$imp($($arg),*)
+        unsafe fn $avx <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+            $s.$imp::<$($garg,)? false>($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $fma <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+            $s.$imp::<$($garg,)? true>($($arg),*)
         }
     };
 }
-pub(crate) use avx2_dispatch;
+pub(crate) use kernel_dispatch;
+
 
 /// Floating-point element type of parameters and activations (`f32` or `f64`).
 ///
@@ -104,6 +256,13 @@ pub trait Scalar:
     /// product is stored unconditionally. It differs from the select only in the sign of a
     /// zero (−x·0 = −0), which no sum or update can turn into a different non-zero number.
     fn keep_or_zero(self, keep: bool) -> Self;
+    /// tanh for the `fma` level: [`fast::tanh`] for `f32`; `f64` (the gradient checks' type)
+    /// keeps the libm function.
+    fn tanh_fast(self) -> Self;
+    /// eˣ for the `fma` level ([`fast::exp`] for `f32`).
+    fn exp_fast(self) -> Self;
+    /// ln(1 + x) for x in [0, 1], for the `fma` level ([`fast::ln_1p_unit`] for `f32`).
+    fn ln_1p_unit_fast(self) -> Self;
 }
 
 impl Scalar for f32 {
@@ -119,6 +278,18 @@ impl Scalar for f32 {
     fn keep_or_zero(self, keep: bool) -> Self {
         self * (keep as u8 as f32)
     }
+    #[inline(always)]
+    fn tanh_fast(self) -> Self {
+        fast::tanh(self)
+    }
+    #[inline(always)]
+    fn exp_fast(self) -> Self {
+        fast::exp(self)
+    }
+    #[inline(always)]
+    fn ln_1p_unit_fast(self) -> Self {
+        fast::ln_1p_unit(self)
+    }
 }
 
 impl Scalar for f64 {
@@ -133,6 +304,18 @@ impl Scalar for f64 {
     #[inline(always)]
     fn keep_or_zero(self, keep: bool) -> Self {
         self * (keep as u8 as f64)
+    }
+    #[inline(always)]
+    fn tanh_fast(self) -> Self {
+        self.tanh()
+    }
+    #[inline(always)]
+    fn exp_fast(self) -> Self {
+        self.exp()
+    }
+    #[inline(always)]
+    fn ln_1p_unit_fast(self) -> Self {
+        self.ln_1p()
     }
 }
 
@@ -207,10 +390,11 @@ impl Activation {
     }
 
     /// a[i] = f(z[i]).
-    fn apply_slice<T: Scalar>(self, z: &[T], a: &mut [T]) {
+    fn apply_slice<T: Scalar, const F: bool>(self, z: &[T], a: &mut [T]) {
         match self {
             Activation::Relu6 => a.iter_mut().zip(z).for_each(|(a, &z)| *a = relu6(z)),
             Activation::Relu => a.iter_mut().zip(z).for_each(|(a, &z)| *a = relu(z)),
+            Activation::Tanh if F => a.iter_mut().zip(z).for_each(|(a, &z)| *a = z.tanh_fast()),
             Activation::Tanh => a.iter_mut().zip(z).for_each(|(a, &z)| *a = z.tanh()),
         }
     }
@@ -500,22 +684,22 @@ impl Mlp {
         params
     }
 
-    avx2_dispatch! {
+    kernel_dispatch! {
         /// Forward a batch of `n` inputs (row-major `[n][input]`); outputs are read
         /// with [`Mlp::head_output`], and cached for [`Mlp::backward`].
-        pub fn forward / forward_avx2 / forward_impl <T: Scalar>
+        pub fn forward / forward_avx2 / forward_fma / forward_impl <T: Scalar>
             (&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>)
     }
 
-    avx2_dispatch! {
+    kernel_dispatch! {
         /// Forwards one input into row `row` of a workspace sized by [`Workspace::set_batch`];
         /// the other rows are left as they are. Row for row the same numbers as [`Mlp::forward`].
-        pub fn forward_row / forward_row_avx2 / forward_row_impl <T: Scalar>
+        pub fn forward_row / forward_row_avx2 / forward_row_fma / forward_row_impl <T: Scalar>
             (&self, params: &[T], input: &[T], row: usize, ws: &mut Workspace<T>)
     }
 
     #[inline(always)]
-    fn forward_row_impl<T: Scalar>(
+    fn forward_row_impl<T: Scalar, const F: bool>(
         &self,
         params: &[T],
         input: &[T],
@@ -545,7 +729,7 @@ impl Mlp {
                 &prev[l - 1][row * li.in_dim..(row + 1) * li.in_dim]
             };
             let zr = &mut z[l][row * li.out_dim..(row + 1) * li.out_dim];
-            linear_forward(
+            linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
                 x,
@@ -554,7 +738,7 @@ impl Mlp {
                 li.out_dim,
             );
             self.activation
-                .apply_slice(zr, &mut rest[0][row * li.out_dim..(row + 1) * li.out_dim]);
+                .apply_slice::<T, F>(zr, &mut rest[0][row * li.out_dim..(row + 1) * li.out_dim]);
         }
         let x: &[T] = if nh == 0 {
             &inp[row * ni..(row + 1) * ni]
@@ -565,7 +749,7 @@ impl Mlp {
         for (k, y) in out.iter_mut().enumerate() {
             let li = &self.layers[nh + k];
             let yr = &mut y[row * li.out_dim..(row + 1) * li.out_dim];
-            linear_forward(
+            linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
                 x,
@@ -577,7 +761,7 @@ impl Mlp {
     }
 
     #[inline(always)]
-    fn forward_impl<T: Scalar>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
+    fn forward_impl<T: Scalar, const F: bool>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
         assert_eq!(params.len(), self.param_count, "parameter count");
         assert_eq!(
             inputs.len(),
@@ -595,7 +779,7 @@ impl Mlp {
             let li = &self.layers[l];
             let (prev, rest) = a.split_at_mut(l);
             let x: &[T] = if l == 0 { input } else { &prev[l - 1] };
-            linear_forward(
+            linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
                 x,
@@ -603,12 +787,12 @@ impl Mlp {
                 li.in_dim,
                 li.out_dim,
             );
-            self.activation.apply_slice(&z[l], &mut rest[0]);
+            self.activation.apply_slice::<T, F>(&z[l], &mut rest[0]);
         }
         let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
         for (k, y) in out.iter_mut().enumerate() {
             let li = &self.layers[nh + k];
-            linear_forward(
+            linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
                 x,
@@ -624,16 +808,16 @@ impl Mlp {
         &ws.out[head]
     }
 
-    avx2_dispatch! {
+    kernel_dispatch! {
         /// Backward from d(loss)/d(head outputs) (one slice per head, each
         /// `[n][head_dim]`); ACCUMULATES (`+=`) into `grads` (length
         /// `param_count`). Uses the cache from the last forward pass.
-        pub fn backward / backward_avx2 / backward_impl <T: Scalar>
+        pub fn backward / backward_avx2 / backward_fma / backward_impl <T: Scalar>
             (&self, params: &[T], ws: &mut Workspace<T>, d_heads: &[&[T]], grads: &mut [T])
     }
 
     #[inline(always)]
-    fn backward_impl<T: Scalar>(
+    fn backward_impl<T: Scalar, const F: bool>(
         &self,
         params: &[T],
         ws: &mut Workspace<T>,
@@ -661,9 +845,9 @@ impl Mlp {
             assert_eq!(d.len(), n * li.out_dim, "gradient of head {}", li.name);
             let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
             let (gw, gb) = li.weight_bias_mut(grads);
-            linear_backward_params(gw, gb, x, d, li.in_dim, li.out_dim);
+            linear_backward_params::<T, F>(gw, gb, x, d, li.in_dim, li.out_dim);
             if nh > 0 {
-                linear_backward_input(
+                linear_backward_input::<T, F>(
                     li.weight(params),
                     d,
                     &mut delta[nh - 1],
@@ -679,11 +863,11 @@ impl Mlp {
             self.activation.mul_derivative_slice(&z[l], &a[l], d);
             let x: &[T] = if l == 0 { input } else { &a[l - 1] };
             let (gw, gb) = li.weight_bias_mut(grads);
-            linear_backward_params(gw, gb, x, d, li.in_dim, li.out_dim);
+            linear_backward_params::<T, F>(gw, gb, x, d, li.in_dim, li.out_dim);
             if l > 0 {
                 let dx = &mut lo[l - 1];
                 dx.fill(T::zero());
-                linear_backward_input(li.weight(params), d, dx, li.in_dim, li.out_dim);
+                linear_backward_input::<T, F>(li.weight(params), d, dx, li.in_dim, li.out_dim);
             }
         }
     }
@@ -784,41 +968,100 @@ impl<T: Scalar> Workspace<T> {
 }
 
 // ---------------------------------------------------------------------------
-// Kernels. No `mul_add`: without a hardware FMA target feature it becomes a
-// libm call.
+// Kernels. Each is generic over `F`: fuse multiply-adds (`madd`), or not. `mul_add` is only
+// written behind `F`, which only the AVX2 + FMA build sets: elsewhere it would be a libm call.
+//
+// The loops are register-blocked: a block of `B` outputs is kept in an array that the compiler
+// holds in vector registers while every input is added into it, and stored once. Each output
+// still sees its terms in the same order as the plain loops (bias, then input 0, 1, …, or sample
+// 0, 1, …), so the blocking changes no number; it removes the loads and stores of the output
+// between the terms, which bounded the old axpy loops.
 
-/// Σ a[i]·b[i] with 8 independent accumulators (vectorises for f32/f64).
+/// acc + a·b, fused (one rounding) when `F`.
 #[inline(always)]
-fn dot<T: Scalar>(a: &[T], b: &[T]) -> T {
+fn madd<T: Scalar, const F: bool>(acc: T, a: T, b: T) -> T {
+    if F {
+        a.mul_add(b, acc)
+    } else {
+        acc + a * b
+    }
+}
+
+/// Outputs per register block: 32 `f32` are four AVX2 registers.
+const BLOCK: usize = 32;
+/// The block size for what is left after the 32-blocks (one AVX2 register of `f32`).
+const SMALL_BLOCK: usize = 8;
+
+/// Σ a[i]·b[i]. Exact levels: 8 independent accumulators, in a fixed order (vectorises for
+/// f32/f64). `F`: 32 accumulators (four registers), so that four fused multiply-adds are in
+/// flight instead of one: the 8-accumulator loop waits on one add's latency per 8 products.
+#[inline(always)]
+fn dot<T: Scalar, const F: bool>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
+    let (mut a, mut b) = (&a[..n], &b[..n]);
     let mut acc = [T::zero(); 8];
+    if F && n >= 32 {
+        let mut wide = [T::zero(); 32];
+        let ca = a.chunks_exact(32);
+        let cb = b.chunks_exact(32);
+        let (ra, rb) = (ca.remainder(), cb.remainder());
+        for (x, y) in ca.zip(cb) {
+            for j in 0..32 {
+                wide[j] = madd::<T, F>(wide[j], x[j], y[j]);
+            }
+        }
+        for j in 0..8 {
+            acc[j] = (wide[j] + wide[j + 16]) + (wide[j + 8] + wide[j + 24]);
+        }
+        (a, b) = (ra, rb);
+    }
     let ca = a.chunks_exact(8);
     let cb = b.chunks_exact(8);
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for j in 0..8 {
-            acc[j] = acc[j] + x[j] * y[j];
+            acc[j] = madd::<T, F>(acc[j], x[j], y[j]);
         }
     }
     let mut tail = T::zero();
     for (&x, &y) in ra.iter().zip(rb) {
-        tail = tail + x * y;
+        tail = madd::<T, F>(tail, x, y);
     }
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// y += alpha·x.
 #[inline(always)]
-fn axpy<T: Scalar>(alpha: T, x: &[T], y: &mut [T]) {
+fn axpy<T: Scalar, const F: bool>(alpha: T, x: &[T], y: &mut [T]) {
     for (y, &x) in y.iter_mut().zip(x) {
-        *y = *y + alpha * x;
+        *y = madd::<T, F>(*y, alpha, x);
     }
+}
+
+/// Columns `o0..o0+B` of y = b + Σ_i x[i]·W[i][·] for one sample (W stored `[in][out]`).
+#[inline(always)]
+fn forward_block<T: Scalar, const F: bool, const B: usize>(
+    w: &[T],
+    b: &[T],
+    x: &[T],
+    y: &mut [T],
+    o0: usize,
+    out_dim: usize,
+) {
+    let mut acc = [T::zero(); B];
+    acc.copy_from_slice(&b[o0..o0 + B]);
+    for (&xi, wr) in x.iter().zip(w.chunks_exact(out_dim)) {
+        let wr = &wr[o0..o0 + B];
+        for j in 0..B {
+            acc[j] = madd::<T, F>(acc[j], xi, wr[j]);
+        }
+    }
+    y[o0..o0 + B].copy_from_slice(&acc);
 }
 
 /// y[s][o] = b[o] + Σ_i x[s][i]·W[o][i] for all samples s (W stored `[in][out]`).
 #[inline(always)]
-fn linear_forward<T: Scalar>(
+fn linear_forward<T: Scalar, const F: bool>(
     w: &[T],
     b: &[T],
     x: &[T],
@@ -829,21 +1072,85 @@ fn linear_forward<T: Scalar>(
     if out_dim == 1 {
         let b0 = b[0];
         for (xr, yv) in x.chunks_exact(in_dim).zip(y.iter_mut()) {
-            *yv = b0 + dot(xr, w);
+            *yv = b0 + dot::<T, F>(xr, w);
         }
-    } else {
-        for (xr, yr) in x.chunks_exact(in_dim).zip(y.chunks_exact_mut(out_dim)) {
-            yr.copy_from_slice(b);
-            for (&xi, wr) in xr.iter().zip(w.chunks_exact(out_dim)) {
-                axpy(xi, wr, yr);
-            }
+        return;
+    }
+    for (xr, yr) in x.chunks_exact(in_dim).zip(y.chunks_exact_mut(out_dim)) {
+        let mut o = 0;
+        while o + BLOCK <= out_dim {
+            forward_block::<T, F, BLOCK>(w, b, xr, yr, o, out_dim);
+            o += BLOCK;
+        }
+        while o + SMALL_BLOCK <= out_dim {
+            forward_block::<T, F, SMALL_BLOCK>(w, b, xr, yr, o, out_dim);
+            o += SMALL_BLOCK;
+        }
+        while o < out_dim {
+            forward_block::<T, F, 1>(w, b, xr, yr, o, out_dim);
+            o += 1;
         }
     }
 }
 
-/// gW[i][o] += Σ_s x[s][i]·d[s][o]; gb[o] += Σ_s d[s][o].
+/// Columns `o0..o0+B` of gW[i][·] += Σ_s x[s][i]·d[s][·] (all i) and gb[·] += Σ_s d[s][·].
 #[inline(always)]
-fn linear_backward_params<T: Scalar>(
+fn backward_params_block<T: Scalar, const F: bool, const B: usize>(
+    gw: &mut [T],
+    gb: &mut [T],
+    x: &[T],
+    d: &[T],
+    in_dim: usize,
+    o0: usize,
+    out_dim: usize,
+) {
+    let mut acc = [T::zero(); B];
+    acc.copy_from_slice(&gb[o0..o0 + B]);
+    for dr in d.chunks_exact(out_dim) {
+        let dr = &dr[o0..o0 + B];
+        for j in 0..B {
+            // One times d: exact whether fused or not, as the old `axpy(1, d, gb)` was.
+            acc[j] = acc[j] + dr[j];
+        }
+    }
+    gb[o0..o0 + B].copy_from_slice(&acc);
+    for (i, gwr) in gw.chunks_exact_mut(out_dim).enumerate() {
+        let gwr = &mut gwr[o0..o0 + B];
+        acc.copy_from_slice(gwr);
+        for (xr, dr) in x.chunks_exact(in_dim).zip(d.chunks_exact(out_dim)) {
+            let xi = xr[i];
+            let dr = &dr[o0..o0 + B];
+            for j in 0..B {
+                acc[j] = madd::<T, F>(acc[j], xi, dr[j]);
+            }
+        }
+        gwr.copy_from_slice(&acc);
+    }
+}
+
+/// Entries `i0..i0+B` of gw[·] += Σ_s d[s]·x[s][·]: the weight gradient of a one-output layer.
+#[inline(always)]
+fn backward_params_column_block<T: Scalar, const F: bool, const B: usize>(
+    gw: &mut [T],
+    x: &[T],
+    d: &[T],
+    in_dim: usize,
+    i0: usize,
+) {
+    let mut acc = [T::zero(); B];
+    acc.copy_from_slice(&gw[i0..i0 + B]);
+    for (xr, &dv) in x.chunks_exact(in_dim).zip(d) {
+        let xr = &xr[i0..i0 + B];
+        for j in 0..B {
+            acc[j] = madd::<T, F>(acc[j], dv, xr[j]);
+        }
+    }
+    gw[i0..i0 + B].copy_from_slice(&acc);
+}
+
+/// gW[i][o] += Σ_s x[s][i]·d[s][o]; gb[o] += Σ_s d[s][o] (sums over s in sample order).
+#[inline(always)]
+fn linear_backward_params<T: Scalar, const F: bool>(
     gw: &mut [T],
     gb: &mut [T],
     x: &[T],
@@ -853,32 +1160,57 @@ fn linear_backward_params<T: Scalar>(
 ) {
     if out_dim == 1 {
         let mut sb = T::zero();
-        for (xr, &dv) in x.chunks_exact(in_dim).zip(d) {
+        for &dv in d {
             sb = sb + dv;
-            axpy(dv, xr, gw);
         }
         gb[0] = gb[0] + sb;
-    } else {
-        for (xr, dr) in x.chunks_exact(in_dim).zip(d.chunks_exact(out_dim)) {
-            axpy(T::one(), dr, gb);
-            for (&xi, gwr) in xr.iter().zip(gw.chunks_exact_mut(out_dim)) {
-                axpy(xi, dr, gwr);
-            }
+        let mut i = 0;
+        while i + BLOCK <= in_dim {
+            backward_params_column_block::<T, F, BLOCK>(gw, x, d, in_dim, i);
+            i += BLOCK;
         }
+        while i + SMALL_BLOCK <= in_dim {
+            backward_params_column_block::<T, F, SMALL_BLOCK>(gw, x, d, in_dim, i);
+            i += SMALL_BLOCK;
+        }
+        while i < in_dim {
+            backward_params_column_block::<T, F, 1>(gw, x, d, in_dim, i);
+            i += 1;
+        }
+        return;
+    }
+    let mut o = 0;
+    while o + BLOCK <= out_dim {
+        backward_params_block::<T, F, BLOCK>(gw, gb, x, d, in_dim, o, out_dim);
+        o += BLOCK;
+    }
+    while o + SMALL_BLOCK <= out_dim {
+        backward_params_block::<T, F, SMALL_BLOCK>(gw, gb, x, d, in_dim, o, out_dim);
+        o += SMALL_BLOCK;
+    }
+    while o < out_dim {
+        backward_params_block::<T, F, 1>(gw, gb, x, d, in_dim, o, out_dim);
+        o += 1;
     }
 }
 
 /// dx[s][i] += Σ_o W[o][i]·d[s][o].
 #[inline(always)]
-fn linear_backward_input<T: Scalar>(w: &[T], d: &[T], dx: &mut [T], in_dim: usize, out_dim: usize) {
+fn linear_backward_input<T: Scalar, const F: bool>(
+    w: &[T],
+    d: &[T],
+    dx: &mut [T],
+    in_dim: usize,
+    out_dim: usize,
+) {
     if out_dim == 1 {
         for (dxr, &dv) in dx.chunks_exact_mut(in_dim).zip(d) {
-            axpy(dv, w, dxr);
+            axpy::<T, F>(dv, w, dxr);
         }
     } else {
         for (dxr, dr) in dx.chunks_exact_mut(in_dim).zip(d.chunks_exact(out_dim)) {
             for (dxi, wr) in dxr.iter_mut().zip(w.chunks_exact(out_dim)) {
-                *dxi = *dxi + dot(wr, dr);
+                *dxi = *dxi + dot::<T, F>(wr, dr);
             }
         }
     }

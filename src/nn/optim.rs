@@ -1,6 +1,6 @@
 //! Optimisers and gradient utilities over flat parameter vectors.
 
-use crate::nn::{avx2_dispatch, Scalar};
+use crate::nn::{kernel_dispatch, Scalar};
 
 /// Default RMSProp decay (TF1 `RMSPropOptimizer`).
 pub const DEFAULT_DECAY: f64 = 0.9;
@@ -43,20 +43,20 @@ impl<T: Scalar> RmsProp<T> {
         self.ms.fill(T::one());
     }
 
-    avx2_dispatch! {
+    kernel_dispatch! {
         /// One update of `params` from `grads` (both of length `ms.len()`).
-        pub fn step / step_avx2 / step_impl (&mut self, params: &mut [T], grads: &[T])
+        pub fn step / step_avx2 / step_fma / step_impl (&mut self, params: &mut [T], grads: &[T])
     }
 
-    avx2_dispatch! {
+    kernel_dispatch! {
         /// [`RmsProp::step`], also copying the new parameters into `copy` (a worker's local
         /// network) in the same pass over memory.
-        pub fn step_into / step_into_avx2 / step_into_impl
+        pub fn step_into / step_into_avx2 / step_into_fma / step_into_impl
             (&mut self, params: &mut [T], grads: &[T], copy: &mut [T])
     }
 
     #[inline(always)]
-    fn step_into_impl(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
+    fn step_into_impl<const F: bool>(&mut self, params: &mut [T], grads: &[T], copy: &mut [T]) {
         assert_eq!(params.len(), self.ms.len(), "parameter count");
         assert_eq!(grads.len(), self.ms.len(), "gradient count");
         assert_eq!(copy.len(), self.ms.len(), "copy length");
@@ -70,15 +70,13 @@ impl<T: Scalar> RmsProp<T> {
             .zip(self.ms.iter_mut())
             .zip(copy.iter_mut())
         {
-            let ms = decay * *m + one_minus * g * g;
-            *m = ms;
-            *p = *p - lr * g / (ms + eps).sqrt();
+            *p = rms_update::<T, F>(*p, g, m, lr, decay, one_minus, eps);
             *c = *p;
         }
     }
 
     #[inline(always)]
-    fn step_impl(&mut self, params: &mut [T], grads: &[T]) {
+    fn step_impl<const F: bool>(&mut self, params: &mut [T], grads: &[T]) {
         assert_eq!(params.len(), self.ms.len(), "parameter count");
         assert_eq!(grads.len(), self.ms.len(), "gradient count");
         let lr = T::from_f64(self.lr);
@@ -86,11 +84,29 @@ impl<T: Scalar> RmsProp<T> {
         let one_minus = T::from_f64(1.0 - self.decay);
         let eps = T::from_f64(self.eps);
         for ((p, &g), m) in params.iter_mut().zip(grads).zip(self.ms.iter_mut()) {
-            let ms = decay * *m + one_minus * g * g;
-            *m = ms;
-            *p = *p - lr * g / (ms + eps).sqrt();
+            *p = rms_update::<T, F>(*p, g, m, lr, decay, one_minus, eps);
         }
     }
+}
+
+/// One parameter's RMSProp update; `F` fuses the accumulator's multiply-add (the `fma` level).
+#[inline(always)]
+fn rms_update<T: Scalar, const F: bool>(
+    p: T,
+    g: T,
+    m: &mut T,
+    lr: T,
+    decay: T,
+    one_minus: T,
+    eps: T,
+) -> T {
+    let ms = if F {
+        (one_minus * g).mul_add(g, decay * *m)
+    } else {
+        decay * *m + one_minus * g * g
+    };
+    *m = ms;
+    p - lr * g / (ms + eps).sqrt()
 }
 
 /// Scales `grads` in place so that their L2 norm is at most `max_norm`;
