@@ -342,33 +342,116 @@ fn repeated_signals_do_not_abort_the_final_save() {
 
 /// The AVX2 builds of the kernels give the same numbers as the portable ones: the same
 /// one-worker run trained both ways produces the same policy file, byte for byte.
+/// The policy bytes of a one-worker run trained at kernel level `level` (`ARA3C_KERNELS`), or
+/// with `ARA3C_NO_SIMD=1` when `level` is None.
+fn train_at_level(dir: &Path, level: Option<&str>, extra: &[&str]) -> Vec<u8> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ara3c"));
+    cmd.args([
+        "train",
+        "--workers",
+        "1",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    cmd.args(extra);
+    cmd.env_remove("ARA3C_NO_SIMD").env_remove("ARA3C_KERNELS");
+    match level {
+        Some(l) => cmd.env("ARA3C_KERNELS", l),
+        None => cmd.env("ARA3C_NO_SIMD", "1"),
+    };
+    let o = cmd.output().unwrap();
+    assert!(o.status.success(), "{level:?}: {}", stderr(&o));
+    std::fs::read(dir.join("policy.safetensors")).unwrap()
+}
+
+/// The exact kernel levels (portable, AVX2, and the old `ARA3C_NO_SIMD` switch) train the same
+/// policy, byte for byte; the `fma` level trains the same policy as itself run again (its
+/// determinism: per build and CPU feature set). Levels this CPU lacks are skipped.
 #[test]
-fn simd_and_portable_kernels_train_the_same_policy() {
+fn exact_kernel_levels_train_the_same_policy_and_fma_repeats_itself() {
     let tmp = tempfile::tempdir().unwrap();
-    let mut files = vec![];
-    for (name, no_simd) in [("simd", false), ("portable", true)] {
-        let dir = tmp.path().join(name);
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_ara3c"));
-        cmd.args([
-            "train",
-            "--episodes",
-            "20",
-            "--workers",
-            "1",
-            "--quiet",
-            "--out",
-            dir.to_str().unwrap(),
-        ]);
-        if no_simd {
-            cmd.env("ARA3C_NO_SIMD", "1");
+    let ep = ["--episodes", "20"];
+    let portable = train_at_level(&tmp.path().join("portable"), Some("portable"), &ep);
+    let no_simd = train_at_level(&tmp.path().join("no-simd"), None, &ep);
+    assert_eq!(portable, no_simd, "ARA3C_NO_SIMD=1 is the portable level");
+    for level in ara3c::nn::Kernels::available_levels() {
+        let a = train_at_level(
+            &tmp.path().join(format!("{level}-a")),
+            Some(level.name()),
+            &ep,
+        );
+        if level.exact() {
+            assert_eq!(a, portable, "{level} vs portable");
         } else {
-            cmd.env_remove("ARA3C_NO_SIMD");
+            let b = train_at_level(
+                &tmp.path().join(format!("{level}-b")),
+                Some(level.name()),
+                &ep,
+            );
+            assert_eq!(a, b, "{level} twice");
         }
-        let o = cmd.output().unwrap();
-        assert!(o.status.success(), "{}", stderr(&o));
-        files.push(std::fs::read(dir.join("policy.safetensors")).unwrap());
     }
-    assert_eq!(files[0], files[1]);
+}
+
+/// What the `fma` level changes (fused rounding, polynomial tanh/softplus) does not change what
+/// training learns: on the bandit with a known optimum (see `tests/train.rs`), the protagonist's
+/// μ ends as close to it as with the exact kernels.
+#[test]
+fn fma_level_converges_like_the_exact_ones() {
+    if !ara3c::nn::Kernels::Fma.available() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let args = [
+        "--env",
+        "bandit",
+        "--episodes",
+        "20000",
+        "--t-max",
+        "1",
+        "--actor-lr",
+        "1e-3",
+        "--reward-offset",
+        "0",
+        "--reward-scale",
+        "1",
+        "--algo",
+        "a3c",
+    ];
+    for level in ["fma", "avx2"] {
+        if !level.parse::<ara3c::nn::Kernels>().unwrap().available() {
+            continue;
+        }
+        let dir = tmp.path().join(level);
+        train_at_level(&dir, Some(level), &args);
+        let file = ara3c::run::policy::load_policy(&dir).unwrap();
+        let mut actor = ara3c::run::policy::Actor::new(file.protagonist);
+        let mut mu = [0.0];
+        actor.act(&[1.0], None, &mut mu);
+        let target = ara3c::env::bandit::TARGET;
+        assert!(
+            (mu[0] - target).abs() < 0.1,
+            "{level}: mu = {}, best {target}",
+            mu[0]
+        );
+    }
+}
+
+/// An unknown or unavailable `ARA3C_KERNELS` is one error line, before any training.
+#[test]
+fn a_bad_kernel_level_is_one_error_line() {
+    let o = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["bench", "--episodes", "1", "--repeat", "1"])
+        .env("ARA3C_KERNELS", "sse9")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.starts_with("error: ") && err.contains("portable, avx2, fma"),
+        "{err}"
+    );
 }
 
 /// Either a result (exit 0) or exactly one `error: …` line on standard error; never a panic

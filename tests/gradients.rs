@@ -2,7 +2,10 @@
 //! plus optimiser and layout tests and a small learning sanity check.
 
 use ara3c::nn::optim::{clip_grad_norm, RmsProp};
-use ara3c::nn::{log_prob_gaussian, Activation, Critic, GaussianActor, Mlp, Workspace};
+use ara3c::nn::{
+    fast, log_prob_gaussian, with_kernels, Activation, Critic, GaussianActor, Kernels, Mlp,
+    Workspace,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -10,6 +13,15 @@ use rand_distr::StandardNormal;
 const H: f64 = 1e-6;
 const BETA: f64 = 0.01;
 const N: usize = 5;
+
+/// Runs `check` once at every kernel level this CPU has (the gradients, the batch/row equalities
+/// and the optimiser must hold at each).
+fn every_level(check: fn()) {
+    for level in Kernels::available_levels() {
+        eprintln!("kernels: {level}");
+        with_kernels(level, check);
+    }
+}
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
     rng.sample(StandardNormal)
@@ -64,6 +76,10 @@ const ARCHS: &[&[usize]] = &[&[], &[200], &[8, 5], &[7, 6, 5]];
 
 #[test]
 fn actor_gradients_match_finite_differences() {
+    every_level(actor_gradients_match_finite_differences_at);
+}
+
+fn actor_gradients_match_finite_differences_at() {
     let obs_dim = 3;
     for &hidden in ARCHS {
         for act in Activation::ALL {
@@ -122,6 +138,10 @@ fn actor_gradients_match_finite_differences() {
 
 #[test]
 fn critic_gradients_match_finite_differences() {
+    every_level(critic_gradients_match_finite_differences_at);
+}
+
+fn critic_gradients_match_finite_differences_at() {
     let obs_dim = 3;
     for &hidden in ARCHS {
         for act in Activation::ALL {
@@ -171,6 +191,10 @@ fn critic_gradients_match_finite_differences() {
 
 #[test]
 fn act_equals_batch_forward() {
+    every_level(act_equals_batch_forward_at);
+}
+
+fn act_equals_batch_forward_at() {
     for &hidden in ARCHS {
         for act in Activation::ALL {
             for action_dim in [1, 2] {
@@ -204,6 +228,10 @@ fn act_equals_batch_forward() {
 
 #[test]
 fn act_f32_matches_batch_forward() {
+    every_level(act_f32_matches_batch_forward_at);
+}
+
+fn act_f32_matches_batch_forward_at() {
     let actor = GaussianActor::new(3, 1, &[200], Activation::Relu6, 2.0);
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let params: Vec<f32> = actor.mlp.init_params(&mut rng, 0.1);
@@ -228,6 +256,10 @@ fn act_f32_matches_batch_forward() {
 
 #[test]
 fn backward_accumulates() {
+    every_level(backward_accumulates_at);
+}
+
+fn backward_accumulates_at() {
     let actor = GaussianActor::new(3, 2, &[8, 5], Activation::Tanh, 2.0);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let params: Vec<f64> = actor.mlp.init_params(&mut rng, 0.3);
@@ -263,6 +295,10 @@ fn backward_accumulates() {
 
 #[test]
 fn workspace_handles_changing_batch_sizes() {
+    every_level(workspace_handles_changing_batch_sizes_at);
+}
+
+fn workspace_handles_changing_batch_sizes_at() {
     let critic = Critic::new(3, &[7, 6], Activation::Relu);
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let params: Vec<f64> = critic.mlp.init_params(&mut rng, 0.3);
@@ -284,6 +320,10 @@ fn workspace_handles_changing_batch_sizes() {
 
 #[test]
 fn rmsprop_step_matches_hand_computation() {
+    every_level(rmsprop_step_matches_hand_computation_at);
+}
+
+fn rmsprop_step_matches_hand_computation_at() {
     let mut opt = RmsProp::<f64>::new(3, 0.01, 0.9, 1e-10);
     assert_eq!(opt.ms, vec![1.0; 3]);
     let mut p = vec![1.0, -2.0, 0.5];
@@ -412,6 +452,10 @@ fn activation_names_parse() {
 
 #[test]
 fn actor_loss_matches_closed_form() {
+    every_level(actor_loss_matches_closed_form_at);
+}
+
+fn actor_loss_matches_closed_form_at() {
     // No hidden layer, all weights zero: z_mu = b_mu, z_sigma = b_sigma.
     let actor = GaussianActor::new(2, 1, &[], Activation::Relu, 2.0);
     let mut p = vec![0.0f64; actor.mlp.param_count()];
@@ -438,6 +482,10 @@ fn actor_loss_matches_closed_form() {
 
 #[test]
 fn actor_learns_one_step_bandit() {
+    every_level(actor_learns_one_step_bandit_at);
+}
+
+fn actor_learns_one_step_bandit_at() {
     let target = 1.3f32;
     let actor = GaussianActor::new(3, 1, &[32], Activation::Relu6, 2.0);
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
@@ -482,6 +530,10 @@ fn actor_learns_one_step_bandit() {
 /// without a second forward pass — gives the same gradients, bit for bit, as the batch path.
 #[test]
 fn row_forward_then_cached_update_equals_batch_update() {
+    every_level(row_forward_then_cached_update_equals_batch_update_at);
+}
+
+fn row_forward_then_cached_update_equals_batch_update_at() {
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     for hidden in [vec![200], vec![7, 5]] {
         let actor = GaussianActor::new(3, 1, &hidden, Activation::Relu6, 2.0);
@@ -542,6 +594,10 @@ fn row_forward_then_cached_update_equals_batch_update() {
 
 #[test]
 fn fused_rmsprop_step_equals_step_then_copy() {
+    every_level(fused_rmsprop_step_equals_step_then_copy_at);
+}
+
+fn fused_rmsprop_step_equals_step_then_copy_at() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let grads: Vec<f32> = (0..1000).map(|_| rng.random_range(-1.0..1.0)).collect();
     let mut p1: Vec<f32> = (0..1000).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -558,4 +614,120 @@ fn fused_rmsprop_step_equals_step_then_copy() {
     assert_eq!(p1, p2);
     assert_eq!(p2, local);
     assert_eq!(o1.ms, o2.ms);
+}
+
+/// The exact levels give the same numbers bit for bit (forward, backward, RMSProp, f32); the
+/// `fma` level gives numbers within rounding of them.
+#[test]
+fn exact_levels_agree_bit_for_bit_and_fma_is_close() {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let actor = GaussianActor::new(3, 1, &[200], Activation::Relu6, 2.0);
+    let critic = Critic::new(3, &[100, 37], Activation::Tanh);
+    let ap: Vec<f32> = actor.mlp.init_params(&mut rng, 0.3);
+    let cp: Vec<f32> = critic.mlp.init_params(&mut rng, 0.3);
+    let n = 10;
+    let obs: Vec<f32> = (0..n * 3).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let actions: Vec<f32> = (0..n).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let returns: Vec<f32> = (0..n).map(|_| rng.random_range(-3.0..1.0)).collect();
+    let run = || {
+        let mut ws = Workspace::new(&actor.mlp);
+        let mut ga = vec![0.0f32; ap.len()];
+        let st = actor.loss_and_grad(&ap, &obs, &actions, &returns, n, 0.01, &mut ws, &mut ga);
+        let mut wc = Workspace::new(&critic.mlp);
+        let mut gc = vec![0.0f32; cp.len()];
+        let mut values = vec![0.0f32; n];
+        let lc = critic.loss_and_grad(&cp, &obs, &returns, n, &mut wc, &mut gc, &mut values);
+        let mut p = ap.clone();
+        let mut opt = RmsProp::<f32>::with_defaults(p.len(), 1e-3);
+        opt.step(&mut p, &ga);
+        (vec![st.loss, st.entropy, lc], ga, gc, values, p)
+    };
+    let portable = with_kernels(Kernels::Portable, run);
+    for level in Kernels::available_levels() {
+        let got = with_kernels(level, run);
+        if level.exact() {
+            assert_eq!(got, portable, "{level} vs portable");
+            continue;
+        }
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            let scale = b.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-6);
+            for (i, (x, y)) in a.iter().zip(b).enumerate() {
+                assert!(
+                    (x - y).abs() <= 1e-4 * scale,
+                    "{level} {what}[{i}]: {x} vs {y}"
+                );
+            }
+        };
+        close(&got.0, &portable.0, "losses");
+        close(&got.1, &portable.1, "actor grads");
+        close(&got.2, &portable.2, "critic grads");
+        close(&got.3, &portable.3, "values");
+        close(&got.4, &portable.4, "params");
+    }
+}
+
+/// The polynomial functions of the `fma` level keep their documented bound
+/// (`fast::MAX_REL_ERROR`, 2⁻²²) against the `f64` functions, on dense grids over the ranges
+/// where training uses them.
+#[test]
+fn fast_functions_are_within_their_bound() {
+    fn worst(lo: f32, hi: f32, f: impl Fn(f32) -> f32, exact: impl Fn(f64) -> f64) -> (f64, f32) {
+        let steps = 400_000;
+        let mut worst = (0.0, lo);
+        for k in 0..=steps {
+            let x = lo + (hi - lo) * (k as f32 / steps as f32);
+            let want = exact(x as f64);
+            let got = f(x) as f64;
+            let rel = if want == 0.0 {
+                got.abs()
+            } else {
+                ((got - want) / want).abs()
+            };
+            if rel > worst.0 {
+                worst = (rel, x);
+            }
+        }
+        worst
+    }
+    let bound = fast::MAX_REL_ERROR;
+    for (name, (err, at)) in [
+        ("exp", worst(-87.0, 88.0, fast::exp, f64::exp)),
+        ("exp near 0", worst(-1e-3, 1e-3, fast::exp, f64::exp)),
+        ("tanh", worst(-50.0, 50.0, fast::tanh, f64::tanh)),
+        ("tanh near 0", worst(-1e-3, 1e-3, fast::tanh, f64::tanh)),
+        ("expm1", worst(-20.0, 20.0, fast::expm1, f64::exp_m1)),
+        ("expm1 near 0", worst(-1e-3, 1e-3, fast::expm1, f64::exp_m1)),
+        ("ln_1p_unit", worst(0.0, 1.0, fast::ln_1p_unit, f64::ln_1p)),
+        (
+            "ln_1p_unit near 0",
+            worst(0.0, 1e-6, fast::ln_1p_unit, f64::ln_1p),
+        ),
+    ] {
+        eprintln!("{name}: max relative error {err:.3e} at {at}");
+        assert!(
+            err <= bound,
+            "{name}: relative error {err:e} at {at} > {bound:e}"
+        );
+    }
+    let softplus = |z: f64| z.max(0.0) + (-z.abs()).exp().ln_1p();
+    let (err, at) = worst(-80.0, 80.0, fast::softplus, softplus);
+    eprintln!("softplus: max relative error {err:.3e} at {at}");
+    assert!(err <= 2.0 * bound, "softplus: {err:e} at {at}");
+    assert!(fast::tanh(f32::NAN).is_nan() && fast::exp(f32::NAN).is_nan());
+    assert_eq!(fast::tanh(0.0), 0.0);
+    assert_eq!(fast::tanh(100.0), 1.0);
+    assert_eq!(fast::tanh(-100.0), -1.0);
+    assert_eq!(fast::exp(0.0), 1.0);
+}
+
+#[test]
+fn kernel_levels_parse_and_the_default_is_available() {
+    for k in Kernels::ALL {
+        assert_eq!(k.name().parse::<Kernels>().unwrap(), k);
+        assert_eq!(k.name().to_uppercase().parse::<Kernels>().unwrap(), k);
+    }
+    let err = "avx512".parse::<Kernels>().unwrap_err();
+    assert!(err.contains("portable") && err.contains("fma"), "{err}");
+    assert!(Kernels::default_level().available());
+    assert!(Kernels::Portable.available() && Kernels::Portable.exact());
 }

@@ -53,6 +53,8 @@ pub fn run() -> Result<ExitCode> {
     // Ctrl-C / SIGTERM ask long work to stop at a safe point with its partial result saved.
     ara3c::interrupt::install_handler();
     let stop = ara3c::interrupt::flag();
+    // A bad ARA3C_KERNELS is one error line here, not a warning in the middle of training.
+    ara3c::nn::check_kernels_env().map_err(anyhow::Error::msg)?;
     match cli.command {
         Command::Env(args) => env_cmd::run(args),
         Command::Train(cmd) => train_cmd::run(*cmd, stop),

@@ -11,8 +11,8 @@
 //! # Accuracy
 //!
 //! Measured against the `f64` functions on dense grids (`tests/gradients.rs`,
-//! `fast_functions_are_within_their_bound`): relative error at most [`MAX_REL_ERROR`] (2⁻²¹,
-//! 4 ulp of `f32`) for `exp` on [−87, 88], `tanh` on [−50, 50] and `ln_1p_unit` on [0, 1]; the
+//! `fast_functions_are_within_their_bound`): relative error at most [`MAX_REL_ERROR`] (2⁻²²,
+//! about 2 ulp of `f32`) for `exp` on [−87, 88], `tanh` on [−50, 50] and `ln_1p_unit` on [0, 1]; the
 //! softplus built from them is within 2 × that. libm's `f32` functions are within about 1 ulp.
 //!
 //! # Determinism
@@ -21,8 +21,8 @@
 //! the same bits wherever it is inlined, whatever the target features. Inputs beyond the ranges
 //! above are clamped into them (exp saturates at e^±87.3…88; NaN stays NaN).
 
-/// The bound on the relative error of [`exp`], [`tanh`] and [`ln_1p_unit`] (4 ulp of `f32`).
-pub const MAX_REL_ERROR: f64 = 1.0 / (1u64 << 21) as f64;
+/// The bound on the relative error of [`exp`], [`tanh`] and [`ln_1p_unit`]: 2⁻²², 2 ulp of `f32` near the top of a binade (measured: at most 1.7e-7).
+pub const MAX_REL_ERROR: f64 = 1.0 / (1u64 << 22) as f64;
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 /// ln 2 split in two (Cody–Waite): `LN2_HI` has few bits, so k·LN2_HI is exact for |k| ≤ 128.

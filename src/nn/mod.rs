@@ -118,7 +118,9 @@ impl Kernels {
             return if k.available() {
                 Ok(k)
             } else {
-                Err(format!("ARA3C_KERNELS={v}: this CPU cannot run the {v} kernels"))
+                Err(format!(
+                    "ARA3C_KERNELS={v}: this CPU cannot run the {v} kernels"
+                ))
             };
         }
         if std::env::var_os("ARA3C_NO_SIMD").is_some() {
@@ -161,7 +163,10 @@ pub fn kernels() -> Kernels {
     static LEVEL: std::sync::OnceLock<Kernels> = std::sync::OnceLock::new();
     *LEVEL.get_or_init(|| {
         Kernels::from_env().unwrap_or_else(|e| {
-            eprintln!("warning: {e}; using the {} kernels", Kernels::default_level());
+            eprintln!(
+                "warning: {e}; using the {} kernels",
+                Kernels::default_level()
+            );
             Kernels::default_level()
         })
     })
@@ -238,7 +243,6 @@ macro_rules! kernel_dispatch {
     };
 }
 pub(crate) use kernel_dispatch;
-
 
 /// Floating-point element type of parameters and activations (`f32` or `f64`).
 ///
@@ -389,7 +393,10 @@ impl Activation {
         }
     }
 
-    /// a[i] = f(z[i]).
+    /// a[i] = f(z[i]). Always inlined: called from a kernel of one level, it must be compiled
+    /// with that level's target features (measured: not inlined into the `fma` build, it ran
+    /// as baseline SSE2 code).
+    #[inline(always)]
     fn apply_slice<T: Scalar, const F: bool>(self, z: &[T], a: &mut [T]) {
         match self {
             Activation::Relu6 => a.iter_mut().zip(z).for_each(|(a, &z)| *a = relu6(z)),
@@ -404,6 +411,7 @@ impl Activation {
     /// The relu masks use [`Scalar::keep_or_zero`]: written as `if keep { *d } else { 0 }`,
     /// LLVM emits a masked store (`vmaskmovps`), which took half of the backward pass's time
     /// (measured with perf).
+    #[inline(always)]
     fn mul_derivative_slice<T: Scalar>(self, z: &[T], a: &[T], delta: &mut [T]) {
         let zero = T::zero();
         let six: T = c(6.0);
@@ -761,7 +769,13 @@ impl Mlp {
     }
 
     #[inline(always)]
-    fn forward_impl<T: Scalar, const F: bool>(&self, params: &[T], inputs: &[T], n: usize, ws: &mut Workspace<T>) {
+    fn forward_impl<T: Scalar, const F: bool>(
+        &self,
+        params: &[T],
+        inputs: &[T],
+        n: usize,
+        ws: &mut Workspace<T>,
+    ) {
         assert_eq!(params.len(), self.param_count, "parameter count");
         assert_eq!(
             inputs.len(),
@@ -1001,17 +1015,21 @@ fn dot<T: Scalar, const F: bool>(a: &[T], b: &[T]) -> T {
     let (mut a, mut b) = (&a[..n], &b[..n]);
     let mut acc = [T::zero(); 8];
     if F && n >= 32 {
-        let mut wide = [T::zero(); 32];
+        // Four arrays of 8 (not one of 32), which the compiler maps onto four registers.
+        let mut wide = [[T::zero(); 8]; 4];
         let ca = a.chunks_exact(32);
         let cb = b.chunks_exact(32);
         let (ra, rb) = (ca.remainder(), cb.remainder());
         for (x, y) in ca.zip(cb) {
-            for j in 0..32 {
-                wide[j] = madd::<T, F>(wide[j], x[j], y[j]);
+            for (k, w) in wide.iter_mut().enumerate() {
+                let (x, y) = (&x[8 * k..8 * k + 8], &y[8 * k..8 * k + 8]);
+                for j in 0..8 {
+                    w[j] = madd::<T, F>(w[j], x[j], y[j]);
+                }
             }
         }
         for j in 0..8 {
-            acc[j] = (wide[j] + wide[j + 16]) + (wide[j + 8] + wide[j + 24]);
+            acc[j] = (wide[0][j] + wide[1][j]) + (wide[2][j] + wide[3][j]);
         }
         (a, b) = (ra, rb);
     }
