@@ -1006,33 +1006,14 @@ const BLOCK: usize = 32;
 /// The block size for what is left after the 32-blocks (one AVX2 register of `f32`).
 const SMALL_BLOCK: usize = 8;
 
-/// Σ a[i]·b[i]. Exact levels: 8 independent accumulators, in a fixed order (vectorises for
-/// f32/f64). `F`: 32 accumulators (four registers), so that four fused multiply-adds are in
-/// flight instead of one: the 8-accumulator loop waits on one add's latency per 8 products.
+/// Σ a[i]·b[i] with 8 independent accumulators, in a fixed order (vectorises for f32/f64).
+/// Tried and dropped for the `fma` level: 32 accumulators (four registers in flight); LLVM
+/// vectorised them with shuffles and spills, +30 % instructions in the acting pass (callgrind).
 #[inline(always)]
 fn dot<T: Scalar, const F: bool>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
-    let (mut a, mut b) = (&a[..n], &b[..n]);
+    let (a, b) = (&a[..n], &b[..n]);
     let mut acc = [T::zero(); 8];
-    if F && n >= 32 {
-        // Four arrays of 8 (not one of 32), which the compiler maps onto four registers.
-        let mut wide = [[T::zero(); 8]; 4];
-        let ca = a.chunks_exact(32);
-        let cb = b.chunks_exact(32);
-        let (ra, rb) = (ca.remainder(), cb.remainder());
-        for (x, y) in ca.zip(cb) {
-            for (k, w) in wide.iter_mut().enumerate() {
-                let (x, y) = (&x[8 * k..8 * k + 8], &y[8 * k..8 * k + 8]);
-                for j in 0..8 {
-                    w[j] = madd::<T, F>(w[j], x[j], y[j]);
-                }
-            }
-        }
-        for j in 0..8 {
-            acc[j] = (wide[0][j] + wide[1][j]) + (wide[2][j] + wide[3][j]);
-        }
-        (a, b) = (ra, rb);
-    }
     let ca = a.chunks_exact(8);
     let cb = b.chunks_exact(8);
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -1213,6 +1194,9 @@ fn linear_backward_params<T: Scalar, const F: bool>(
 }
 
 /// dx[s][i] += Σ_o W[o][i]·d[s][o].
+///
+/// Tried: letting the first head assign instead of zero-filling `dx` and adding. It changed
+/// the bytes of a two-hidden-layer run (the exact levels must not), so it was dropped.
 #[inline(always)]
 fn linear_backward_input<T: Scalar, const F: bool>(
     w: &[T],
