@@ -71,8 +71,11 @@ fn evals(dir: &Path) -> Vec<(usize, f64, bool)> {
 fn evals_are_at_every_eval_every_and_best_is_the_best_snapshot() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
+    // Constant learning rates: a run stopped at the best episode then ends on the same weights
+    // (a linear schedule depends on the run's length).
     let cfg = TrainConfig {
         algo: Algo::A3c,
+        lr_schedule: LrSchedule::Constant,
         ..small(7)
     };
     let s = train(&cfg, &dir);

@@ -21,11 +21,14 @@ fn train(cfg: &TrainConfig, dir: &Path) -> run::Summary {
 
 fn small(toml: &str) -> TrainConfig {
     let cfg = TrainConfig::from_toml_str(toml).unwrap();
+    // Constant learning rates: the resume test below lengthens the run (20 then 30 episodes),
+    // which a linear schedule would stretch.
     let cfg = TrainConfig {
         episodes: 30,
         workers: 1,
         seed: 5,
         checkpoint_every: 10,
+        lr_schedule: ara3c::run::config::LrSchedule::Constant,
         ..cfg
     };
     cfg.validate().unwrap();

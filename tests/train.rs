@@ -18,13 +18,22 @@ fn train(cfg: &TrainConfig, dir: &Path) -> run::Summary {
     run::train_run(cfg.clone(), &opts, &AtomicBool::new(false)).unwrap()
 }
 
+/// The defaults with constant learning rates: these tests were designed (resume with a longer
+/// run, convergence margins) for the constant schedule; the linear one has its own tests.
+fn defaults() -> TrainConfig {
+    TrainConfig {
+        lr_schedule: ara3c::run::config::LrSchedule::Constant,
+        ..Default::default()
+    }
+}
+
 fn small(seed: u64) -> TrainConfig {
     TrainConfig {
         episodes: 30,
         workers: 1,
         seed,
         checkpoint_every: 10,
-        ..Default::default()
+        ..defaults()
     }
 }
 
@@ -264,7 +273,7 @@ fn converges_on_a_problem_with_a_known_optimum() {
         reward_offset: 0.0,
         reward_scale: 1.0,
         workers: 1,
-        ..Default::default()
+        ..defaults()
     };
     let mut cases = vec![];
     for seed in 0..3 {
@@ -317,7 +326,7 @@ fn adversary_learns_to_hurt() {
         workers: 1,
         difficulty: 0.25,
         schedule: Schedule::Simultaneous,
-        ..Default::default()
+        ..defaults()
     };
     train(&cfg, &dir);
     let file = policy::load_policy(&dir).unwrap();

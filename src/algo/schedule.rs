@@ -145,7 +145,11 @@ mod tests {
         assert_eq!(lr_scale_at(&cfg, 50), Some(0.5));
         assert_eq!(lr_scale_at(&cfg, 99), Some(1.0 - 0.99));
         assert_eq!(lr_scale_at(&cfg, 100), Some(0.0));
-        assert_eq!(lr_scale_at(&TrainConfig::default(), 50), None);
+        let constant = TrainConfig {
+            lr_schedule: LrSchedule::Constant,
+            ..Default::default()
+        };
+        assert_eq!(lr_scale_at(&constant, 50), None);
     }
 
     #[test]

@@ -357,7 +357,11 @@ config_struct! {
         ///
         /// [code: constant; A3C: linear annealing to 0]. Linear: lr·(1 − episode/episodes) at
         /// the episode of each batch, for the actor and the critic, protagonist and adversary.
-        lr_schedule: LrSchedule = LrSchedule::Constant, Text;
+        /// Default linear: over 10 seeds of `--algo a3c` the final policy scored ≥ −200 in 10
+        /// with linear and 7 with constant (README, "Training that ends on a good policy"). The
+        /// paper's settings (`--preset paper`, `reproduce`) and the robust preset, as measured by
+        /// the robustness study, keep constant.
+        lr_schedule: LrSchedule = LrSchedule::Linear, Text;
         /// Episodes between evaluations of the protagonist during training (0 = none).
         ///
         /// Deterministic (μ), on the evaluation's own seed stream, of a snapshot taken at the

@@ -32,12 +32,12 @@ pub const PRESETS: &[Preset] = &[
         name: "paper",
         description:
             "the paper's settings, as `ara3c reproduce` uses them (AR-A3C on pendulum-v0, D = 0.2)",
-        toml: "algo = \"ar-a3c\"\nenv = \"pendulum-v0\"\ndifficulty = 0.2\n",
+        toml: "algo = \"ar-a3c\"\nenv = \"pendulum-v0\"\ndifficulty = 0.2\nlr_schedule = \"constant\"\n",
     },
     Preset {
         name: "robust",
         description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]): the robustness study's winner, and the default of `ara3c train`",
-        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\n",
+        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nlr_schedule = \"constant\"\n",
     },
 ];
 

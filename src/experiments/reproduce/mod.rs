@@ -99,6 +99,8 @@ pub fn paper_config(algo: Algo, seed: u64, episodes: usize) -> TrainConfig {
         episodes,
         env: "pendulum-v0".into(),
         difficulty: DIFFICULTY,
+        // The original code's constant learning rates.
+        lr_schedule: crate::run::config::LrSchedule::Constant,
         ..TrainConfig::default()
     }
 }

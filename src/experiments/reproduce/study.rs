@@ -131,7 +131,10 @@ impl StudySettings {
             seeds,
             episodes: TrainConfig::default().episodes,
             card: CardSettings::default(),
-            base: TrainConfig::default(),
+            base: TrainConfig {
+                lr_schedule: crate::run::config::LrSchedule::Constant,
+                ..TrainConfig::default()
+            },
             quiet: false,
         }
     }
@@ -150,7 +153,8 @@ impl StudySettings {
     }
 }
 
-/// The training config of `method` for `seed`.
+/// The training config of `method` for `seed`. The study was measured with constant learning
+/// rates (the defaults then); the methods keep them, so the study stays comparable.
 pub fn method_config(s: &StudySettings, m: &Method, seed: usize) -> Result<TrainConfig> {
     let overlay: toml::Table = toml::from_str(m.overlay)
         .map_err(|e| anyhow::anyhow!("method {}: {}", m.name, e.message()))?;
