@@ -51,12 +51,42 @@ pub struct SweepCmd {
     eval: EvalArgs,
 }
 
+/// A run's short name: its folder's name, or `folder/stem` for a policy file inside a run.
+fn short_name(path: &std::path::Path) -> String {
+    let name = |p: &std::path::Path| {
+        p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
+    };
+    if path.is_dir() {
+        return name(path);
+    }
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    match path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(dir) if stem == "policy" => name(dir),
+        Some(dir) => format!("{}/{stem}", name(dir)),
+        None => stem,
+    }
+}
+
 /// Prepares sweep entries for a list of runs.
 fn entries(runs: &[PathBuf], args: &EvalArgs, by_algo: bool) -> Result<Vec<sweep::Entry>> {
+    // Legends name a run by its folder (`ar-a3c-seed0`, `run/best` for a file in it) rather
+    // than its whole path; if two runs share a short name, the paths are used.
+    let short: Vec<String> = runs.iter().map(|r| short_name(r)).collect();
+    let unique = ara3c::experiments::stats::unique_in_order(short.iter()).len() == short.len();
     runs.iter()
-        .map(|r| {
+        .zip(short)
+        .map(|(r, short)| {
             let (actor, settings, opponent) = prepare(r, args)?;
-            let label = r.display().to_string();
+            let label = if unique {
+                short
+            } else {
+                r.display().to_string()
+            };
             let group = if by_algo {
                 run::read_run_config(&run::policy::run_dir_of(r))
                     .map(|c| c.algo.to_string())
@@ -198,7 +228,7 @@ pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
         x_label: "step".into(),
         y_label: "reward".into(),
         series: vec![Series {
-            label: cmd.policy.display().to_string(),
+            label: short_name(&cmd.policy),
             x: r.per_step.iter().map(|s| s.step as f64).collect(),
             y: r.per_step.iter().map(|s| s.mean_reward).collect(),
             band: Some((
@@ -207,6 +237,28 @@ pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
             )),
         }],
     };
+    // A marker where the impact acts: a vertical line at its first and its last step.
+    let finite = r
+        .per_step
+        .iter()
+        .flat_map(|s| [s.ci95_low, s.ci95_high, s.mean_reward])
+        .filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+        (a.min(v), b.max(v))
+    });
+    let mut chart = chart;
+    if lo.is_finite() && hi.is_finite() {
+        let (a, b) = (
+            r.impact.start as f64,
+            (r.impact.start + r.impact.steps.max(1) - 1) as f64,
+        );
+        chart.series.push(Series {
+            label: format!("impact {}", r.impact),
+            x: vec![a, a, f64::NAN, b, b],
+            y: vec![lo, hi, f64::NAN, hi, lo],
+            band: None,
+        });
+    }
     plot::line_chart(&cmd.out.join("recover.png"), &chart)?;
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&r)?);

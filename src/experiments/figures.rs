@@ -72,7 +72,10 @@ pub fn training_curves(runs: &[PathBuf], stride: usize) -> Result<(Vec<Series>, 
         }
         let band = (curves.len() > 1).then_some((lo, hi));
         series.push(Series {
-            label: format!("{algo} ({} runs)", curves.len()),
+            label: match curves.len() {
+                1 => format!("{algo} (1 run)"),
+                n => format!("{algo} ({n} runs)"),
+            },
             x,
             y,
             band,
@@ -112,6 +115,19 @@ fn trace_columns(trace: &[TraceStep], spec: &EnvSpec) -> Vec<(String, Vec<f64>)>
     out
 }
 
+/// A wrapped angle with a NaN inserted where it jumps across ±π, so a line chart breaks there
+/// instead of drawing a line across the whole plot. The NaN replaces the point after the jump's
+/// predecessor, keeping the length (one point per step).
+fn break_at_wraps(theta: &[f64]) -> Vec<f64> {
+    let mut out = theta.to_vec();
+    for i in 1..theta.len() {
+        if (theta[i] - theta[i - 1]).abs() > std::f64::consts::PI {
+            out[i - 1] = f64::NAN;
+        }
+    }
+    out
+}
+
 /// Figure 8 for any environment: one panel per state value and per action value of both
 /// players against time, and, where the state has an angle `theta` and its rate `thetadot`,
 /// the phase portrait θ–θ̇ (θ wrapped to [−π, π)). Other environments get no phase portrait.
@@ -124,6 +140,16 @@ pub fn trace_charts(
     let t: Vec<f64> = trace.iter().map(|s| s.step as f64 * dt).collect();
     let panels = trace_columns(trace, spec)
         .into_iter()
+        .map(|(name, y)| {
+            // An angle is drawn wrapped to [−π, π) (0 = upright), broken where it wraps, so
+            // the panel shows where the pendulum is rather than how many turns it made.
+            let y = if name == "theta" {
+                break_at_wraps(&y.iter().map(|&v| angle_normalize(v)).collect::<Vec<_>>())
+            } else {
+                y
+            };
+            (name, y)
+        })
         .map(|(name, y)| Chart {
             title: format!("{title}: {name}"),
             x_label: spec.time_label().into(),
@@ -137,23 +163,36 @@ pub fn trace_charts(
         })
         .collect();
     let phase = match (spec.state_index("theta"), spec.state_index("thetadot")) {
-        (Some(th), Some(thd)) => Some(Chart {
-            title: format!("{title}: phase portrait"),
-            x_label: "theta (rad, 0 = upright)".into(),
-            y_label: "dtheta/dt (rad/s)".into(),
-            series: vec![Series {
-                label: "trajectory".into(),
-                x: trace
-                    .iter()
-                    .map(|s| s.state.get(th).map_or(f64::NAN, |&v| angle_normalize(v)))
-                    .collect(),
-                y: trace
-                    .iter()
-                    .map(|s| s.state.get(thd).copied().unwrap_or(f64::NAN))
-                    .collect(),
-                band: None,
-            }],
-        }),
+        (Some(th), Some(thd)) => {
+            let theta: Vec<f64> = trace
+                .iter()
+                .map(|s| s.state.get(th).map_or(f64::NAN, |&v| angle_normalize(v)))
+                .collect();
+            let x = break_at_wraps(&theta);
+            // The rate is broken at the same points, so each piece is one line.
+            let y = trace
+                .iter()
+                .zip(&x)
+                .map(|(s, xi)| {
+                    if xi.is_nan() {
+                        f64::NAN
+                    } else {
+                        s.state.get(thd).copied().unwrap_or(f64::NAN)
+                    }
+                })
+                .collect();
+            Some(Chart {
+                title: format!("{title}: phase portrait"),
+                x_label: "theta (rad, 0 = upright)".into(),
+                y_label: "dtheta/dt (rad/s)".into(),
+                series: vec![Series {
+                    label: "trajectory".into(),
+                    x,
+                    y,
+                    band: None,
+                }],
+            })
+        }
         _ => None,
     };
     (panels, phase)
@@ -176,4 +215,18 @@ pub fn trace_csv(trace: &[TraceStep], spec: &EnvSpec) -> String {
         s.push_str(&format!("{:?}\n", r.reward));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrapped_angles_break_where_they_cross_pi() {
+        let theta = [3.0, 3.1, -3.1, -3.0, 0.0];
+        let out = break_at_wraps(&theta);
+        assert!(out[1].is_nan(), "{out:?}");
+        assert_eq!(out.iter().filter(|v| v.is_nan()).count(), 1);
+        assert_eq!((out[0], out[2], out[3]), (3.0, -3.1, -3.0));
+    }
 }
