@@ -76,13 +76,25 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     };
     let quiet = cmd.quiet || cmd.log_json;
     if !quiet {
+        let adversary = if !cfg.has_adversary() {
+            "no adversary".to_string()
+        } else {
+            match cfg.curriculum {
+                ara3c::run::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),
+                c => format!("D {c} from {} to {}", cfg.difficulty_start, cfg.difficulty),
+            }
+        };
+        let workers = if cfg.workers == 1 {
+            "worker"
+        } else {
+            "workers"
+        };
         eprintln!(
-            "training {} on {} ({} episodes, {} workers, D = {}, seed {}) into {}",
+            "training {} on {} ({} episodes, {} {workers}, {adversary}, seed {}) into {}",
             cfg.algo,
             cfg.env,
             cfg.episodes,
             cfg.workers,
-            cfg.difficulty,
             cfg.seed,
             out.display()
         );

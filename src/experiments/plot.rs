@@ -86,7 +86,23 @@ pub struct Chart {
 }
 
 /// One chart, PNG, 900x600 default.
+/// Plots are PNG files: another extension would reach the image encoder as an unreadable error.
+fn check_png(path: &Path) -> Result<()> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    if ext.as_deref() != Some("png") {
+        bail!(
+            "cannot draw plot {}: plot files are PNG images, so the name must end in .png",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn line_chart(path: &std::path::Path, chart: &Chart) -> anyhow::Result<()> {
+    check_png(path)?;
     let ranges = validate(chart)?;
     ensure_font()?;
     let root = BitMapBackend::new(path, CHART_SIZE).into_drawing_area();
@@ -100,6 +116,7 @@ pub fn line_chart(path: &std::path::Path, chart: &Chart) -> anyhow::Result<()> {
 /// The image is `CHART_SIZE.0` wide and `PANEL_HEIGHT` per panel high (at least
 /// `CHART_SIZE.1`).
 pub fn stacked_charts(path: &std::path::Path, charts: &[Chart]) -> anyhow::Result<()> {
+    check_png(path)?;
     if charts.is_empty() {
         bail!("stacked chart {}: no charts given", path.display());
     }

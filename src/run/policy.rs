@@ -550,8 +550,9 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
     }
     if meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION) {
         bail!(
-            "format version {:?} is not supported (this ara3c reads version {FORMAT_VERSION})",
+            "format version {} is not supported (this ara3c reads version {FORMAT_VERSION})",
             meta.get("format_version")
+                .map_or("(missing)".to_string(), |v| format!("`{v}`"))
         );
     }
     let activation: Activation = meta
