@@ -27,4 +27,5 @@ pub mod env;
 pub mod experiments;
 pub mod fields;
 pub mod nn;
+pub mod remote;
 pub mod run;

@@ -9,6 +9,7 @@ mod experiment_cmd;
 pub(crate) mod fields;
 mod options;
 mod reproduce_cmd;
+mod serve_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -47,6 +48,8 @@ enum Command {
     Reproduce(reproduce_cmd::ReproduceCmd),
     /// Measure training throughput (environment steps per second).
     Bench(reproduce_cmd::BenchCmd),
+    /// Serve an environment over the network (dm_env_rpc v1 gRPC), one world per client.
+    Serve(Box<serve_cmd::ServeCmd>),
 }
 
 /// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
@@ -71,5 +74,6 @@ pub fn run() -> Result<ExitCode> {
         Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
         Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, &STOP),
         Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
+        Command::Serve(cmd) => serve_cmd::run(*cmd, &STOP),
     }
 }

@@ -41,6 +41,10 @@ pub fn make(
     physics: &PendulumConfig,
     difficulty: f64,
 ) -> Result<Box<dyn Env>, EnvError> {
+    // Remote environments (src/remote/): the world's physics come from the URL's settings.
+    if crate::remote::is_remote(name) {
+        return crate::remote::make_remote(name, difficulty);
+    }
     let mut env: Box<dyn Env> = match name {
         "bandit" => Box::new(Bandit::new(name)),
         _ => Box::new(Pendulum::new(
@@ -55,6 +59,9 @@ pub fn make(
 
 /// Whether `name` is a registered environment.
 pub fn check_name(name: &str) -> Result<(), EnvError> {
+    if crate::remote::is_remote(name) {
+        return crate::remote::RemoteUrl::parse(name).map(|_| ());
+    }
     if ENVIRONMENTS.iter().any(|e| e.name == name) {
         Ok(())
     } else {
