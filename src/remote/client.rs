@@ -49,7 +49,15 @@ fn one_line(s: impl std::fmt::Display) -> String {
 }
 
 impl Conn {
-    async fn open(authority: &str, token: Option<&str>) -> Result<Conn, String> {
+    /// Opens a stream; an error says whether retrying could help (not for a refused token).
+    async fn open(authority: &str, token: Option<&str>) -> Result<Conn, (bool, String)> {
+        Self::open_inner(authority, token).await.map_err(|e| match e.strip_prefix("!") {
+            Some(e) => (false, e.to_string()),
+            None => (true, e),
+        })
+    }
+
+    async fn open_inner(authority: &str, token: Option<&str>) -> Result<Conn, String> {
         let endpoint = tonic::transport::Endpoint::from_shared(format!("http://{authority}"))
             .map_err(one_line)?
             .connect_timeout(Duration::from_secs(5))
@@ -65,13 +73,19 @@ impl Conn {
         if let Some(t) = token {
             let v = format!("Bearer {t}")
                 .parse()
-                .map_err(|_| format!("{TOKEN_VAR} holds characters not allowed in a header"))?;
+                .map_err(|_| format!("!{TOKEN_VAR} holds characters not allowed in a header"))?;
             req.metadata_mut().insert("authorization", v);
         }
         let rx = client
             .process(req)
             .await
-            .map_err(|s| one_line(s.message()))?
+            .map_err(|s| {
+                if s.code() == tonic::Code::Unauthenticated {
+                    format!("!{}", one_line(s.message()))
+                } else {
+                    one_line(s.message())
+                }
+            })?
             .into_inner();
         Ok(Conn {
             tx,
@@ -409,7 +423,8 @@ impl RemoteEnv {
                     self.conn = Some(conn);
                     return self.create_and_join();
                 }
-                Err(e) => last = e,
+                Err((false, e)) => return Err(conn_err(&self.url, e)),
+                Err((true, e)) => last = e,
             }
         }
         Err(conn_err(
