@@ -59,9 +59,21 @@ fn assert_identical(remote: &mut dyn Env, local: &mut dyn Env, episodes: u64, st
                 r.applied_adversary.to_vec(),
             );
             let l = local.step(&p, a).unwrap();
-            assert!(same(&ro, l.obs), "episode {ep} step {t}: obs {ro:?} vs {:?}", l.obs);
-            assert_eq!(rr.to_bits(), l.reward.to_bits(), "episode {ep} step {t}: reward");
-            assert_eq!((rt, rd), (l.terminated, l.truncated), "episode {ep} step {t}");
+            assert!(
+                same(&ro, l.obs),
+                "episode {ep} step {t}: obs {ro:?} vs {:?}",
+                l.obs
+            );
+            assert_eq!(
+                rr.to_bits(),
+                l.reward.to_bits(),
+                "episode {ep} step {t}: reward"
+            );
+            assert_eq!(
+                (rt, rd),
+                (l.terminated, l.truncated),
+                "episode {ep} step {t}"
+            );
             assert!(same(&rap, l.applied_protagonist), "applied protagonist");
             assert!(same(&raa, l.applied_adversary), "applied adversary");
             if rt || rd {
@@ -116,7 +128,9 @@ fn local_checks_word_errors_as_the_local_env_does() {
     ));
     remote.step(&[0.0], &[]).unwrap();
     // A world setting the server refuses is named.
-    let e = RemoteEnv::connect(&srv.url("gravity=3"), 0.0).err().unwrap();
+    let e = RemoteEnv::connect(&srv.url("gravity=3"), 0.0)
+        .err()
+        .unwrap();
     assert!(e.to_string().contains("gravity"), "{e}");
     let e = RemoteEnv::connect(&srv.url("m=-1"), 0.0).err().unwrap();
     assert!(e.to_string().contains("`m`"), "{e}");
@@ -239,7 +253,10 @@ fn bad_requests_get_errors_and_the_server_keeps_serving() {
             vec![(uid::PROTAGONIST, tensors::doubles(&[f64::INFINITY]))],
             "finite",
         ),
-        (vec![(uid::PROTAGONIST, tensors::doubles(&[0.1, 0.2]))], "do not match"),
+        (
+            vec![(uid::PROTAGONIST, tensors::doubles(&[0.1, 0.2]))],
+            "does not match",
+        ),
         (
             vec![(
                 uid::PROTAGONIST,
@@ -289,9 +306,7 @@ fn bad_requests_get_errors_and_the_server_keeps_serving() {
 
     // An oversized message ends that stream with a status; nothing else is affected.
     let huge = tensors::doubles(&vec![0.0; 1 << 20]);
-    assert!(raw
-        .send(step_req(vec![(uid::PROTAGONIST, huge)]))
-        .is_err());
+    assert!(raw.send(step_req(vec![(uid::PROTAGONIST, huge)])).is_err());
     good.step(&[0.1], &[0.2]).unwrap();
 
     // A client that vanishes frees its world: another client cannot find it any more.

@@ -1,18 +1,22 @@
 //! The reference implementation's verdict: DeepMind's `dm-env-rpc` Python package runs its own
 //! compliance suite (`dm_env_rpc.v1.compliance`: Step, Reset, ResetWorld, CreateDestroyWorld,
-//! JoinLeaveWorld) and a dm_env client episode against `ara3c serve`.
+//! JoinLeaveWorld) and a dm_env client episode against `ara3c serve`; and the other way
+//! round, Gymnasium's own Pendulum-v1 served by `examples/gym_pendulum_server.py` passes the same
+//! suite and is a working `RemoteEnv` for ara3c.
 //!
 //! The test makes its own virtual environment under `target/` and reuses it while it has the
 //! packages, so only the first run downloads. Without Python or PyPI it fails, loudly: a
 //! skipped compliance check must not look like a passed one.
 
+use ara3c::env::Env;
+use ara3c::remote::RemoteEnv;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 
 /// The packages the suite needs (pinned, so that the verdict is reproducible).
-const PACKAGES: &[&str] = &["dm-env-rpc==1.1.7", "numpy", "absl-py"];
-const IMPORTS: &str = "import dm_env_rpc.v1.compliance, numpy, absl, grpc";
+const PACKAGES: &[&str] = &["dm-env-rpc==1.1.7", "numpy", "absl-py", "gymnasium==1.4.0"];
+const IMPORTS: &str = "import dm_env_rpc.v1.compliance, numpy, absl, grpc, gymnasium";
 
 fn venv_python(dir: &Path) -> PathBuf {
     if cfg!(windows) {
@@ -42,8 +46,10 @@ fn run(cmd: &mut Command, what: &str) {
     );
 }
 
-/// The venv's python, made (or repaired) if needed.
+/// The venv's python, made (or repaired) if needed; one test at a time makes it.
 fn python_with_dm_env_rpc() -> PathBuf {
+    static MAKING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = MAKING.lock().unwrap_or_else(|p| p.into_inner());
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dm-env-rpc-venv");
     let python = venv_python(&dir);
     if has_packages(&python) {
@@ -65,39 +71,121 @@ fn python_with_dm_env_rpc() -> PathBuf {
     python
 }
 
-#[test]
-fn the_reference_compliance_suite_passes_against_ara3c_serve() {
-    let python = python_with_dm_env_rpc();
-    let mut server = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["serve", "--env", "pendulum-v1", "--listen", "127.0.0.1:0"])
+/// Starts a server that prints `listening on HOST:PORT ...` first; returns it and the address.
+fn start(cmd: &mut Command) -> (Child, String) {
+    let mut child = cmd
         .stdout(Stdio::piped())
         .spawn()
-        .expect("start ara3c serve");
+        .expect("start the server");
     let mut line = String::new();
-    BufReader::new(server.stdout.take().unwrap())
+    BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
     let addr = line.split_whitespace().nth(2).unwrap_or("").to_string();
-    assert!(addr.starts_with("127.0.0.1:"), "no address in {line:?}");
+    if !addr.starts_with("127.0.0.1:") {
+        child.kill().ok();
+        panic!("no address in {line:?}");
+    }
+    (child, addr)
+}
+
+/// Runs tests/python/compliance_test.py against `addr`; returns its summary.
+fn compliance(python: &Path, addr: &str, kind: &str) -> String {
     let suite = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/compliance_test.py");
-    let out = Command::new(&python)
+    let out = Command::new(python)
         .arg(&suite)
-        .env("ARA3C_SERVER", &addr)
+        .env("ARA3C_SERVER", addr)
+        .env("ARA3C_SERVER_KIND", kind)
         .output()
         .expect("run the compliance suite");
-    server.kill().ok();
-    server.wait().ok();
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(out.status.success(), "compliance suite failed:\n{text}");
-    // absltest prints "Ran N tests"; the five suites hold well over 40.
+    assert!(
+        out.status.success(),
+        "compliance suite failed ({kind}):\n{text}"
+    );
+    // absltest prints "Ran N tests"; the five suites hold over 40.
     let ran: usize = text
         .lines()
-        .find_map(|l| l.strip_prefix("Ran ")?.split_whitespace().next()?.parse().ok())
+        .find_map(|l| {
+            l.strip_prefix("Ran ")?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
         .unwrap_or(0);
     assert!(ran >= 40, "only {ran} compliance tests ran:\n{text}");
-    eprintln!("{}", text.lines().rev().take(4).collect::<Vec<_>>().join(" | "));
+    let summary = text.lines().rev().take(3).collect::<Vec<_>>().join(" | ");
+    eprintln!("{kind}: {summary}");
+    summary
+}
+
+#[test]
+fn the_reference_compliance_suite_passes_against_ara3c_serve() {
+    let python = python_with_dm_env_rpc();
+    let (mut server, addr) = start(Command::new(env!("CARGO_BIN_EXE_ara3c")).args([
+        "serve",
+        "--env",
+        "pendulum-v1",
+        "--listen",
+        "127.0.0.1:0",
+    ]));
+    let result = std::panic::catch_unwind(|| compliance(&python, &addr, "ara3c"));
+    server.kill().ok();
+    server.wait().ok();
+    let summary = result.unwrap();
+    assert!(!summary.contains("skipped"), "{summary}");
+}
+
+#[test]
+fn gymnasiums_pendulum_served_from_python_is_compliant_and_a_working_remote_env() {
+    let python = python_with_dm_env_rpc();
+    let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/gym_pendulum_server.py");
+    let (mut server, addr) = start(Command::new(&python).arg(example).args(["--port", "0"]));
+    let result = std::panic::catch_unwind(|| {
+        compliance(&python, &addr, "gym");
+        let url = format!("dm-env-rpc://{addr}");
+        let mut env = RemoteEnv::connect(&url, 0.25).unwrap();
+        let s = env.spec().clone();
+        assert_eq!((s.obs_dim, s.action_dim, s.adversary_dim), (3, 1, 1));
+        assert_eq!(
+            (s.action_bound, s.adversary_bound, s.time_limit),
+            (2.0, 0.5, 200)
+        );
+        let first = env.reset(Some(4)).unwrap().to_vec();
+        assert_eq!(
+            env.reset(Some(4)).unwrap(),
+            first.as_slice(),
+            "seeded resets differ"
+        );
+        let mut steps = 0;
+        loop {
+            // Past both bounds: the client clips to the spec, Gymnasium clips the sum.
+            let st = env.step(&[3.0], &[-0.9]).unwrap();
+            steps += 1;
+            assert!((-16.3..=0.0).contains(&st.reward), "reward {}", st.reward);
+            assert_eq!(st.applied_protagonist, [2.0]);
+            assert!(
+                (st.applied_adversary[0] + 0.5).abs() < 1e-6,
+                "{:?}",
+                st.applied_adversary
+            );
+            assert!(!st.terminated);
+            if st.truncated {
+                break;
+            }
+        }
+        assert_eq!(steps, 200);
+        // After the episode: the trait's order rules, then a fresh episode.
+        assert!(env.step(&[0.0], &[]).is_err());
+        env.reset(None).unwrap();
+        env.step(&[0.0], &[]).unwrap();
+    });
+    server.kill().ok();
+    server.wait().ok();
+    result.unwrap();
 }

@@ -51,7 +51,10 @@ pub fn run(cmd: ServeCmd, stop: &'static AtomicBool) -> Result<ExitCode> {
             .with_context(|| format!("cannot listen on {}", cmd.listen))?;
         let addr = listener.local_addr()?;
         // The first line is for scripts (and tests) that started us on port 0.
-        println!("listening on {addr} (dm-env-rpc://{addr}), serving {}", cfg.env);
+        println!(
+            "listening on {addr} (dm-env-rpc://{addr}), serving {}",
+            cfg.env
+        );
         std::io::stdout().flush().ok();
         let shutdown = async {
             while !stop.load(Ordering::SeqCst) {

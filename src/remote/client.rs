@@ -45,16 +45,21 @@ struct Conn {
 }
 
 fn one_line(s: impl std::fmt::Display) -> String {
-    s.to_string().split_whitespace().collect::<Vec<_>>().join(" ")
+    s.to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 impl Conn {
     /// Opens a stream; an error says whether retrying could help (not for a refused token).
     async fn open(authority: &str, token: Option<&str>) -> Result<Conn, (bool, String)> {
-        Self::open_inner(authority, token).await.map_err(|e| match e.strip_prefix("!") {
-            Some(e) => (false, e.to_string()),
-            None => (true, e),
-        })
+        Self::open_inner(authority, token)
+            .await
+            .map_err(|e| match e.strip_prefix("!") {
+                Some(e) => (false, e.to_string()),
+                None => (true, e),
+            })
     }
 
     async fn open_inner(authority: &str, token: Option<&str>) -> Result<Conn, String> {
@@ -161,10 +166,7 @@ struct Layout {
     requested: Vec<u64>,
 }
 
-fn find<'a>(
-    m: &'a HashMap<u64, TensorSpec>,
-    name: &str,
-) -> Option<(u64, &'a TensorSpec)> {
+fn find<'a>(m: &'a HashMap<u64, TensorSpec>, name: &str) -> Option<(u64, &'a TensorSpec)> {
     m.iter()
         .filter(|(_, s)| s.name == name)
         .min_by_key(|(u, _)| **u)
@@ -296,7 +298,11 @@ fn pack(slot: &ActionSlot, values: &[f64]) -> Tensor {
             payload: Some(TPayload::Floats(FloatArray { array })),
         }
     } else {
-        let v: Vec<f64> = values.iter().enumerate().map(|(i, &v)| clip(i, v)).collect();
+        let v: Vec<f64> = values
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| clip(i, v))
+            .collect();
         tensors::doubles(&v)
     }
 }
@@ -418,7 +424,10 @@ impl RemoteEnv {
                 std::thread::sleep(wait);
                 wait *= 2;
             }
-            match self.rt.block_on(Conn::open(&self.url.authority, self.token.as_deref())) {
+            match self
+                .rt
+                .block_on(Conn::open(&self.url.authority, self.token.as_deref()))
+            {
                 Ok(conn) => {
                     self.conn = Some(conn);
                     return self.create_and_join();
@@ -441,7 +450,8 @@ impl RemoteEnv {
             .map(|(k, v)| (k.clone(), setting_tensor(v)))
             .collect();
         settings.insert("difficulty".into(), tensors::scalar(self.difficulty));
-        let world = match self.call(vec![Req::CreateWorld(CreateWorldRequest { settings })])?
+        let world = match self
+            .call(vec![Req::CreateWorld(CreateWorldRequest { settings })])?
             .remove(0)
         {
             Ok(Resp::CreateWorld(r)) => r.world_name,
@@ -575,8 +585,10 @@ impl RemoteEnv {
     ) -> Result<Duration, EnvError> {
         self.reset(None)?;
         let mut req = self.step_request();
-        req.actions
-            .insert(self.layout.protagonist.uid, pack(&self.layout.protagonist, protagonist));
+        req.actions.insert(
+            self.layout.protagonist.uid,
+            pack(&self.layout.protagonist, protagonist),
+        );
         let url = self.url.clone();
         let conn = self
             .conn
@@ -617,7 +629,11 @@ impl Env for RemoteEnv {
         if self.conn.is_none() {
             let (spec, layout) = self.open()?;
             if (spec.obs_dim, spec.action_dim, spec.adversary_dim)
-                != (self.spec.obs_dim, self.spec.action_dim, self.spec.adversary_dim)
+                != (
+                    self.spec.obs_dim,
+                    self.spec.action_dim,
+                    self.spec.adversary_dim,
+                )
             {
                 self.conn = None;
                 return Err(conn_err(
@@ -660,14 +676,18 @@ impl Env for RemoteEnv {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let mut req = self.step_request();
         let l = &self.layout;
-        req.actions.insert(l.protagonist.uid, pack(&l.protagonist, protagonist));
+        req.actions
+            .insert(l.protagonist.uid, pack(&l.protagonist, protagonist));
         if let (Some(slot), false) = (&l.adversary, adversary.is_empty()) {
             req.actions.insert(slot.uid, pack(slot, adversary));
         }
         let resp = match self.call(vec![Req::Step(req)])?.pop() {
             Some(Ok(Resp::Step(s))) => s,
             Some(Err(e)) => {
-                return Err(conn_err(&self.url, format!("the server refused the step: {e}")))
+                return Err(conn_err(
+                    &self.url,
+                    format!("the server refused the step: {e}"),
+                ))
             }
             _ => return Err(self.protocol("Step")),
         };
@@ -730,7 +750,10 @@ impl Env for RemoteEnv {
         }
         let settings = HashMap::from([("difficulty".to_string(), tensors::scalar(difficulty))]);
         self.started = false;
-        match self.call(vec![Req::Reset(ResetRequest { settings })])?.pop() {
+        match self
+            .call(vec![Req::Reset(ResetRequest { settings })])?
+            .pop()
+        {
             Some(Ok(Resp::Reset(ResetResponse { specs: Some(specs) }))) => {
                 let name = self.spec_name();
                 let (spec, layout) = layout(&specs, &name).map_err(|e| conn_err(&self.url, e))?;
@@ -753,21 +776,32 @@ mod tests {
 
     #[test]
     fn url_settings_become_typed_tensors() {
-        assert!(matches!(setting_tensor("3").payload, Some(TPayload::Int64s(_))));
+        assert!(matches!(
+            setting_tensor("3").payload,
+            Some(TPayload::Int64s(_))
+        ));
         assert!(matches!(
             setting_tensor("18446744073709551615").payload,
             Some(TPayload::Uint64s(_))
         ));
-        assert!(matches!(setting_tensor("1.5").payload, Some(TPayload::Doubles(_))));
+        assert!(matches!(
+            setting_tensor("1.5").payload,
+            Some(TPayload::Doubles(_))
+        ));
         assert_eq!(setting_tensor("-0.1,0.1").shape, vec![2]);
-        assert!(matches!(setting_tensor("6@100:5").payload, Some(TPayload::Strings(_))));
+        assert!(matches!(
+            setting_tensor("6@100:5").payload,
+            Some(TPayload::Strings(_))
+        ));
     }
 
     #[test]
     fn a_server_that_is_not_there_is_a_connection_error() {
         // Port 9 (discard) on loopback: nothing listens there in a test environment.
         let t0 = Instant::now();
-        let e = RemoteEnv::connect("dm-env-rpc://127.0.0.1:9", 0.0).err().unwrap();
+        let e = RemoteEnv::connect("dm-env-rpc://127.0.0.1:9", 0.0)
+            .err()
+            .unwrap();
         assert!(matches!(e, EnvError::Connection(_)), "{e}");
         assert!(e.to_string().contains("127.0.0.1:9"), "{e}");
         assert!(t0.elapsed() < Duration::from_secs(10));

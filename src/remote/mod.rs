@@ -151,8 +151,8 @@ mod tests {
 
     #[test]
     fn urls_parse_and_bad_ones_are_named() {
-        let u = RemoteUrl::parse("dm-env-rpc://127.0.0.1:5000?seed=3&init_theta=-0.1%2C0.1")
-            .unwrap();
+        let u =
+            RemoteUrl::parse("dm-env-rpc://127.0.0.1:5000?seed=3&init_theta=-0.1%2C0.1").unwrap();
         assert_eq!(u.authority, "127.0.0.1:5000");
         assert_eq!(
             u.settings,

@@ -152,9 +152,9 @@ fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool) -> Result<
                 )
             }
             ("impact", toml::Value::String(text)) => {
-                let impact: Impact = text
-                    .parse()
-                    .map_err(|e: String| Fail(INVALID_ARGUMENT, format!("setting `impact`: {e}")))?;
+                let impact: Impact = text.parse().map_err(|e: String| {
+                    Fail(INVALID_ARGUMENT, format!("setting `impact`: {e}"))
+                })?;
                 let v = toml::Value::try_from(impact)
                     .map_err(|e| Fail(INVALID_ARGUMENT, format!("setting `impact`: {e}")))?;
                 s.physics.insert("impact".into(), v);
@@ -173,12 +173,17 @@ fn merged_physics(base: &PendulumConfig, overrides: toml::Table) -> Result<Pendu
     if overrides.is_empty() {
         return Ok(base.clone());
     }
-    let mut table = toml::Table::try_from(base)
-        .map_err(|e| Fail(INVALID_ARGUMENT, format!("physics: {e}")))?;
+    let mut table =
+        toml::Table::try_from(base).map_err(|e| Fail(INVALID_ARGUMENT, format!("physics: {e}")))?;
     crate::fields::merge(&mut table, overrides);
     toml::Value::Table(table)
         .try_into::<PendulumConfig>()
-        .map_err(|e| Fail(INVALID_ARGUMENT, format!("invalid world setting: {}", e.message())))
+        .map_err(|e| {
+            Fail(
+                INVALID_ARGUMENT,
+                format!("invalid world setting: {}", e.message()),
+            )
+        })
 }
 
 /// The observation bounds of the served environments (None where they are unbounded, e.g.
@@ -258,7 +263,11 @@ impl World {
             ),
             (
                 uid::APPLIED_PROTAGONIST,
-                tensors::double_spec(names::APPLIED_PROTAGONIST, &dim(np), bound(s.action_bound, np)),
+                tensors::double_spec(
+                    names::APPLIED_PROTAGONIST,
+                    &dim(np),
+                    bound(s.action_bound, np),
+                ),
             ),
             // Bounded by D·max_torque in exact arithmetic, but v1's float32 rounding can pass it
             // by an ulp, so the spec claims no bound rather than a false one.
@@ -268,7 +277,10 @@ impl World {
             ),
             (
                 uid::TIME_LIMIT,
-                int64_spec(names::TIME_LIMIT, s.time_limit.min(i64::MAX as usize) as i64),
+                int64_spec(
+                    names::TIME_LIMIT,
+                    s.time_limit.min(i64::MAX as usize) as i64,
+                ),
             ),
         ]);
         ActionObservationSpecs {
@@ -322,11 +334,21 @@ impl World {
             let (what, n, b, out) = match u {
                 uid::PROTAGONIST => {
                     have_p = true;
-                    ("action `protagonist`", s.action_dim, f64::INFINITY, &mut self.act_p)
+                    (
+                        "action `protagonist`",
+                        s.action_dim,
+                        f64::INFINITY,
+                        &mut self.act_p,
+                    )
                 }
                 uid::ADVERSARY => {
                     have_a = true;
-                    ("action `adversary`", s.adversary_dim, s.adversary_bound, &mut self.act_a)
+                    (
+                        "action `adversary`",
+                        s.adversary_dim,
+                        s.adversary_bound,
+                        &mut self.act_a,
+                    )
                 }
                 other => return fail(INVALID_ARGUMENT, format!("unknown action uid {other}")),
             };
@@ -337,7 +359,10 @@ impl World {
         if !have_p {
             return fail(
                 INVALID_ARGUMENT,
-                format!("action `protagonist` (uid {}) is required", uid::PROTAGONIST),
+                format!(
+                    "action `protagonist` (uid {}) is required",
+                    uid::PROTAGONIST
+                ),
             );
         }
         let adversary: &[f64] = if have_a { &self.act_a } else { &[] };
@@ -463,7 +488,10 @@ impl Session {
             if w.joined {
                 return fail(
                     ALREADY_EXISTS,
-                    format!("world `{}` already has an agent (one per world)", r.world_name),
+                    format!(
+                        "world `{}` already has an agent (one per world)",
+                        r.world_name
+                    ),
                 );
             }
             w.joined = true;
@@ -682,8 +710,8 @@ pub async fn serve(
 ) -> Result<(), tonic::transport::Error> {
     use tokio_stream::StreamExt;
     let token: Option<Arc<str>> = cfg.token.as_deref().map(Arc::from);
-    let service = EnvironmentServer::new(Service::new(cfg))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    let service =
+        EnvironmentServer::new(Service::new(cfg)).max_decoding_message_size(MAX_MESSAGE_BYTES);
     let service = tonic::service::interceptor::InterceptedService::new(service, check_token(token));
     // Lock-step request/response: Nagle's algorithm would hold each small frame back.
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
@@ -710,8 +738,8 @@ impl ServerHandle {
     pub fn start(cfg: ServeConfig, addr: SocketAddr) -> anyhow::Result<ServerHandle> {
         use anyhow::Context;
         cfg.validate()?;
-        let std_listener =
-            std::net::TcpListener::bind(addr).with_context(|| format!("cannot listen on {addr}"))?;
+        let std_listener = std::net::TcpListener::bind(addr)
+            .with_context(|| format!("cannot listen on {addr}"))?;
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
         let rt = tokio::runtime::Builder::new_multi_thread()
@@ -746,7 +774,11 @@ impl ServerHandle {
 
     /// The `dm-env-rpc://` URL of this server, with `query` (may be empty) appended.
     pub fn url(&self, query: &str) -> String {
-        let q = if query.is_empty() { String::new() } else { format!("?{query}") };
+        let q = if query.is_empty() {
+            String::new()
+        } else {
+            format!("?{query}")
+        };
         format!("{}{}{q}", super::SCHEME, self.addr)
     }
 }

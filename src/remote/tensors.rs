@@ -205,7 +205,9 @@ pub fn read_doubles(
     }
     for (i, &v) in out.iter().enumerate() {
         if !v.is_finite() {
-            return Err(format!("{what}: value {i} is {v} (must be a finite number)"));
+            return Err(format!(
+                "{what}: value {i} is {v} (must be a finite number)"
+            ));
         }
         if let Some((lo, hi)) = bounds {
             if v < lo[i] || v > hi[i] {
@@ -226,7 +228,10 @@ pub fn setting_value(t: &Tensor, name: &str) -> Result<toml::Value, String> {
     let (shape, broadcast) = resolve_shape(t, &what)?;
     let n: usize = shape.iter().product();
     if shape.len() > 1 {
-        return Err(format!("{what}: expected a scalar or a 1-D tensor, got shape {:?}", t.shape));
+        return Err(format!(
+            "{what}: expected a scalar or a 1-D tensor, got shape {:?}",
+            t.shape
+        ));
     }
     let float = |x: f64| {
         if x.is_finite() {
@@ -241,21 +246,58 @@ pub fn setting_value(t: &Tensor, name: &str) -> Result<toml::Value, String> {
             .map_err(|_| format!("{what}: {x} is too large"))
     };
     let items: Vec<toml::Value> = match &t.payload {
-        Some(Payload::Doubles(a)) => a.array.iter().map(|&x| float(x)).collect::<Result<_, _>>()?,
+        Some(Payload::Doubles(a)) => a
+            .array
+            .iter()
+            .map(|&x| float(x))
+            .collect::<Result<_, _>>()?,
         Some(Payload::Floats(a)) => a
             .array
             .iter()
             .map(|&x| float(x as f64))
             .collect::<Result<_, _>>()?,
-        Some(Payload::Int32s(a)) => a.array.iter().map(|&x| int(x.into())).collect::<Result<_, _>>()?,
-        Some(Payload::Int64s(a)) => a.array.iter().map(|&x| int(x.into())).collect::<Result<_, _>>()?,
-        Some(Payload::Uint32s(a)) => a.array.iter().map(|&x| int(x.into())).collect::<Result<_, _>>()?,
-        Some(Payload::Uint64s(a)) => a.array.iter().map(|&x| int(x.into())).collect::<Result<_, _>>()?,
-        Some(Payload::Int8s(a)) => a.array.iter().map(|&x| int((x as i8).into())).collect::<Result<_, _>>()?,
-        Some(Payload::Uint8s(a)) => a.array.iter().map(|&x| int(x.into())).collect::<Result<_, _>>()?,
+        Some(Payload::Int32s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int(x.into()))
+            .collect::<Result<_, _>>()?,
+        Some(Payload::Int64s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int(x.into()))
+            .collect::<Result<_, _>>()?,
+        Some(Payload::Uint32s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int(x.into()))
+            .collect::<Result<_, _>>()?,
+        Some(Payload::Uint64s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int(x.into()))
+            .collect::<Result<_, _>>()?,
+        Some(Payload::Int8s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int((x as i8).into()))
+            .collect::<Result<_, _>>()?,
+        Some(Payload::Uint8s(a)) => a
+            .array
+            .iter()
+            .map(|&x| int(x.into()))
+            .collect::<Result<_, _>>()?,
         Some(Payload::Bools(a)) => a.array.iter().map(|&x| toml::Value::Boolean(x)).collect(),
-        Some(Payload::Strings(a)) => a.array.iter().map(|x| toml::Value::String(x.clone())).collect(),
-        other => return Err(format!("{what}: {} tensors are not settings", payload_name(other))),
+        Some(Payload::Strings(a)) => a
+            .array
+            .iter()
+            .map(|x| toml::Value::String(x.clone()))
+            .collect(),
+        other => {
+            return Err(format!(
+                "{what}: {} tensors are not settings",
+                payload_name(other)
+            ))
+        }
     };
     if shape.is_empty() {
         return items
@@ -339,7 +381,9 @@ mod tests {
         }
         let f = Tensor {
             shape: vec![2],
-            payload: Some(Payload::Floats(tensor::FloatArray { array: vec![0.0, 0.0] })),
+            payload: Some(Payload::Floats(tensor::FloatArray {
+                array: vec![0.0, 0.0],
+            })),
         };
         assert!(read(&f, &mut out).unwrap_err().contains("double"));
     }

@@ -1,7 +1,8 @@
 """dm_env_rpc's own compliance suite against `ara3c serve`.
 
 Run by tests/remote_python.rs with the address of a running server in ARA3C_SERVER
-(HOST:PORT). Each test class binds one of the reference package's abstract compliance
+(HOST:PORT); ARA3C_SERVER_KIND=gym for examples/gym_pendulum_server.py, which takes no
+physics settings. Each test class binds one of the reference package's abstract compliance
 classes to that server; each test gets its own connection and world.
 """
 
@@ -78,8 +79,9 @@ class StepTest(_Fixture, step.Step):
     @property
     def required_actions(self):
         # The protagonist's torque is required in every running step.
-        uid = next(u for u, s in self._specs.actions.items() if s.name == "protagonist")
-        return {uid: tensor_utils.pack_tensor(np.zeros(1), dtype=np.float64)}
+        uid, spec = next((u, s) for u, s in self._specs.actions.items()
+                         if s.name == "protagonist")
+        return {uid: tensor_utils.pack_tensor(np.zeros(1), dtype=spec.dtype)}
 
 
 class ResetTest(_Fixture, reset.Reset):
@@ -135,6 +137,8 @@ class CreateDestroyWorldTest(create_destroy_world.CreateDestroyWorld):
         return True
 
 
+@absltest.skipIf(os.environ.get("ARA3C_SERVER_KIND", "ara3c") != "ara3c",
+                 "uses ara3c's physics settings")
 class ClientExampleTest(absltest.TestCase):
     """The Python client of docs/remote-envs.md: dm_env's interface over the connection."""
 

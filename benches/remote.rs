@@ -1,0 +1,77 @@
+//! Steps per second of a remote pendulum over loopback, Rust client ↔ Rust server (both in this
+//! process, the server on its own runtime threads), beside the local environment for scale.
+//!
+//! - lock-step: `Env::step` through `RemoteEnv`, one round trip per step (what training does);
+//! - pipelined: up to W step requests in flight (the server's own rate without waiting on
+//!   round trips; the `Env` trait cannot do this, a batched or open-loop client could).
+//!
+//! `cargo bench --bench remote` (`ARA3C_BENCH_STEPS` sets the steps per measurement).
+
+use ara3c::env::pendulum::PendulumConfig;
+use ara3c::env::{registry, Env};
+use ara3c::remote::{RemoteEnv, ServeConfig, ServerHandle};
+use std::time::Instant;
+
+fn lock_step(env: &mut dyn Env, steps: usize) -> f64 {
+    env.reset(Some(0)).unwrap();
+    let t0 = Instant::now();
+    for i in 0..steps {
+        let a = [((i % 7) as f64 - 3.0) * 0.5];
+        let s = env.step(&a, &[0.1]).unwrap();
+        if s.truncated || s.terminated {
+            env.reset(None).unwrap();
+        }
+    }
+    steps as f64 / t0.elapsed().as_secs_f64()
+}
+
+fn main() {
+    let steps: usize = std::env::var("ARA3C_BENCH_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20_000);
+    let server = ServerHandle::start(
+        ServeConfig {
+            env: "pendulum-v1".into(),
+            physics: PendulumConfig::default(),
+            difficulty: 0.0,
+            token: None,
+        },
+        "127.0.0.1:0".parse().unwrap(),
+    )
+    .unwrap();
+    let url = server.url("");
+    let mut local = registry::make("pendulum-v1", &PendulumConfig::default(), 0.2).unwrap();
+    println!(
+        "local pendulum-v1           {:>12.0} steps/s",
+        lock_step(local.as_mut(), steps * 50)
+    );
+    let mut remote = RemoteEnv::connect(&url, 0.2).unwrap();
+    lock_step(&mut remote, steps / 10); // warm-up
+    println!(
+        "remote lock-step (Env)      {:>12.0} steps/s",
+        lock_step(&mut remote, steps)
+    );
+    for window in [1, 8, 64] {
+        let t = remote.pipelined_steps(steps, window, &[0.5]).unwrap();
+        println!(
+            "remote pipelined, window {window:<3}{:>12.0} steps/s",
+            steps as f64 / t.as_secs_f64()
+        );
+    }
+    // Two clients at once, each its own world and connection (as two workers).
+    let t0 = Instant::now();
+    std::thread::scope(|s| {
+        for _ in 0..2 {
+            let url = url.clone();
+            s.spawn(move || {
+                let mut env = RemoteEnv::connect(&url, 0.2).unwrap();
+                lock_step(&mut env, steps);
+            });
+        }
+    });
+    println!(
+        "remote lock-step, 2 clients {:>12.0} steps/s in all",
+        (2 * steps) as f64 / t0.elapsed().as_secs_f64()
+    );
+}
