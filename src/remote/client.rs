@@ -53,8 +53,16 @@ fn one_line(s: impl std::fmt::Display) -> String {
 
 impl Conn {
     /// Opens a stream; an error says whether retrying could help (not for a refused token).
-    async fn open(authority: &str, token: Option<&str>) -> Result<Conn, (bool, String)> {
-        Self::open_inner(authority, token)
+    ///
+    /// `first` is queued before the call starts: some servers (grpcio's) send the response
+    /// headers only with the first response, so a client that waits for them before sending
+    /// anything would wait forever.
+    async fn open(
+        authority: &str,
+        token: Option<&str>,
+        first: Req,
+    ) -> Result<Conn, (bool, String)> {
+        Self::open_inner(authority, token, first)
             .await
             .map_err(|e| match e.strip_prefix("!") {
                 Some(e) => (false, e.to_string()),
@@ -62,7 +70,7 @@ impl Conn {
             })
     }
 
-    async fn open_inner(authority: &str, token: Option<&str>) -> Result<Conn, String> {
+    async fn open_inner(authority: &str, token: Option<&str>, first: Req) -> Result<Conn, String> {
         let endpoint = tonic::transport::Endpoint::from_shared(format!("http://{authority}"))
             .map_err(one_line)?
             .connect_timeout(Duration::from_secs(5))
@@ -74,6 +82,11 @@ impl Conn {
         })?;
         let mut client = EnvironmentClient::new(channel);
         let (tx, rx) = mpsc::channel(64);
+        tx.send(EnvironmentRequest {
+            payload: Some(first),
+        })
+        .await
+        .map_err(|_| "the request queue closed".to_string())?;
         let mut req = tonic::Request::new(ReceiverStream::new(rx));
         if let Some(t) = token {
             let v = format!("Bearer {t}")
@@ -135,13 +148,18 @@ impl Conn {
         }
         let mut out = Vec::with_capacity(n);
         for _ in 0..n {
-            match self.recv().await {
-                Ok(p) => out.push(Ok(p)),
-                Err(Failure::Refused(e)) => out.push(Err(e)),
-                Err(Failure::Transport(e)) => return Err(e),
-            }
+            out.push(self.answer().await?);
         }
         Ok(out)
+    }
+
+    /// The next response: a refusal is a value, a transport failure an error.
+    async fn answer(&mut self) -> Result<Result<Resp, String>, String> {
+        match self.recv().await {
+            Ok(p) => Ok(Ok(p)),
+            Err(Failure::Refused(e)) => Ok(Err(e)),
+            Err(Failure::Transport(e)) => Err(e),
+        }
     }
 }
 
@@ -424,10 +442,12 @@ impl RemoteEnv {
                 std::thread::sleep(wait);
                 wait *= 2;
             }
-            match self
-                .rt
-                .block_on(Conn::open(&self.url.authority, self.token.as_deref()))
-            {
+            let create = self.create_request();
+            match self.rt.block_on(Conn::open(
+                &self.url.authority,
+                self.token.as_deref(),
+                create,
+            )) {
                 Ok(conn) => {
                     self.conn = Some(conn);
                     return self.create_and_join();
@@ -442,7 +462,8 @@ impl RemoteEnv {
         ))
     }
 
-    fn create_and_join(&mut self) -> Result<(EnvSpec, Layout), EnvError> {
+    /// CreateWorld with the URL's settings and the difficulty.
+    fn create_request(&self) -> Req {
         let mut settings: HashMap<String, Tensor> = self
             .url
             .settings
@@ -450,10 +471,20 @@ impl RemoteEnv {
             .map(|(k, v)| (k.clone(), setting_tensor(v)))
             .collect();
         settings.insert("difficulty".into(), tensors::scalar(self.difficulty));
-        let world = match self
-            .call(vec![Req::CreateWorld(CreateWorldRequest { settings })])?
-            .remove(0)
-        {
+        Req::CreateWorld(CreateWorldRequest { settings })
+    }
+
+    /// Reads the answer to the CreateWorld queued by `Conn::open`, then joins the world.
+    fn create_and_join(&mut self) -> Result<(EnvSpec, Layout), EnvError> {
+        let created = match self.conn.as_mut() {
+            Some(conn) => self.rt.block_on(conn.answer()),
+            None => Err("not connected".to_string()),
+        };
+        let created = created.map_err(|e| {
+            self.conn = None;
+            conn_err(&self.url, e)
+        })?;
+        let world = match created {
             Ok(Resp::CreateWorld(r)) => r.world_name,
             Ok(_) => return Err(self.protocol("CreateWorld")),
             Err(e) => {
