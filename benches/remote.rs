@@ -7,7 +7,8 @@
 //!
 //! `cargo bench --bench remote` (`ARA3C_BENCH_STEPS` sets the steps per measurement).
 
-use ara3c::env::pendulum::PendulumConfig;
+use ara3c::env::params::EnvParams;
+use ara3c::env::perturb::Perturbations;
 use ara3c::env::{registry, Env};
 use ara3c::remote::{RemoteEnv, ServeConfig, ServerHandle};
 use std::time::Instant;
@@ -33,7 +34,8 @@ fn main() {
     let server = ServerHandle::start(
         ServeConfig {
             env: "pendulum-v1".into(),
-            physics: PendulumConfig::default(),
+            physics: EnvParams::new(),
+            perturb: Perturbations::default(),
             difficulty: 0.0,
             token: None,
         },
@@ -41,7 +43,13 @@ fn main() {
     )
     .unwrap();
     let url = server.url("");
-    let mut local = registry::make("pendulum-v1", &PendulumConfig::default(), 0.2).unwrap();
+    let mut local = registry::make(
+        "pendulum-v1",
+        &EnvParams::new(),
+        &Perturbations::default(),
+        0.2,
+    )
+    .unwrap();
     println!(
         "local pendulum-v1           {:>12.0} steps/s",
         lock_step(local.as_mut(), steps * 50)

@@ -1,24 +1,11 @@
 //! The command line end to end: the README's commands in reduced form, and bad input that must
 //! give one clear line and a non-zero exit, never a panic.
 
+mod common;
+use common::*;
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
-
-fn ara3c(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(args)
-        .output()
-        .expect("run ara3c")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// A failure: non-zero exit, an `error:` line naming `needle`, no panic or backtrace.
 fn assert_clear_error(o: &Output, needle: &str) {
@@ -123,6 +110,15 @@ fn readme_train_then_eval() {
     let o = ara3c(&["train", "--episodes", "60", "--out", d]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("done: 60 episodes"), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(cfg.contains("curriculum = \"adaptive\""), "{cfg}");
+    // `--algo a3c` alone stays plain A3C with the defaults.
+    let o = ara3c(&["train", "--algo", "a3c", "--print-config"]);
+    assert!(
+        stdout(&o).contains("curriculum = \"constant\""),
+        "{}",
+        stdout(&o)
+    );
     for f in [
         "config.toml",
         "progress.csv",
@@ -151,7 +147,8 @@ fn readme_train_then_eval() {
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stdout(&o).contains("adversary: trained, D = 0.2") && stdout(&o).contains("end_mass=0.04"),
+        // The default trains the robust preset: adaptive D up to 0.8, the run's bound.
+        stdout(&o).contains("adversary: trained, D = 0.8") && stdout(&o).contains("end_mass=0.04"),
         "{}",
         stdout(&o)
     );
@@ -310,33 +307,566 @@ fn signals_save_and_kill_resumes() {
     }
 }
 
-/// The AVX2 builds of the kernels give the same numbers as the portable ones: the same
-/// one-worker run trained both ways produces the same policy file, byte for byte.
+/// Signals repeated in a burst (`timeout`, a process manager, Ctrl-C pressed twice) still let
+/// the run write its final checkpoint, policy and summary: a later signal never aborts the save.
 #[test]
-fn simd_and_portable_kernels_train_the_same_policy() {
+fn repeated_signals_do_not_abort_the_final_save() {
     let tmp = tempfile::tempdir().unwrap();
-    let mut files = vec![];
-    for (name, no_simd) in [("simd", false), ("portable", true)] {
-        let dir = tmp.path().join(name);
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_ara3c"));
-        cmd.args([
+    let dir = tmp.path().join("burst");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args([
             "train",
             "--episodes",
-            "20",
-            "--workers",
-            "1",
+            "100000000",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .spawn()
+        .unwrap();
+    wait_for(&dir.join("checkpoint.safetensors"), Duration::from_secs(60));
+    let pid = child.id().to_string();
+    for _ in 0..5 {
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    }
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    assert!(dir.join("policy.safetensors").exists(), "no policy written");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
+}
+
+/// The AVX2 builds of the kernels give the same numbers as the portable ones: the same
+/// one-worker run trained both ways produces the same policy file, byte for byte.
+/// The policy bytes of a one-worker run trained at kernel level `level` (`ARA3C_KERNELS`), or
+/// with `ARA3C_NO_SIMD=1` when `level` is None.
+fn train_at_level(dir: &Path, level: Option<&str>, extra: &[&str]) -> Vec<u8> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ara3c"));
+    cmd.args([
+        "train",
+        "--workers",
+        "1",
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    cmd.args(extra);
+    cmd.env_remove("ARA3C_NO_SIMD").env_remove("ARA3C_KERNELS");
+    match level {
+        Some(l) => cmd.env("ARA3C_KERNELS", l),
+        None => cmd.env("ARA3C_NO_SIMD", "1"),
+    };
+    let o = cmd.output().unwrap();
+    assert!(o.status.success(), "{level:?}: {}", stderr(&o));
+    std::fs::read(dir.join("policy.safetensors")).unwrap()
+}
+
+/// The exact kernel levels (portable, AVX2, and the old `ARA3C_NO_SIMD` switch) train the same
+/// policy, byte for byte; the `fma` level trains the same policy as itself run again (its
+/// determinism: per build and CPU feature set). Levels this CPU lacks are skipped.
+#[test]
+fn exact_kernel_levels_train_the_same_policy_and_fma_repeats_itself() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ep = ["--episodes", "20"];
+    let portable = train_at_level(&tmp.path().join("portable"), Some("portable"), &ep);
+    let no_simd = train_at_level(&tmp.path().join("no-simd"), None, &ep);
+    assert_eq!(portable, no_simd, "ARA3C_NO_SIMD=1 is the portable level");
+    for level in ara3c::nn::Kernels::available_levels() {
+        let a = train_at_level(
+            &tmp.path().join(format!("{level}-a")),
+            Some(level.name()),
+            &ep,
+        );
+        if level.exact() {
+            assert_eq!(a, portable, "{level} vs portable");
+        } else {
+            let b = train_at_level(
+                &tmp.path().join(format!("{level}-b")),
+                Some(level.name()),
+                &ep,
+            );
+            assert_eq!(a, b, "{level} twice");
+        }
+    }
+}
+
+/// What the `fma` level changes (fused rounding, polynomial tanh/softplus) does not change what
+/// training learns: on the bandit with a known optimum (see `tests/train.rs`), the protagonist's
+/// μ ends as close to it as with the exact kernels.
+#[test]
+fn fma_level_converges_like_the_exact_ones() {
+    if !ara3c::nn::Kernels::Fma.available() {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let args = [
+        "--env",
+        "bandit",
+        "--episodes",
+        "20000",
+        "--t-max",
+        "1",
+        "--actor-lr",
+        "1e-3",
+        "--reward-offset",
+        "0",
+        "--reward-scale",
+        "1",
+        "--algo",
+        "a3c",
+    ];
+    for level in ["fma", "avx2"] {
+        if !level.parse::<ara3c::nn::Kernels>().unwrap().available() {
+            continue;
+        }
+        let dir = tmp.path().join(level);
+        train_at_level(&dir, Some(level), &args);
+        let file = ara3c::run::policy::load_policy(&dir).unwrap();
+        let mut actor = ara3c::run::policy::Actor::new(file.protagonist);
+        let mut mu = [0.0];
+        actor.act(&[1.0], None, &mut mu);
+        let target = ara3c::env::bandit::TARGET;
+        assert!(
+            (mu[0] - target).abs() < 0.1,
+            "{level}: mu = {}, best {target}",
+            mu[0]
+        );
+    }
+}
+
+/// An unknown or unavailable `ARA3C_KERNELS` is one error line, before any training.
+#[test]
+fn a_bad_kernel_level_is_one_error_line() {
+    let o = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["bench", "--episodes", "1", "--repeat", "1"])
+        .env("ARA3C_KERNELS", "sse9")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(
+        err.starts_with("error: ") && err.contains("portable, avx2, fma"),
+        "{err}"
+    );
+}
+
+/// Either a result (exit 0) or exactly one `error: …` line on standard error; never a panic
+/// (exit 101).
+fn result_or_one_error_line(o: &Output, what: &str) {
+    assert_ne!(o.status.code(), Some(101), "{what} panicked: {}", stderr(o));
+    if !o.status.success() {
+        let err = stderr(o);
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert!(
+            lines.len() == 1 && lines[0].starts_with("error: "),
+            "{what}: not one error line: {err}"
+        );
+    }
+}
+
+/// The bandit (no state, no angle, no external force): every command that takes a run gives a
+/// result or one clear line. `plot --trace` and `recover` used to panic (exit 101) here.
+#[test]
+fn every_command_on_the_bandit_gives_a_result_or_one_error_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("bandit");
+    let r = run.to_str().unwrap();
+    let o = ara3c(&[
+        "train",
+        "--env",
+        "bandit",
+        "--episodes",
+        "50",
+        "--quiet",
+        "--out",
+        r,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let trace = tmp.path().join("trace.png");
+    let o = ara3c(&["plot", "--trace", r, "--out", trace.to_str().unwrap()]);
+    assert!(o.status.success(), "plot --trace: {}", stderr(&o));
+    let csv = std::fs::read_to_string(tmp.path().join("trace.csv")).unwrap();
+    assert!(
+        csv.starts_with("step,time,protagonist_a,adversary_b,reward\n"),
+        "{csv}"
+    );
+    assert!(
+        !tmp.path().join("trace-phase.png").exists(),
+        "no angle, no phase portrait"
+    );
+    let o = ara3c(&["recover", "--policy", r, "--episodes", "2"]);
+    assert_clear_error(&o, "theta");
+    result_or_one_error_line(&o, "recover");
+    let o = ara3c(&[
+        "recover", "--policy", r, "--impact", "1@0:1", "--steps", "1",
+    ]);
+    result_or_one_error_line(&o, "recover --impact");
+    let out = tmp.path().join("sweep");
+    for args in [
+        vec!["eval", "--policy", r, "--episodes", "3"],
+        vec![
+            "eval",
+            "--policy",
+            r,
+            "--episodes",
+            "3",
+            "--obs-delay",
+            "2",
+            "--actuator-noise",
+            "0.1",
+        ],
+        vec!["eval", "--policy", r, "--impact", "1@0:1"],
+        vec!["eval", "--policy", r, "--g", "-10"],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "difficulty=0:1:3",
+            "--adversary",
+            "random",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "obs_noise=0:0.2:2",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "length=0.5:1:2",
+            "--episodes",
+            "2",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        vec![
+            "plot",
+            "--runs",
+            r,
+            "--out",
+            tmp.path().join("c.png").to_str().unwrap(),
+        ],
+    ] {
+        result_or_one_error_line(&ara3c(&args), &args.join(" "));
+    }
+    // Errors that name what is wrong.
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", r, "--impact", "1@0:1"]),
+        "external force",
+    );
+    assert_clear_error(&ara3c(&["eval", "--policy", r, "--g", "-10"]), "`g`");
+    assert_clear_error(
+        &ara3c(&[
+            "sweep",
+            "--policy",
+            r,
+            "--param",
+            "length=0.5:1:2",
+            "--episodes",
+            "2",
+        ]),
+        "cannot sweep `length` on bandit",
+    );
+}
+
+#[test]
+fn environment_flags_and_toml_use_one_name_per_parameter() {
+    // Negative values after a space, the rod length as `--length`, perturbations as flags.
+    let o = ara3c(&[
+        "train",
+        "--print-config",
+        "--g",
+        "-10",
+        "--length",
+        "2",
+        "--obs-delay",
+        "3",
+        "--impact",
+        "-6@10:2",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    assert_eq!(cfg.physics.get("g"), Some(&toml::Value::Float(-10.0)));
+    assert_eq!(cfg.physics.get("length"), Some(&toml::Value::Float(2.0)));
+    assert_eq!(cfg.perturb.obs_delay, 3);
+    assert_eq!(cfg.perturb.impact.unwrap().torque, -6.0);
+    // The old TOML name `l` is still read.
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("c.toml");
+    std::fs::write(&file, "[physics]\nl = 0.5\n").unwrap();
+    let o = ara3c(&[
+        "train",
+        "--config",
+        file.to_str().unwrap(),
+        "--print-config",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Parameters of another environment, or bad perturbations, are one clear line.
+    assert_clear_error(
+        &ara3c(&["train", "--max-force", "2", "--print-config"]),
+        "pendulum-v1 has no such parameter",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--obs-noise", "-1", "--print-config"]),
+        "obs_noise",
+    );
+    assert_clear_error(
+        &ara3c(&["train", "--obs-delay", "-1", "--print-config"]),
+        "obs-delay",
+    );
+    std::fs::write(&file, "[physics]\nobs_noise = 0.1\n").unwrap();
+    assert_clear_error(
+        &ara3c(&[
+            "train",
+            "--config",
+            file.to_str().unwrap(),
+            "--print-config",
+        ]),
+        "[perturb]",
+    );
+}
+
+/// A run directory records every value the run used (the environment's defaults included), and
+/// a resume compares those values: a flag that restates a default is no change, a real change is
+/// refused with the field named.
+#[test]
+fn config_records_resolved_physics_and_resume_names_changed_fields() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", d]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    let cfg: toml::Table = toml::from_str(&text).unwrap();
+    let physics = cfg["physics"].as_table().unwrap();
+    for key in [
+        "g",
+        "m",
+        "length",
+        "dt",
+        "max_speed",
+        "max_torque",
+        "time_limit",
+        "end_mass",
+    ] {
+        assert!(physics.contains_key(key), "{key} missing from {text}");
+    }
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        "30",
+        "--g",
+        "10",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        "40",
+        "--m",
+        "2",
+        "--quiet",
+    ]);
+    assert!(!o.status.success());
+    let err = stderr(&o);
+    assert!(err.contains("physics.m: 1.0 -> 2.0"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+}
+
+/// A run directory is locked while it trains: a second `train` into it is refused with a
+/// message naming the holder, and nothing it wrote mixes into the first run's files.
+#[test]
+fn a_second_train_into_a_running_directory_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("busy");
+    let d = dir.to_str().unwrap();
+    let mut first = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["train", "--episodes", "100000000", "--quiet", "--out", d])
+        .spawn()
+        .unwrap();
+    wait_for(&dir.join("progress.csv"), Duration::from_secs(60));
+    let o = ara3c(&["train", "--resume", d, "--quiet"]);
+    let err = stderr(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("in use by another ara3c") && err.contains(&format!("pid {}", first.id())),
+        "{err}"
+    );
+    let o = ara3c(&["train", "--episodes", "10", "--quiet", "--out", d]);
+    assert!(!o.status.success(), "{}", stderr(&o));
+    let _ = Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status();
+    assert_eq!(first.wait().unwrap().code(), Some(130));
+    // Every episode once: the refused runs wrote nothing.
+    let text = std::fs::read_to_string(dir.join("progress.csv")).unwrap();
+    let mut episodes: Vec<usize> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    episodes.sort();
+    assert_eq!(episodes, (0..episodes.len()).collect::<Vec<_>>());
+    // Released at exit: the run resumes.
+    let n = episodes.len() + 20;
+    let o = ara3c(&[
+        "train",
+        "--resume",
+        d,
+        "--episodes",
+        &n.to_string(),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+/// Resuming a finished run is a no-op that says so (the summary is not rewritten with
+/// 0 steps/s); a run stopped before its first checkpoint restarts from its config; a config.toml
+/// edited after training is refused on resume, naming the field.
+#[test]
+fn resume_of_finished_unstarted_and_edited_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("done");
+    let d = dir.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", d]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = std::fs::read(dir.join("summary.json")).unwrap();
+    for extra in [vec![], vec!["--episodes", "10"], vec!["--episodes", "20"]] {
+        let mut args = vec!["train", "--resume", d];
+        args.extend(extra);
+        let o = ara3c(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(stderr(&o).contains("nothing to do"), "{}", stderr(&o));
+        assert_eq!(std::fs::read(dir.join("summary.json")).unwrap(), summary);
+    }
+    // Stopped before its first checkpoint: only config.toml and the progress header exist.
+    let fresh = tmp.path().join("fresh");
+    std::fs::create_dir_all(&fresh).unwrap();
+    std::fs::copy(dir.join("config.toml"), fresh.join("config.toml")).unwrap();
+    let f = fresh.to_str().unwrap();
+    let o = ara3c(&["train", "--resume", f]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("starting it again"), "{}", stderr(&o));
+    assert!(fresh.join("policy.safetensors").exists());
+    // config.toml edited after the run: the checkpoint remembers what it was trained with.
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    std::fs::write(
+        dir.join("config.toml"),
+        cfg.replace("actor_lr = 0.0001", "actor_lr = 0.01"),
+    )
+    .unwrap();
+    let o = ara3c(&["train", "--resume", d, "--episodes", "40", "--quiet"]);
+    assert!(!o.status.success());
+    assert!(
+        stderr(&o).contains("actor_lr: 0.0001 -> 0.01"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// Long commands other than `train` stop on the first SIGTERM too: exit 130, a line saying what
+/// was done, and (for a sweep) the finished points saved.
+#[test]
+fn eval_and_sweep_stop_on_a_signal_with_their_partial_result() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    let o = ara3c(&["train", "--episodes", "20", "--quiet", "--out", r]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp.path().join("sweep");
+    for (args, needle) in [
+        (
+            vec!["eval", "--policy", r, "--episodes", "100000000"],
+            "evaluation stopped after",
+        ),
+        (
+            vec![
+                "sweep",
+                "--policy",
+                r,
+                "--param",
+                "m=0.5:2:1000",
+                "--episodes",
+                "2000",
+                "--quiet",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            "sweep stopped after",
+        ),
+    ] {
+        let child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args(&args)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(1500));
+        let pid = child.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        let o = child.wait_with_output().unwrap();
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(130), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    let csv = std::fs::read_to_string(out.join("sweep.csv")).unwrap();
+    assert!(csv.starts_with("policy,group,m,"), "{csv}");
+}
+
+/// Found by a review: an adversary trained on another environment, and a seed too large for a
+/// config file, were panics; both are one-line errors now.
+#[test]
+fn mismatched_adversary_and_oversized_seed_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (pend, pm) = (tmp.path().join("pend"), tmp.path().join("pm"));
+    for (dir, env) in [(&pend, "pendulum-v1"), (&pm, "point-mass")] {
+        let o = ara3c(&[
+            "train",
+            "--env",
+            env,
+            "--episodes",
+            "10",
             "--quiet",
             "--out",
             dir.to_str().unwrap(),
         ]);
-        if no_simd {
-            cmd.env("ARA3C_NO_SIMD", "1");
-        } else {
-            cmd.env_remove("ARA3C_NO_SIMD");
-        }
-        let o = cmd.output().unwrap();
         assert!(o.status.success(), "{}", stderr(&o));
-        files.push(std::fs::read(dir.join("policy.safetensors")).unwrap());
     }
-    assert_eq!(files[0], files[1]);
+    for (a, b) in [(&pend, &pm), (&pm, &pend)] {
+        let o = ara3c(&[
+            "eval",
+            "--policy",
+            a.to_str().unwrap(),
+            "--adversary",
+            b.to_str().unwrap(),
+            "--episodes",
+            "2",
+        ]);
+        assert_clear_error(&o, "another environment");
+    }
+    let cfg = tmp.path().join("seed.toml");
+    std::fs::write(&cfg, "seed = 18446744073709551615\n").unwrap();
+    let o = ara3c(&["train", "--config", cfg.to_str().unwrap(), "--print-config"]);
+    assert_clear_error(&o, "seed");
 }

@@ -2,7 +2,9 @@
 //! bit for bit, bad requests get errors while the server goes on serving others, and a server
 //! that dies is an `EnvError::Connection`, never a panic.
 
+use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::PendulumConfig;
+use ara3c::env::perturb::Perturbations;
 use ara3c::env::{registry, Env, EnvError};
 use ara3c::remote::proto::environment_client::EnvironmentClient;
 use ara3c::remote::proto::environment_request::Payload as Req;
@@ -15,11 +17,21 @@ use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn server(env: &str, physics: PendulumConfig, token: Option<&str>) -> ServerHandle {
+fn server(env: &str, physics: EnvParams, token: Option<&str>) -> ServerHandle {
+    served(env, physics, Perturbations::default(), token)
+}
+
+fn served(
+    env: &str,
+    physics: EnvParams,
+    perturb: Perturbations,
+    token: Option<&str>,
+) -> ServerHandle {
     ServerHandle::start(
         ServeConfig {
             env: env.into(),
             physics,
+            perturb,
             difficulty: 0.0,
             token: token.map(String::from),
         },
@@ -86,19 +98,20 @@ fn assert_identical(remote: &mut dyn Env, local: &mut dyn Env, episodes: u64, st
 #[test]
 fn a_remote_pendulum_is_the_local_one_bit_for_bit() {
     for name in ["pendulum-v1", "pendulum-v0"] {
-        let srv = server(name, PendulumConfig::default(), None);
+        let srv = server(name, EnvParams::new(), None);
         // Physics from the URL's world settings, the same physics locally.
         let url = srv.url("m=1.3&damping=0.05&end_mass=0.2&init_theta=-1,1&time_limit=60");
-        let physics = PendulumConfig {
+        let physics = EnvParams::of(&PendulumConfig {
             m: 1.3,
             damping: 0.05,
             end_mass: 0.2,
             init_theta: [-1.0, 1.0],
             time_limit: 60,
             ..PendulumConfig::default()
-        };
-        let mut remote = registry::make(&url, &physics, 0.3).unwrap();
-        let mut local = registry::make(name, &physics, 0.3).unwrap();
+        });
+        let none = Perturbations::default();
+        let mut remote = registry::make(&url, &EnvParams::new(), &none, 0.3).unwrap();
+        let mut local = registry::make(name, &physics, &none, 0.3).unwrap();
         assert_identical(remote.as_mut(), local.as_mut(), 4, 70);
         // A new difficulty between episodes reaches the server.
         remote.set_difficulty(0.8).unwrap();
@@ -106,15 +119,58 @@ fn a_remote_pendulum_is_the_local_one_bit_for_bit() {
         assert_identical(remote.as_mut(), local.as_mut(), 2, 70);
     }
     // The bandit terminates (discount 0) rather than truncates.
-    let srv = server("bandit", PendulumConfig::default(), None);
-    let mut remote = registry::make(&srv.url(""), &PendulumConfig::default(), 0.5).unwrap();
-    let mut local = registry::make("bandit", &PendulumConfig::default(), 0.5).unwrap();
+    let srv = server("bandit", EnvParams::new(), None);
+    let none = Perturbations::default();
+    let mut remote = registry::make(&srv.url(""), &EnvParams::new(), &none, 0.5).unwrap();
+    let mut local = registry::make("bandit", &EnvParams::new(), &none, 0.5).unwrap();
     assert_identical(remote.as_mut(), local.as_mut(), 3, 2);
 }
 
 #[test]
+fn served_perturbations_and_parameters_are_the_local_wrappers_bit_for_bit() {
+    // The server's own parameters and perturbations (the serve flags), a perturbation and a
+    // parameter from the URL's world settings over them.
+    let mut served_physics = EnvParams::new();
+    served_physics.set("length", 1.2);
+    let served_perturb = Perturbations {
+        actuator_gain: 0.8,
+        obs_noise: 0.01,
+        impact: Some("3@5:4".parse().unwrap()),
+        ..Perturbations::default()
+    };
+    let srv = served(
+        "pendulum-v1",
+        served_physics.clone(),
+        served_perturb.clone(),
+        None,
+    );
+    let url = srv.url("obs_delay=2&m=1.1&time_limit=40");
+    let mut physics = served_physics;
+    physics.set("m", 1.1);
+    physics.set("time_limit", 40);
+    let perturb = Perturbations {
+        obs_delay: 2,
+        ..served_perturb
+    };
+    let mut remote =
+        registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.3).unwrap();
+    let mut local = registry::make("pendulum-v1", &physics, &perturb, 0.3).unwrap();
+    assert_identical(remote.as_mut(), local.as_mut(), 3, 45);
+    assert_eq!(remote.spec().action_names, vec!["protagonist".to_string()]);
+    assert_eq!(remote.spec().seconds_per_step, None);
+    // A bad perturbation or an unknown parameter in the settings is refused by name.
+    for (bad, key) in [("obs_noise=-1", "obs_noise"), ("gravity=9.8", "gravity")] {
+        let err = RemoteEnv::connect(&srv.url(bad), 0.0)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains(key), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn local_checks_word_errors_as_the_local_env_does() {
-    let srv = server("pendulum-v1", PendulumConfig::default(), None);
+    let srv = server("pendulum-v1", EnvParams::new(), None);
     let mut remote = RemoteEnv::connect(&srv.url(""), 0.0).unwrap();
     assert_eq!(remote.step(&[0.0], &[]).unwrap_err(), EnvError::NotReset);
     remote.reset(Some(1)).unwrap();
@@ -220,7 +276,7 @@ fn join(world: &str) -> Req {
 
 #[test]
 fn bad_requests_get_errors_and_the_server_keeps_serving() {
-    let srv = server("pendulum-v1", PendulumConfig::default(), None);
+    let srv = server("pendulum-v1", EnvParams::new(), None);
     // A well-behaved client runs beside the bad one throughout.
     let mut good = RemoteEnv::connect(&srv.url(""), 0.5).unwrap();
     good.reset(Some(0)).unwrap();
@@ -331,7 +387,7 @@ fn bad_requests_get_errors_and_the_server_keeps_serving() {
 
 #[test]
 fn a_token_is_required_when_set() {
-    let srv = server("pendulum-v1", PendulumConfig::default(), Some("s3cret"));
+    let srv = server("pendulum-v1", EnvParams::new(), Some("s3cret"));
     let e = RemoteEnv::connect(&srv.url(""), 0.0).err().unwrap();
     assert!(matches!(e, EnvError::Connection(_)), "{e}");
     assert!(e.to_string().contains("token"), "{e}");
@@ -363,7 +419,7 @@ fn spawn_server(port: u16) -> (Child, u16) {
 fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     let (mut child, port) = spawn_server(0);
     let url = format!("dm-env-rpc://127.0.0.1:{port}");
-    let mut env = registry::make(&url, &PendulumConfig::default(), 0.2).unwrap();
+    let mut env = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.2).unwrap();
     env.reset(Some(3)).unwrap();
     env.step(&[0.5], &[0.1]).unwrap();
     child.kill().unwrap();
@@ -377,7 +433,13 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     assert!(e.to_string().contains(&port.to_string()), "{e}");
     // The server comes back on the same port: the next reset reconnects, same episode.
     let (mut child, _) = spawn_server(port);
-    let mut local = registry::make("pendulum-v1", &PendulumConfig::default(), 0.2).unwrap();
+    let mut local = registry::make(
+        "pendulum-v1",
+        &EnvParams::new(),
+        &Perturbations::default(),
+        0.2,
+    )
+    .unwrap();
     assert_identical(env.as_mut(), local.as_mut(), 1, 30);
     child.kill().unwrap();
     child.wait().unwrap();

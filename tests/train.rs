@@ -199,10 +199,8 @@ fn corrupt_and_mismatched_checkpoints_are_clear_errors() {
         "{:#}",
         run::train_run(small(1), &opts, &AtomicBool::new(false)).unwrap_err()
     );
-    assert!(
-        err.contains("values but the config's network needs"),
-        "{err}"
-    );
+    // The checkpoint remembers the config it was trained with, so the mismatch is named.
+    assert!(err.contains("actor_hidden: [16] -> [200]"), "{err}");
     // A policy file is not a checkpoint.
     std::fs::copy(dir.join("policy.safetensors"), &ckpt).unwrap();
     let err = format!(
@@ -224,7 +222,7 @@ fn run_directory_records_config_seed_and_version() {
     train(&cfg, &dir);
     let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(text.contains(env!("CARGO_PKG_VERSION")) && text.contains("seed = 11"));
-    assert_eq!(run::read_run_config(&dir).unwrap(), cfg);
+    assert_eq!(run::read_run_config(&dir).unwrap(), cfg.resolved().unwrap());
     let summary: run::Summary =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(
@@ -335,6 +333,7 @@ fn adversary_learns_to_hurt() {
     let settings = EvalSettings {
         env: "bandit".into(),
         physics: Default::default(),
+        perturb: Default::default(),
         difficulty: 0.25,
         episodes: 5,
         seed: 0,

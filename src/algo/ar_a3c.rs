@@ -1,6 +1,7 @@
 //! AR-A3C (Gu, Jia, Choset 2018, Algorithm 1) and, with the adversary switched off, A3C (Mnih et
-//! al. 2016). Reads top to bottom: the agents, the global network, one worker's loop, the update,
-//! and `train`, which runs the workers on OS threads.
+//! al. 2016). Reads top to bottom: the initial state, the global network, one worker's loop, the
+//! update, and `train`, which runs the workers on OS threads. The agent types and action sampling
+//! are in [`super::agents`], the curriculum and the learning schedule in [`super::schedule`].
 //!
 //! - Each worker holds local copies of a protagonist and an adversary actor-critic. Both act on
 //!   every step on the same observation; the environment gets both torques (the adversary's
@@ -22,108 +23,27 @@
 //! fully left") while its strength grows; at constant D this is the original code's policy up to
 //! a fixed rescaling.
 
-use crate::env::{registry, Env, EnvSpec};
-use crate::nn::optim::{clip_grad_norm, RmsProp};
-use crate::nn::{Critic, GaussianActor, Workspace};
-use crate::run::config::{TrainConfig, Truncation};
+use super::agents::{
+    f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST,
+};
+use super::methods::{
+    adversary_name, draw_adversary, population, robust_action, training_spec, TrainingEnv,
+    EPISODE_STREAM,
+};
+use super::schedule::{adapt, difficulty_at, is_adaptive, learners_at, lr_scale_at};
+use super::{joined, lock, EpisodeRecord, Event, PolicySnapshot, TrainState};
+use crate::env::{registry, EnvSpec};
+use crate::nn::optim::clip_grad_norm;
+use crate::nn::Workspace;
+use crate::run::config::{ActionRobust, TrainConfig, Truncation};
 use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Sender;
 use std::sync::Mutex;
 use std::time::Instant;
-
-/// The two networks of one agent (protagonist or adversary). Architecture only; weights live in
-/// [`AgentParams`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgentNets {
-    pub actor: GaussianActor,
-    pub critic: Critic,
-}
-
-impl AgentNets {
-    /// The protagonist's networks for `spec`: actions bounded by the actuator's limit.
-    pub fn protagonist(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
-        Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
-    }
-
-    /// The adversary's networks: normalised actions in [−1, 1], scaled by D·max_torque.
-    pub fn adversary(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
-        Self::with_bound(cfg, spec.obs_dim, spec.adversary_dim, 1.0)
-    }
-
-    fn with_bound(cfg: &TrainConfig, obs_dim: usize, action_dim: usize, bound: f64) -> Self {
-        AgentNets {
-            actor: GaussianActor::new(
-                obs_dim,
-                action_dim,
-                &cfg.actor_hidden,
-                cfg.activation,
-                bound,
-            ),
-            critic: Critic::new(obs_dim, &cfg.critic_hidden, cfg.activation),
-        }
-    }
-}
-
-/// One agent's weights, flat, in the layout of [`crate::nn::Mlp`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgentParams {
-    pub actor: Vec<f32>,
-    pub critic: Vec<f32>,
-}
-
-/// One agent of the global network: weights and the shared RMSProp state. The original code
-/// shares one optimiser (its accumulators) across workers; so do we.
-#[derive(Clone, Debug, PartialEq)]
-pub struct GlobalAgent {
-    pub params: AgentParams,
-    pub actor_opt: RmsProp<f32>,
-    pub critic_opt: RmsProp<f32>,
-}
-
-impl GlobalAgent {
-    fn new(nets: &AgentNets, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Self {
-        let actor = nets.actor.mlp.init_params(rng, cfg.init_std);
-        let critic = nets.critic.mlp.init_params(rng, cfg.init_std);
-        GlobalAgent {
-            actor_opt: RmsProp::new(
-                actor.len(),
-                cfg.actor_lr,
-                cfg.rmsprop_decay,
-                cfg.rmsprop_eps,
-            ),
-            critic_opt: RmsProp::new(
-                critic.len(),
-                cfg.critic_lr,
-                cfg.rmsprop_decay,
-                cfg.rmsprop_eps,
-            ),
-            params: AgentParams { actor, critic },
-        }
-    }
-}
-
-/// Everything needed to continue training: the global network and the run's counters. This is
-/// what a checkpoint holds; random streams need no state because they are derived from
-/// (seed, episode).
-#[derive(Clone, Debug, PartialEq)]
-pub struct TrainState {
-    pub protagonist: GlobalAgent,
-    pub adversary: Option<GlobalAgent>,
-    /// Every episode below this index is finished.
-    pub next_episode: usize,
-    /// Environment steps of the finished episodes.
-    pub global_steps: u64,
-    /// Moving average of the protagonist's return, as the original code kept it
-    /// (0.9·previous + 0.1·return).
-    pub moving_average: Option<f64>,
-    /// Wall seconds spent training, over all sessions of the run.
-    pub wall_seconds: f64,
-}
 
 /// Random stream `stream` of episode `episode` (streams 0..4 are the episode's; weights use
 /// the top of the range).
@@ -133,48 +53,28 @@ fn episode_rng(seed: u64, episode: u64, stream: u64) -> ChaCha8Rng {
     rng
 }
 
-impl TrainState {
-    /// A fresh run: weights N(0, init_std), biases 0, RMSProp accumulators 1.
-    pub fn new(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
-        let mut rng = episode_rng(cfg.seed, u64::MAX / 4, 0);
-        let protagonist = GlobalAgent::new(&AgentNets::protagonist(cfg, spec), cfg, &mut rng);
-        let adversary = cfg
-            .has_adversary()
-            .then(|| GlobalAgent::new(&AgentNets::adversary(cfg, spec), cfg, &mut rng));
-        TrainState {
-            protagonist,
-            adversary,
-            next_episode: 0,
-            global_steps: 0,
-            moving_average: None,
-            wall_seconds: 0.0,
-        }
+/// A fresh run: weights N(0, init_std), biases 0, RMSProp accumulators 1; the protagonist and,
+/// for AR-A3C, the adversary (or the population `adversary`, `adversary1`, …), drawn in that
+/// order from one stream of the seed.
+pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
+    let spec = &training_spec(cfg, spec);
+    let mut rng = episode_rng(cfg.seed, u64::MAX / 4, 0);
+    let mut agent = |name, nets: AgentNets| {
+        let global = GlobalAgent::new(&nets, cfg, &mut rng);
+        Agent { name, nets, global }
+    };
+    let mut agents = vec![agent(PROTAGONIST, AgentNets::protagonist(cfg, spec))];
+    for i in 0..population(cfg) {
+        agents.push(agent(adversary_name(i), AgentNets::adversary(cfg, spec)));
     }
-}
-
-/// What one finished episode reports.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EpisodeRecord {
-    pub episode: usize,
-    /// Environment steps of all finished episodes, this one included.
-    pub global_steps: u64,
-    pub wall_seconds: f64,
-    pub worker: usize,
-    pub steps: usize,
-    /// Sum of the environment's raw rewards.
-    pub protagonist_return: f64,
-    /// Sum of the adversary's raw rewards (−r), when an adversary plays.
-    pub adversary_return: Option<f64>,
-    pub moving_average: f64,
-    pub difficulty: f64,
-}
-
-/// Messages from the workers to whoever runs the training (the run directory, the progress bar).
-#[derive(Debug)]
-pub enum Event {
-    Episode(EpisodeRecord),
-    /// A consistent snapshot to write as a checkpoint.
-    Checkpoint(Box<TrainState>),
+    TrainState {
+        agents,
+        next_episode: 0,
+        global_steps: 0,
+        moving_average: None,
+        difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
+        wall_seconds: 0.0,
+    }
 }
 
 /// Shared bookkeeping, touched once per episode.
@@ -184,13 +84,29 @@ struct Ledger {
     watermark: usize,
     global_steps: u64,
     moving_average: Option<f64>,
+    /// The adaptive curriculum's D for the next episode claimed (unused otherwise).
+    difficulty: f64,
     since_checkpoint: usize,
+    /// The watermark at which the next evaluation snapshot is due (`usize::MAX`: never).
+    next_eval: usize,
 }
 
-/// The global network as the workers share it.
+/// The first multiple of `eval_every` above `episode` (`usize::MAX` when evaluation is off).
+fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
+    match cfg.eval_every {
+        0 => usize::MAX,
+        e => (episode / e + 1).saturating_mul(e),
+    }
+}
+
+/// The global network as the workers share it, one lock per agent.
 struct Global {
     protagonist: Mutex<GlobalAgent>,
-    adversary: Option<Mutex<GlobalAgent>>,
+    /// The adversaries (none for A3C, one for AR-A3C, n for a population).
+    adversaries: Vec<Mutex<GlobalAgent>>,
+    /// The agents' architectures, for the snapshots.
+    protagonist_nets: AgentNets,
+    adversary_nets: Option<AgentNets>,
 }
 
 /// Per-agent scratch of a worker, allocated once.
@@ -276,13 +192,16 @@ impl Learner {
     }
 
     /// One A3C update from a batch: n-step returns, advantages, gradients of both losses,
-    /// RMSProp on the global agent, then the global weights copied back.
+    /// RMSProp on the global agent, then the global weights copied back. `lr_scale` (the
+    /// learning-rate schedule's factor for this batch's episode) sets the shared optimisers'
+    /// rates under the lock; None leaves them as configured.
     fn update(
         &mut self,
         obs: &[f32],
         rewards: &[f32],
         bootstrap: Option<&[f32]>,
         cfg: &TrainConfig,
+        lr_scale: Option<f64>,
         global: &Mutex<GlobalAgent>,
     ) -> Result<()> {
         let n = rewards.len();
@@ -340,14 +259,16 @@ impl Learner {
             clip_grad_norm(&mut self.actor_grads, cfg.max_grad_norm);
             clip_grad_norm(&mut self.critic_grads, cfg.max_grad_norm);
         }
-        let mut g = global
-            .lock()
-            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        let mut g = lock(global)?;
         let GlobalAgent {
             params,
             actor_opt,
             critic_opt,
         } = &mut *g;
+        if let Some(f) = lr_scale {
+            actor_opt.lr = cfg.actor_lr * f;
+            critic_opt.lr = cfg.critic_lr * f;
+        }
         actor_opt.step_into(&mut params.actor, &self.actor_grads, &mut self.local.actor);
         critic_opt.step_into(
             &mut params.critic,
@@ -358,35 +279,11 @@ impl Learner {
     }
 
     fn pull(&mut self, global: &Mutex<GlobalAgent>) -> Result<()> {
-        let g = global
-            .lock()
-            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        let g = lock(global)?;
         self.local.actor.copy_from_slice(&g.params.actor);
         self.local.critic.copy_from_slice(&g.params.critic);
         Ok(())
     }
-}
-
-/// a = μ + σ·z, z ~ N(0, 1), clipped to ±bound; or μ itself when `rng` is None. Appends to `out`.
-/// The one place where actions are drawn, for training and evaluation alike.
-pub(crate) fn sample_actions(
-    mu: &[f32],
-    sigma: &[f32],
-    bound: f32,
-    rng: Option<&mut ChaCha8Rng>,
-    out: &mut Vec<f32>,
-) {
-    match rng {
-        None => out.extend_from_slice(mu),
-        Some(rng) => out.extend(mu.iter().zip(sigma).map(|(&m, &s)| {
-            let z: f32 = rng.sample(StandardNormal);
-            (m + s * z).clamp(-bound, bound)
-        })),
-    }
-}
-
-pub(crate) fn f32_into(src: &[f64], dst: &mut Vec<f32>) {
-    dst.extend(src.iter().map(|&x| x as f32));
 }
 
 /// Shared context of the workers.
@@ -407,25 +304,57 @@ impl Shared<'_> {
         next_episode: usize,
         global_steps: u64,
         moving_average: Option<f64>,
+        difficulty: f64,
     ) -> Result<TrainState> {
-        let poisoned = |_| anyhow!("a worker thread panicked");
-        let protagonist = self.global.protagonist.lock().map_err(poisoned)?.clone();
-        let adversary = match &self.global.adversary {
-            Some(a) => Some(a.lock().map_err(poisoned)?.clone()),
-            None => None,
-        };
+        let g = &self.global;
+        let mut agents = vec![Agent {
+            name: PROTAGONIST,
+            nets: g.protagonist_nets.clone(),
+            global: lock(&g.protagonist)?.clone(),
+        }];
+        if let Some(nets) = &g.adversary_nets {
+            for (i, adv) in g.adversaries.iter().enumerate() {
+                agents.push(Agent {
+                    name: adversary_name(i),
+                    nets: nets.clone(),
+                    global: lock(adv)?.clone(),
+                });
+            }
+        }
         Ok(TrainState {
-            protagonist,
-            adversary,
+            agents,
             next_episode,
             global_steps,
             moving_average,
+            difficulty: is_adaptive(self.cfg).then_some(difficulty),
             wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
         })
     }
 
-    /// Takes the next episode index, or None when the run is complete or asked to stop.
-    fn claim_episode(&self) -> Option<usize> {
+    /// The agents' current weights, for an evaluation.
+    fn policy_snapshot(&self, episode: usize, global_steps: u64) -> Result<PolicySnapshot> {
+        let g = &self.global;
+        let mut agents = vec![(
+            PROTAGONIST,
+            g.protagonist_nets.clone(),
+            lock(&g.protagonist)?.params.clone(),
+        )];
+        if let Some(nets) = &g.adversary_nets {
+            for (i, adv) in g.adversaries.iter().enumerate() {
+                agents.push((adversary_name(i), nets.clone(), lock(adv)?.params.clone()));
+            }
+        }
+        Ok(PolicySnapshot {
+            episode,
+            global_steps,
+            wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
+            agents,
+        })
+    }
+
+    /// Takes the next episode index and the ledger's D (the adaptive curriculum's), or None
+    /// when the run is complete or asked to stop.
+    fn claim_episode(&self) -> Option<(usize, f64)> {
         if self.stop.load(Ordering::Relaxed) || self.failed.load(Ordering::Relaxed) {
             return None;
         }
@@ -434,21 +363,21 @@ impl Shared<'_> {
             return None;
         }
         l.next_to_assign += 1;
-        Some(l.next_to_assign - 1)
+        Some((l.next_to_assign - 1, l.difficulty))
     }
 
     /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
     fn finish_episode(&self, mut record: EpisodeRecord) -> Result<()> {
-        let mut l = self
-            .ledger
-            .lock()
-            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        let mut l = lock(&self.ledger)?;
         l.global_steps += record.steps as u64;
         let ma = match l.moving_average {
             None => record.protagonist_return,
             Some(prev) => 0.9 * prev + 0.1 * record.protagonist_return,
         };
         l.moving_average = Some(ma);
+        if is_adaptive(self.cfg) {
+            l.difficulty = adapt(self.cfg, l.difficulty, ma);
+        }
         l.finished_above_watermark.insert(record.episode);
         loop {
             let w = l.watermark;
@@ -463,9 +392,17 @@ impl Shared<'_> {
         record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
         // A send fails only when the receiver is gone, i.e. the run is being torn down.
         let _ = self.events.send(Event::Episode(record));
+        if l.watermark >= l.next_eval {
+            // The watermark may pass several multiples at once with many workers: one
+            // evaluation, labelled with the watermark it was taken at.
+            l.next_eval = next_eval_after(self.cfg, l.watermark);
+            let snap = self.policy_snapshot(l.watermark, l.global_steps)?;
+            let _ = self.events.send(Event::Eval(Box::new(snap)));
+        }
         if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
             l.since_checkpoint = 0;
-            let snap = self.snapshot(l.watermark, l.global_steps, l.moving_average)?;
+            let snap =
+                self.snapshot(l.watermark, l.global_steps, l.moving_average, l.difficulty)?;
             let _ = self.events.send(Event::Checkpoint(Box::new(snap)));
         }
         Ok(())
@@ -475,33 +412,53 @@ impl Shared<'_> {
 /// One worker: claims episodes until the run is done, acting and learning.
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
     let cfg = shared.cfg;
-    let mut env: Box<dyn Env> = registry::make(&cfg.env, &cfg.physics, 0.0)?;
-    let poisoned = |_| anyhow!("a worker thread panicked");
-    let mut protagonist = {
-        let g = shared.global.protagonist.lock().map_err(poisoned)?;
-        Learner::new(AgentNets::protagonist(cfg, spec), &g, cfg)
+    let mut envs = TrainingEnv::new(cfg)?;
+    let global = &shared.global;
+    let mut protagonist = Learner::new(
+        global.protagonist_nets.clone(),
+        &*lock(&global.protagonist)?,
+        cfg,
+    );
+    // One adversary learner whatever the population: a population member's weights are
+    // pulled into it when the member is drawn.
+    let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
+        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), &*lock(a)?, cfg)),
+        _ => None,
     };
-    let mut adversary = match &shared.global.adversary {
-        Some(a) => {
-            let g = a.lock().map_err(poisoned)?;
-            Some(Learner::new(AgentNets::adversary(cfg, spec), &g, cfg))
-        }
-        None => None,
-    };
+    let robust = cfg.action_robust;
+    let adaptive = is_adaptive(cfg);
     let obs_dim = spec.obs_dim;
     let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * obs_dim);
     let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max);
     let mut obs: Vec<f32> = Vec::with_capacity(obs_dim);
     let mut next_obs: Vec<f32> = Vec::with_capacity(obs_dim);
     let mut a_p = vec![0.0f64; spec.action_dim];
-    let mut a_a = vec![0.0f64; spec.adversary_dim];
+    let adv_dim = global
+        .adversary_nets
+        .as_ref()
+        .map_or(spec.adversary_dim, |n| n.actor.action_dim);
+    let mut a_a = vec![0.0f64; adv_dim];
     let mut a_env = vec![0.0f64; spec.adversary_dim];
+    // The applied action under action-robust training.
+    let mut a_mix = vec![0.0f64; spec.action_dim];
 
-    while let Some(episode) = shared.claim_episode() {
-        let difficulty = cfg.difficulty_at(episode);
+    while let Some((episode, ledger_d)) = shared.claim_episode() {
+        let difficulty = if adaptive {
+            ledger_d
+        } else {
+            difficulty_at(cfg, episode)
+        };
+        let mut ep_rng = episode_rng(cfg.seed, episode as u64, EPISODE_STREAM);
+        let member = draw_adversary(cfg, &mut ep_rng);
+        let adv_global = global.adversaries.get(member);
+        if let (Some(adv), Some(g), true) = (adversary.as_mut(), adv_global, population(cfg) > 1) {
+            adv.pull(g)?;
+        }
+        let env = envs.for_episode(cfg, &mut ep_rng)?;
         env.set_difficulty(difficulty)?;
         let adv_scale = env.spec().adversary_bound;
-        let (p_learns, a_learns) = cfg.learners_at(episode);
+        let (p_learns, a_learns) = learners_at(cfg, episode);
+        let lr_scale = lr_scale_at(cfg, episode);
         let mut reset_rng = episode_rng(cfg.seed, episode as u64, 0);
         let mut p_rng = episode_rng(cfg.seed, episode as u64, 1);
         let mut a_rng = episode_rng(cfg.seed, episode as u64, 2);
@@ -511,17 +468,22 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         loop {
             let p_rng = (!cfg.freeze_protagonist).then_some(&mut p_rng);
             protagonist.act(&obs, p_rng, &mut a_p);
-            let adv_action: &[f64] = match adversary.as_mut() {
+            let (applied, adv_action): (&[f64], &[f64]) = match adversary.as_mut() {
                 Some(adv) => {
                     adv.act(&obs, Some(&mut a_rng), &mut a_a);
-                    for (e, &a) in a_env.iter_mut().zip(&a_a) {
-                        *e = a * adv_scale;
+                    if robust == ActionRobust::None {
+                        for (e, &a) in a_env.iter_mut().zip(&a_a) {
+                            *e = a * adv_scale;
+                        }
+                        (&a_p, &a_env)
+                    } else {
+                        robust_action(robust, cfg.alpha, &a_p, &a_a, &mut ep_rng, &mut a_mix);
+                        (&a_mix, &[])
                     }
-                    &a_env
                 }
-                None => &[],
+                None => (&a_p, &[]),
             };
-            let step = env.step(&a_p, adv_action)?;
+            let step = env.step(applied, adv_action)?;
             let (done, terminated) = (step.terminated || step.truncated, step.terminated);
             ret += step.reward;
             steps += 1;
@@ -541,17 +503,18 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
                         &rewards,
                         bootstrap,
                         cfg,
+                        lr_scale,
                         &shared.global.protagonist,
                     )?;
                 } else {
                     protagonist.skip_batch();
                 }
-                if let (Some(adv), Some(global)) = (adversary.as_mut(), &shared.global.adversary) {
+                if let (Some(adv), Some(global)) = (adversary.as_mut(), adv_global) {
                     if a_learns {
                         for r in &mut rewards {
                             *r = -*r;
                         }
-                        adv.update(&batch_obs, &rewards, bootstrap, cfg, global)?;
+                        adv.update(&batch_obs, &rewards, bootstrap, cfg, lr_scale, global)?;
                     } else {
                         adv.skip_batch();
                     }
@@ -568,9 +531,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
         if !p_learns {
             protagonist.pull(&shared.global.protagonist)?;
         }
-        if let (Some(adv), Some(global), false) =
-            (adversary.as_mut(), &shared.global.adversary, a_learns)
-        {
+        if let (Some(adv), Some(global), false) = (adversary.as_mut(), adv_global, a_learns) {
             adv.pull(global)?;
         }
         shared.finish_episode(EpisodeRecord {
@@ -588,6 +549,37 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec) -> Result<()> {
     Ok(())
 }
 
+/// The config's agents out of a state: the protagonist, then the adversaries when they play
+/// (`adversary`, `adversary1`, …), each with the networks the config describes.
+fn split_agents(
+    cfg: &TrainConfig,
+    spec: &EnvSpec,
+    agents: Vec<Agent>,
+) -> Result<(Agent, Vec<Agent>)> {
+    let mismatch = || {
+        anyhow!(
+            "the training state's agents do not match algo = {} and the config's networks",
+            cfg.algo
+        )
+    };
+    let mut agents = agents.into_iter();
+    let protagonist = agents
+        .next()
+        .filter(|p| p.name == PROTAGONIST && p.nets == AgentNets::protagonist(cfg, spec))
+        .ok_or_else(mismatch)?;
+    let adversaries: Vec<Agent> = agents.collect();
+    let nets = AgentNets::adversary(cfg, spec);
+    let fits = adversaries.len() == population(cfg)
+        && adversaries
+            .iter()
+            .enumerate()
+            .all(|(i, a)| a.name == adversary_name(i) && a.nets == nets);
+    if !fits {
+        return Err(mismatch());
+    }
+    Ok((protagonist, adversaries))
+}
+
 /// Trains from `state` until `cfg.episodes` episodes are finished or `stop` is set, on
 /// `cfg.workers` OS threads. Episode records and checkpoint snapshots go to `events` as they
 /// happen; the returned state is the global network once every worker has stopped.
@@ -598,18 +590,18 @@ pub fn train(
     events: Sender<Event>,
 ) -> Result<TrainState> {
     cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
-    if state.adversary.is_some() != cfg.has_adversary() {
-        bail!(
-            "the training state's agents do not match algo = {}",
-            cfg.algo
-        );
-    }
+    let spec = training_spec(cfg, &registry::spec(&cfg.env, &cfg.physics)?);
+    let (protagonist, adversaries) = split_agents(cfg, &spec, state.agents)?;
     let shared = Shared {
         cfg,
         global: Global {
-            protagonist: Mutex::new(state.protagonist),
-            adversary: state.adversary.map(Mutex::new),
+            protagonist: Mutex::new(protagonist.global),
+            protagonist_nets: protagonist.nets,
+            adversary_nets: adversaries.first().map(|a| a.nets.clone()),
+            adversaries: adversaries
+                .into_iter()
+                .map(|a| Mutex::new(a.global))
+                .collect(),
         },
         ledger: Mutex::new(Ledger {
             next_to_assign: state.next_episode,
@@ -617,7 +609,9 @@ pub fn train(
             watermark: state.next_episode,
             global_steps: state.global_steps,
             moving_average: state.moving_average,
+            difficulty: state.difficulty.unwrap_or(cfg.difficulty_start),
             since_checkpoint: 0,
+            next_eval: next_eval_after(cfg, state.next_episode),
         }),
         stop,
         failed: AtomicBool::new(false),
@@ -643,42 +637,14 @@ pub fn train(
             .collect();
         handles
             .into_iter()
-            .map(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(anyhow!("a worker thread panicked")))
-            })
+            .map(|h| joined(h.join(), "a worker").and_then(|r| r))
             .collect()
     });
     for r in results {
         r?;
     }
-    let l = shared
-        .ledger
-        .lock()
-        .map_err(|_| anyhow!("a worker thread panicked"))?;
-    let (watermark, steps, ma) = (l.watermark, l.global_steps, l.moving_average);
+    let l = lock(&shared.ledger)?;
+    let (watermark, steps, ma, d) = (l.watermark, l.global_steps, l.moving_average, l.difficulty);
     drop(l);
-    shared.snapshot(watermark, steps, ma)
-}
-
-/// Throughput of one training run without any run-directory I/O: (environment steps,
-/// seconds). What `ara3c bench` repeats.
-pub fn measure_throughput(cfg: &TrainConfig) -> Result<(u64, f64)> {
-    cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
-    let (tx, rx) = std::sync::mpsc::channel();
-    // Drain the events as the run directory's writer would, so the workers never block.
-    let drain = std::thread::spawn(move || rx.into_iter().count());
-    let start = Instant::now();
-    let state = train(
-        cfg,
-        TrainState::new(cfg, &spec),
-        &AtomicBool::new(false),
-        tx,
-    )?;
-    let secs = start.elapsed().as_secs_f64();
-    drain
-        .join()
-        .map_err(|_| anyhow!("the event drain panicked"))?;
-    Ok((state.global_steps, secs))
+    shared.snapshot(watermark, steps, ma, d)
 }

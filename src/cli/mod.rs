@@ -9,13 +9,13 @@ mod experiment_cmd;
 pub(crate) mod fields;
 mod options;
 mod reproduce_cmd;
+mod robustness_cmd;
 mod serve_cmd;
 mod train_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Parser)]
 #[command(
@@ -44,6 +44,8 @@ enum Command {
     Recover(Box<experiment_cmd::RecoverCmd>),
     /// Training curves across seeds, or an episode trace with a phase portrait (PNG + CSV).
     Plot(Box<experiment_cmd::PlotCmd>),
+    /// The robustness card: one fixed battery of shifted worlds, disturbances and sensing faults.
+    Robustness(Box<robustness_cmd::RobustnessCmd>),
     /// Regenerate the paper's figures with several seeds: PNGs, CSVs and REPORT.md.
     Reproduce(reproduce_cmd::ReproduceCmd),
     /// Measure training throughput (environment steps per second).
@@ -52,28 +54,24 @@ enum Command {
     Serve(Box<serve_cmd::ServeCmd>),
 }
 
-/// Set by Ctrl-C / SIGTERM: training stops at the next episode boundary and saves a checkpoint.
-static STOP: AtomicBool = AtomicBool::new(false);
-
 pub fn run() -> Result<ExitCode> {
     let cli = Cli::parse();
-    // A second signal while stopping exits at once (the last checkpoint is still intact).
-    ctrlc::set_handler(|| {
-        if STOP.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
-        }
-    })
-    .ok();
+    // Ctrl-C / SIGTERM ask long work to stop at a safe point with its partial result saved.
+    ara3c::interrupt::install_handler();
+    let stop = ara3c::interrupt::flag();
+    // A bad ARA3C_KERNELS is one error line here, not a warning in the middle of training.
+    ara3c::nn::check_kernels_env().map_err(anyhow::Error::msg)?;
     match cli.command {
         Command::Env(args) => env_cmd::run(args),
-        Command::Train(cmd) => train_cmd::run(*cmd, &STOP),
+        Command::Train(cmd) => train_cmd::run(*cmd, stop),
         Command::Eval(cmd) => eval_cmd::run(*cmd),
-        Command::Attack(cmd) => attack_cmd::run(cmd, &STOP),
+        Command::Attack(cmd) => attack_cmd::run(cmd, stop),
         Command::Sweep(cmd) => experiment_cmd::run_sweep(*cmd),
         Command::Recover(cmd) => experiment_cmd::run_recover(*cmd),
         Command::Plot(cmd) => experiment_cmd::run_plot(*cmd),
-        Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, &STOP),
+        Command::Robustness(cmd) => robustness_cmd::run(*cmd, stop),
+        Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, stop),
         Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
-        Command::Serve(cmd) => serve_cmd::run(*cmd, &STOP),
+        Command::Serve(cmd) => serve_cmd::run(*cmd, stop),
     }
 }

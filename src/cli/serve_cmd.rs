@@ -2,7 +2,8 @@
 
 use super::options::PhysicsArgs;
 use anyhow::{Context, Result};
-use ara3c::env::pendulum::PendulumConfig;
+use ara3c::env::params::EnvParams;
+use ara3c::env::perturb::Perturbations;
 use ara3c::remote::{server, ServeConfig};
 use clap::Args;
 use std::io::Write;
@@ -11,7 +12,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Args)]
 pub struct ServeCmd {
-    /// Environment to serve (see `ara3c env list`).
+    /// Environment to serve (see `ara3c env list`), with the physics and perturbation flags as
+    /// every world's starting point.
     #[arg(long, default_value = "pendulum-v1")]
     env: String,
     /// Address to listen on; loopback by default, port 0 picks a free one. Serving beyond this
@@ -29,11 +31,13 @@ pub struct ServeCmd {
 }
 
 pub fn run(cmd: ServeCmd, stop: &'static AtomicBool) -> Result<ExitCode> {
-    let mut physics = PendulumConfig::default();
-    cmd.physics.apply(&mut physics);
+    let mut physics = EnvParams::new();
+    let mut perturb = Perturbations::default();
+    cmd.physics.apply(&mut physics, &mut perturb);
     let cfg = ServeConfig {
         env: cmd.env,
         physics,
+        perturb,
         difficulty: cmd.difficulty,
         token: cmd
             .token

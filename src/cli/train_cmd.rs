@@ -1,8 +1,10 @@
 //! `ara3c train …`
 
-use super::args::TrainArgs;
+use super::args::TrainFlags;
+use super::options::PhysicsArgs;
 use anyhow::Result;
 use ara3c::run::config::TrainConfig;
+use ara3c::run::presets;
 use ara3c::run::{self, RunOptions};
 use clap::Args;
 use std::path::PathBuf;
@@ -17,8 +19,11 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the robustness study's winner) or paper (the paper's settings, as `reproduce` uses them); --config and flags override it.
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes may change).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "preset"])]
     resume: Option<PathBuf>,
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
@@ -26,23 +31,36 @@ pub struct TrainCmd {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Write one JSON object per finished episode to standard output.
+    /// Write one JSON object per finished episode (and per evaluation, `"type": "eval"`) to standard output.
     #[arg(long)]
     log_json: bool,
     #[command(flatten)]
-    fields: TrainArgs,
+    physics: PhysicsArgs,
+    #[command(flatten)]
+    fields: TrainFlags,
 }
 
 pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
-    let mut cfg = match (&cmd.resume, &cmd.config) {
-        (Some(dir), _) => run::read_run_config(dir)?,
-        (None, Some(path)) => TrainConfig::from_toml_file(path)?,
-        (None, None) => TrainConfig::default(),
+    // With nothing else said, train the robust default; `--algo a3c` alone stays plain A3C.
+    let plain_a3c = cmd.fields.0.get("algo").and_then(|v| v.as_str()) == Some("a3c");
+    let preset_name = cmd.preset.clone().or_else(|| {
+        (cmd.config.is_none() && cmd.resume.is_none() && !plain_a3c)
+            .then(|| presets::DEFAULT_PRESET.to_string())
+    });
+    let preset = preset_name.as_deref().map(presets::preset).transpose()?;
+    let base = match (&cmd.resume, &cmd.config, preset) {
+        (Some(dir), _, _) => run::read_run_config(dir)?,
+        (None, Some(path), Some(p)) => TrainConfig::from_toml_file_over(&p, path)?,
+        (None, Some(path), None) => TrainConfig::from_toml_file(path)?,
+        (None, None, Some(p)) => p,
+        (None, None, None) => TrainConfig::default(),
     };
-    cmd.fields.apply(&mut cfg);
+    // The flags given replace the base's values; serde checks them as it checks a file.
+    let mut cfg = base.with_overrides(cmd.fields.0.clone())?;
+    cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;
     if cmd.print_config {
-        print!("{}", cfg.to_toml());
+        print!("{}", cfg.resolved()?.to_toml());
         return Ok(ExitCode::SUCCESS);
     }
     let out = match (&cmd.resume, &cmd.out) {
@@ -70,6 +88,14 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         );
     }
     let s = run::train_run(cfg, &opts, stop)?;
+    if s.nothing_to_do {
+        eprintln!(
+            "nothing to do: {} already finished {} episodes (ask for more with --episodes N); its files are unchanged",
+            out.display(),
+            s.episodes_finished
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     if s.interrupted {
         eprintln!(
             "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c train --resume {}",
@@ -92,6 +118,13 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             out.display(),
             out.display()
         );
+        if let (Some(episode), Some(score)) = (s.best_episode, s.best_score) {
+            eprintln!(
+                "best evaluation: {score:.1} at episode {episode}: {}/best.safetensors — evaluate with: ara3c eval --policy {} --policy-choice best",
+                out.display(),
+                out.display()
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,14 +4,14 @@
 //! This is the worst-case test the paper's own adversary cannot give: that adversary co-evolved
 //! with the protagonist it would be judged on, so it may be a weak opponent of the final policy.
 
-use crate::algo::ar_a3c::TrainState;
+use crate::algo::{self, agents::PROTAGONIST};
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::stats::Stats;
-use crate::run::config::{Algo, Curriculum, Schedule, TrainConfig};
+use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor};
 use crate::run::{self, RunOptions, Summary};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -19,8 +19,11 @@ use std::sync::atomic::AtomicBool;
 /// What to attack and how hard.
 #[derive(Clone, Debug)]
 pub struct AttackSettings {
-    /// The run whose protagonist is attacked.
+    /// The run whose protagonist is attacked: its directory, or a policy file in it
+    /// (`RUN/best.safetensors`).
     pub run: PathBuf,
+    /// Which policy of a run directory (default final).
+    pub policy_choice: Option<policy::PolicyChoice>,
     pub difficulty: f64,
     /// Training episodes of the attacker.
     pub episodes: usize,
@@ -32,6 +35,9 @@ pub struct AttackSettings {
     /// Where the attacker's run goes.
     pub out: PathBuf,
     pub quiet: bool,
+    /// Worker threads of the attacker's training (None: the run's own). One worker makes the
+    /// attack, and so the robustness card's exploitability, repeat bit for bit.
+    pub workers: Option<usize>,
 }
 
 /// Returns of the protagonist without an adversary, against its own co-trained adversary (if it
@@ -49,48 +55,90 @@ pub struct AttackReport {
 }
 
 /// The attacker's training config: the run's own settings, with only the adversary learning.
+/// Whatever method trained the run, the attacker is one adversary pushing through the
+/// environment at D on the run's nominal physics (no population, no action-robust mixing, no
+/// randomisation); the observation history stays, since the protagonist reads it.
 pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
     TrainConfig {
         algo: Algo::ArA3c,
         difficulty: s.difficulty,
+        adversaries: 1,
+        action_robust: ActionRobust::None,
+        randomize: Default::default(),
         curriculum: Curriculum::Constant,
         schedule: Schedule::Simultaneous,
         freeze_protagonist: true,
         episodes: s.episodes,
         seed: s.seed,
+        // The attack report is the attacker's evaluation; the frozen protagonist has no
+        // "best" to keep.
+        eval_every: 0,
+        select_on: crate::run::config::SelectOn::Clean,
+        workers: s.workers.unwrap_or(run_cfg.workers),
         ..run_cfg.clone()
     }
 }
 
 pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
-    let run_cfg = run::read_run_config(&s.run)?;
-    let file = policy::load_policy(&s.run)?;
+    let run_cfg = run::read_run_config(&policy::run_dir_of(&s.run))?;
+    let file = policy::load_policy_choice(&s.run, s.policy_choice)?;
     let cfg = attack_config(&run_cfg, s);
     cfg.validate()?;
-    let spec = registry::make(&cfg.env, &cfg.physics, 0.0)?.spec().clone();
-    let mut state = TrainState::new(&cfg, &spec);
-    let trained = &file.protagonist.params;
-    if trained.actor.len() != state.protagonist.params.actor.len()
-        || trained.critic.len() != state.protagonist.params.critic.len()
-    {
+    let spec = registry::spec(&cfg.env, &cfg.physics)?;
+    let mut state = algo::initial_state(&cfg, &spec);
+    let protagonist = state
+        .agent_mut(PROTAGONIST)
+        .ok_or_else(|| anyhow::anyhow!("algo = {} trains no protagonist", cfg.algo))?;
+    if file.protagonist.nets != protagonist.nets {
         bail!(
             "the policy in {} does not match its config.toml's network sizes",
             s.run.display()
         );
     }
-    state.protagonist.params = trained.clone();
+    protagonist.global.params = file.protagonist.params.clone();
+    // An attacker run of these settings already in `out` (stopped by a signal, or finished) is
+    // continued or reused: the same command finishes an interrupted attack.
+    let resume = s.out.join(run::CONFIG_FILE).exists()
+        && {
+            let saved = run::read_run_config(&s.out)?;
+            crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
+                format!(
+                    "{} holds an attack with other settings: choose another --out",
+                    s.out.display()
+                )
+            })?;
+            // The frozen protagonist in its checkpoint must be this policy (the run may have been
+            // trained further since): an attack on another version is not continued.
+            let ckpt = s.out.join(policy::CHECKPOINT_FILE);
+            if ckpt.exists() {
+                let saved = policy::load_checkpoint(&ckpt, &cfg, state.clone())?;
+                let frozen = saved.agent(PROTAGONIST).map(|a| &a.global.params);
+                if frozen != Some(&file.protagonist.params) {
+                    bail!(
+                    "{} holds an attack on another version of this policy: delete it or choose another --out",
+                    s.out.display()
+                );
+                }
+            }
+            true
+        };
     let opts = RunOptions {
         out: s.out.clone(),
-        resume: false,
+        resume,
         quiet: s.quiet,
         log_json: false,
     };
-    let training = run::train_run_from(cfg.clone(), &opts, stop, Some(state))?;
+    let training = run::train_run_from(cfg.clone(), &opts, stop, (!resume).then_some(state))?;
     if training.interrupted {
-        bail!(
-            "the attack was interrupted; its run is in {} (resume with ara3c train --resume)",
-            s.out.display()
-        );
+        return Err(crate::interrupt::Interrupted {
+            saved: format!(
+                "the attack stopped after {} of {} attacker episodes, checkpoint saved in {}; run the same command again to continue",
+                training.episodes_finished,
+                training.episodes_planned,
+                s.out.display()
+            ),
+        }
+        .into());
     }
 
     // The attack's training curve: the frozen protagonist's return as the attacker learns.
@@ -117,6 +165,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     let settings = EvalSettings {
         env: run_cfg.env.clone(),
         physics: run_cfg.physics.clone(),
+        perturb: run_cfg.perturb.clone(),
         difficulty: s.difficulty,
         episodes: s.eval_episodes,
         seed: s.eval_seed,
@@ -153,7 +202,16 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     Ok(report)
 }
 
-/// Default place of an attack's run: inside the attacked run.
-pub fn default_out(run: &Path, difficulty: f64, seed: u64) -> PathBuf {
-    run.join(format!("attack-d{difficulty}-seed{seed}"))
+/// Default place of an attack's run: inside the attacked run (`attack-best-…` for its best
+/// policy, so the two attacks keep apart).
+pub fn default_out(
+    run: &Path,
+    choice: Option<policy::PolicyChoice>,
+    difficulty: f64,
+    seed: u64,
+) -> PathBuf {
+    let best = choice == Some(policy::PolicyChoice::Best)
+        || run.file_name() == Some(std::ffi::OsStr::new(policy::BEST_FILE));
+    let tag = if best { "best-" } else { "" };
+    policy::run_dir_of(run).join(format!("attack-{tag}d{difficulty}-seed{seed}"))
 }

@@ -5,7 +5,9 @@
 //! seed face the same initial states (common random numbers): differences between them are the
 //! policies', not the draws'.
 
-use crate::env::pendulum::PendulumConfig;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
+use crate::env::wrappers::ObsHistory;
 use crate::env::{registry, Env};
 use crate::experiments::stats::Stats;
 use crate::run::policy::Actor;
@@ -42,7 +44,10 @@ impl Opponent {
 #[derive(Clone, Debug)]
 pub struct EvalSettings {
     pub env: String,
-    pub physics: PendulumConfig,
+    /// The environment's own parameters, passed through unread.
+    pub physics: EnvParams,
+    /// Noise, delays, an impact: wrappers over the environment.
+    pub perturb: Perturbations,
     pub difficulty: f64,
     pub episodes: usize,
     pub seed: u64,
@@ -50,14 +55,17 @@ pub struct EvalSettings {
     pub stochastic: bool,
 }
 
-/// One step of a recorded episode (for traces and recovery curves).
+/// One step of a recorded episode (for traces and recovery curves): the environment's own state
+/// after the step and every value of both players' applied actions, named by the spec
+/// (`state_names`, `action_names`, `adversary_names`), so any environment's trace is whole.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TraceStep {
     pub step: usize,
-    pub theta: f64,
-    pub thetadot: f64,
-    pub protagonist_torque: f64,
-    pub adversary_torque: f64,
+    pub state: Vec<f64>,
+    /// The protagonist's action as it reached the system (after clipping, noise, delay).
+    pub protagonist: Vec<f64>,
+    /// The adversary's action as it reached the system (after clipping).
+    pub adversary: Vec<f64>,
     pub reward: f64,
 }
 
@@ -86,11 +94,25 @@ pub fn play_episode(
     let mut reset_rng = eval_rng(settings.seed, episode, 0);
     let mut p_rng = eval_rng(settings.seed, episode, 1);
     let mut a_rng = eval_rng(settings.seed, episode, 2);
-    let spec = env.spec().clone();
-    let bound = spec.adversary_bound;
+    let spec = env.spec();
+    if let Opponent::Trained(adv) = opponent {
+        // An adversary trained on another environment (other sizes) is refused, not run.
+        if adv.obs_dim() != spec.obs_dim || adv.action_dim() != spec.adversary_dim {
+            bail!(
+                "the adversary reads {} observations and writes {} actions, but {} gives {} and takes {} (was it trained on another environment?)",
+                adv.obs_dim(),
+                adv.action_dim(),
+                spec.name,
+                spec.obs_dim,
+                spec.adversary_dim
+            );
+        }
+    }
+    let (bound, action_dim, adversary_dim) =
+        (spec.adversary_bound, spec.action_dim, spec.adversary_dim);
     let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();
-    let mut a_p = vec![0.0; spec.action_dim];
-    let mut a_a = vec![0.0; spec.adversary_dim];
+    let mut a_p = vec![0.0; action_dim];
+    let mut a_a = vec![0.0; adversary_dim];
     let mut total = 0.0;
     for t in 0.. {
         protagonist.act(&obs, settings.stochastic.then_some(&mut p_rng), &mut a_p);
@@ -119,21 +141,19 @@ pub fn play_episode(
         let step = env.step(&a_p, adversary)?;
         total += step.reward;
         let done = step.terminated || step.truncated;
-        let (tp, ta, reward) = (
-            step.applied_protagonist[0],
-            step.applied_adversary[0],
-            step.reward,
-        );
         obs.clear();
         obs.extend_from_slice(step.obs);
         if let Some(trace) = trace.as_deref_mut() {
-            let s = env.state();
+            let (protagonist, adversary, reward) = (
+                step.applied_protagonist.to_vec(),
+                step.applied_adversary.to_vec(),
+                step.reward,
+            );
             trace.push(TraceStep {
                 step: t,
-                theta: s[0],
-                thetadot: s[1],
-                protagonist_torque: tp,
-                adversary_torque: ta,
+                state: env.state(),
+                protagonist,
+                adversary,
                 reward,
             });
         }
@@ -146,7 +166,16 @@ pub fn play_episode(
 
 /// Builds the evaluation environment and checks the policy fits it.
 pub fn make_env(settings: &EvalSettings, protagonist: &Actor) -> Result<Box<dyn Env>> {
-    let env = registry::make(&settings.env, &settings.physics, settings.difficulty)?;
+    let mut env = registry::make(
+        &settings.env,
+        &settings.physics,
+        &settings.perturb,
+        settings.difficulty,
+    )?;
+    // A policy trained on stacked observations (`obs_history`) reads them here too.
+    if protagonist.agent.obs_history > 1 {
+        env = Box::new(ObsHistory::new(env, protagonist.agent.obs_history));
+    }
     let spec = env.spec();
     if protagonist.obs_dim() != spec.obs_dim || protagonist.action_dim() != spec.action_dim {
         bail!(
@@ -171,9 +200,25 @@ pub fn evaluate(
         bail!("--episodes must be at least 1");
     }
     let mut env = make_env(settings, protagonist)?;
-    let returns = (0..settings.episodes)
-        .map(|i| play_episode(env.as_mut(), protagonist, opponent, settings, i, None))
-        .collect::<Result<Vec<f64>>>()?;
+    let mut returns = Vec::with_capacity(settings.episodes);
+    for i in 0..settings.episodes {
+        // Ctrl-C / SIGTERM: stop between episodes, saying what was measured so far.
+        crate::interrupt::check(|| match Stats::of(&returns) {
+            Some(st) => format!(
+                "evaluation stopped after {i} of {} episodes (mean return so far {:.1})",
+                settings.episodes, st.mean
+            ),
+            None => "evaluation stopped before its first episode ended".to_string(),
+        })?;
+        returns.push(play_episode(
+            env.as_mut(),
+            protagonist,
+            opponent,
+            settings,
+            i,
+            None,
+        )?);
+    }
     let stats =
         Stats::of(&returns).ok_or_else(|| anyhow::anyhow!("an episode's return is not finite"))?;
     Ok(EvalReport { returns, stats })

@@ -115,6 +115,29 @@ pub fn stacked_charts(path: &std::path::Path, charts: &[Chart]) -> anyhow::Resul
     root.present().map_err(|e| plot_err(path, e))
 }
 
+/// Width and height of one panel of a [`grid_charts`] PNG, in pixels.
+pub const GRID_PANEL: (u32, u32) = (560, 340);
+
+/// Several charts in a grid of `columns` columns (row by row), e.g. the robustness card's one
+/// panel per test. Why a grid: a dozen stacked full-width panels make an image too tall to read.
+pub fn grid_charts(path: &std::path::Path, charts: &[Chart], columns: usize) -> anyhow::Result<()> {
+    if charts.is_empty() {
+        bail!("grid chart {}: no charts given", path.display());
+    }
+    let ranges = charts.iter().map(validate).collect::<Result<Vec<_>>>()?;
+    ensure_font()?;
+    let columns = columns.clamp(1, charts.len());
+    let rows = charts.len().div_ceil(columns);
+    let (w, h) = (GRID_PANEL.0 * columns as u32, GRID_PANEL.1 * rows as u32);
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+    let panels = root.split_evenly((rows, columns));
+    for ((panel, chart), r) in panels.iter().zip(charts).zip(ranges) {
+        draw_chart(panel, chart, r).map_err(|e| plot_err(path, e))?;
+    }
+    root.present().map_err(|e| plot_err(path, e))
+}
+
 /// Pixel size of a [`stacked_charts`] image with `n` panels.
 pub fn stacked_size(n: usize) -> (u32, u32) {
     let h = PANEL_HEIGHT.saturating_mul(u32::try_from(n).unwrap_or(u32::MAX));
@@ -283,6 +306,69 @@ fn runs(n: usize, ok: impl Fn(usize) -> bool) -> Vec<std::ops::Range<usize>> {
     out
 }
 
+/// The largest title size from 22 px down to 11 px at which `title` fits the area's width, so a
+/// long title is smaller rather than cut at both ends.
+fn title_size<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    title: &str,
+) -> u32 {
+    let room = area.dim_in_pixel().0.saturating_sub(24);
+    (11..=22)
+        .rev()
+        .find(|&size| {
+            area.estimate_text_size(title, &(FAMILY, size).into_text_style(area))
+                .is_ok_and(|(w, _)| w <= room)
+        })
+        .unwrap_or(11)
+}
+
+/// The corner of the plot where the legend covers the fewest data points (upper right when
+/// tied), so that it hides no curve where a free corner exists.
+fn legend_corner(chart: &Chart, ((x0, x1), (y0, y1)): (Range, Range)) -> SeriesLabelPosition {
+    // The legend's box, as fractions of the plot: about 45 % wide and 12 % high per line.
+    let (w, h) = (0.45, (0.08 * chart.series.len() as f64 + 0.05).min(0.6));
+    let corners = [
+        (
+            SeriesLabelPosition::UpperRight,
+            (1.0 - w, 1.0),
+            (1.0 - h, 1.0),
+        ),
+        (SeriesLabelPosition::UpperLeft, (0.0, w), (1.0 - h, 1.0)),
+        (SeriesLabelPosition::LowerRight, (1.0 - w, 1.0), (0.0, h)),
+        (SeriesLabelPosition::LowerLeft, (0.0, w), (0.0, h)),
+    ];
+    let inside = |(fx, fy): (f64, f64), (ax, bx): (f64, f64), (ay, by): (f64, f64)| {
+        fx >= ax && fx <= bx && fy >= ay && fy <= by
+    };
+    let mut best = (usize::MAX, SeriesLabelPosition::UpperRight);
+    for (pos, xs, ys) in corners {
+        let mut hits = 0;
+        for s in &chart.series {
+            // Each segment sampled at a few points, so a line crossing the box counts.
+            for (wx, wy) in s.x.windows(2).zip(s.y.windows(2)) {
+                let ((xa, xb), (ya, yb)) = ((wx[0], wx[1]), (wy[0], wy[1]));
+                for t in [0.0, 0.25, 0.5, 0.75, 1.0] {
+                    let (x, y) = (xa + t * (xb - xa), ya + t * (yb - ya));
+                    let f = ((x - x0) / (x1 - x0), (y - y0) / (y1 - y0));
+                    if f.0.is_finite() && f.1.is_finite() && inside(f, xs, ys) {
+                        hits += 1;
+                    }
+                }
+            }
+            if s.x.len() == 1 {
+                let f = ((s.x[0] - x0) / (x1 - x0), (s.y[0] - y0) / (y1 - y0));
+                if inside(f, xs, ys) {
+                    hits += 1;
+                }
+            }
+        }
+        if hits < best.0 {
+            best = (hits, pos);
+        }
+    }
+    best.1
+}
+
 fn draw_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     chart: &Chart,
@@ -294,7 +380,7 @@ fn draw_chart<DB: DrawingBackend>(
         .x_label_area_size(45)
         .y_label_area_size(70);
     if !chart.title.is_empty() {
-        builder.caption(&chart.title, (FAMILY, 22));
+        builder.caption(&chart.title, (FAMILY, title_size(area, &chart.title)));
     }
     let mut ctx = builder.build_cartesian_2d(x0..x1, y0..y1)?;
     let (x_dec, y_dec) = (tick_decimals(x1 - x0), tick_decimals(y1 - y0));
@@ -337,7 +423,13 @@ fn draw_chart<DB: DrawingBackend>(
                     colour.filled(),
                 )))?;
             } else {
-                ctx.draw_series(LineSeries::new(r.map(|i| (s.x[i], s.y[i])), line))?;
+                // Segment by segment: plotters joins a thick polyline with mitres, which shoot
+                // far past the data (and the frame) where a noisy curve turns sharply.
+                let pts: Vec<(f64, f64)> = r.map(|i| (s.x[i], s.y[i])).collect();
+                ctx.draw_series(
+                    pts.windows(2)
+                        .map(|w| PathElement::new(vec![w[0], w[1]], line)),
+                )?;
             }
         }
         // An empty series carrying only the legend entry.
@@ -348,11 +440,31 @@ fn draw_chart<DB: DrawingBackend>(
 
     if chart.series.len() > 1 {
         ctx.configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(legend_corner(chart, ((x0, x1), (y0, y1))))
             .label_font((FAMILY, 14))
             .background_style(WHITE.mix(0.85))
             .border_style(RGBColor(160, 160, 160))
             .draw()?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_titles_shrink_to_fit_instead_of_being_cut() {
+        ensure_font().unwrap();
+        let mut buf = vec![0u8; (CHART_SIZE.0 * CHART_SIZE.1 * 3) as usize];
+        let area = BitMapBackend::with_buffer(&mut buf, CHART_SIZE).into_drawing_area();
+        assert_eq!(title_size(&area, "figure 5"), 22);
+        let long = "figure 2b: return vs difficulty, adversary = the adversary trained by the AR-A3C run of the same seed";
+        let size = title_size(&area, long);
+        assert!(size < 22, "{size}");
+        let (w, _) = area
+            .estimate_text_size(long, &(FAMILY, size).into_text_style(&area))
+            .unwrap();
+        assert!(w <= CHART_SIZE.0 - 24, "{w}");
+    }
 }

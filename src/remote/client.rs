@@ -222,6 +222,14 @@ fn max_bound(b: &Option<(Vec<f64>, Vec<f64>)>) -> Option<f64> {
         .map(|(lo, hi)| lo.iter().chain(hi).fold(0.0f64, |m, v| m.max(v.abs())))
 }
 
+/// The names of a tensor's `n` values: its own name when it holds one, else `name[i]`.
+fn value_names(name: &str, n: usize) -> Vec<String> {
+    match n {
+        1 => vec![name.to_string()],
+        _ => (0..n).map(|i| format!("{name}[{i}]")).collect(),
+    }
+}
+
 /// Reads a server's specs into an `EnvSpec` and the layout of its tensors.
 fn layout(specs: &ActionObservationSpecs, name: &str) -> Result<(EnvSpec, Layout), String> {
     fn need<'a>(
@@ -270,6 +278,10 @@ fn layout(specs: &ActionObservationSpecs, name: &str) -> Result<(EnvSpec, Layout
         .map_or(0, |(_, hi)| hi[0].max(0.0) as usize);
     let mut requested = vec![ou, ru];
     requested.extend([discount, applied_p, applied_a].into_iter().flatten());
+    // Value names from the server's tensor names (`protagonist`, `protagonist[1]`, ...). The
+    // world's internal state is not part of the protocol (`state()` is empty), so it has no
+    // names, and dm_env_rpc carries no clock.
+    let adversary_name = find(&specs.actions, names::ADVERSARY).map_or("", |(_, s)| &s.name);
     let spec = EnvSpec {
         name: name.to_string(),
         obs_dim,
@@ -278,6 +290,10 @@ fn layout(specs: &ActionObservationSpecs, name: &str) -> Result<(EnvSpec, Layout
         action_bound,
         adversary_bound,
         time_limit,
+        seconds_per_step: None,
+        state_names: vec![],
+        action_names: value_names(&ps.name, action_dim),
+        adversary_names: value_names(adversary_name, adversary_dim),
     };
     let layout = Layout {
         protagonist,
@@ -397,6 +413,10 @@ impl RemoteEnv {
                 action_bound: 0.0,
                 adversary_bound: 0.0,
                 time_limit: 0,
+                seconds_per_step: None,
+                state_names: vec![],
+                action_names: vec![],
+                adversary_names: vec![],
             },
             layout: Layout {
                 protagonist: ActionSlot {

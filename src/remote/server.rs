@@ -1,7 +1,8 @@
 //! `ara3c serve`: a registered environment served over dm_env_rpc v1.
 //!
 //! Each `Process` stream is a [`Session`]: it may create worlds (each its own environment,
-//! built by `registry::make` from the served physics with the world settings over them), join
+//! built by `registry::make` from the served parameters with the world settings merged over
+//! them, wrapped in the served perturbations), join
 //! one of them, and step it. A session that ends (the client left, or vanished) leaves its
 //! world and destroys the worlds it created, so nothing outlives a dropped client.
 //!
@@ -22,8 +23,9 @@ use super::proto::tensor_spec::{value, Value};
 use super::proto::*;
 use super::tensors;
 use super::{names, uid};
-use crate::env::pendulum::{Impact, PendulumConfig};
-use crate::env::{registry, Env};
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
+use crate::env::{registry, Env, EnvSpec};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -45,22 +47,26 @@ const RESOURCE_EXHAUSTED: i32 = 8;
 const FAILED_PRECONDITION: i32 = 9;
 const UNIMPLEMENTED: i32 = 12;
 
-/// What is served: the environment name, the physics every world starts from, and the
-/// difficulty when CreateWorld gives none.
+/// What is served: the environment name, the parameters and perturbations every world starts
+/// from, and the difficulty when CreateWorld gives none.
 #[derive(Clone, Debug)]
 pub struct ServeConfig {
     pub env: String,
-    pub physics: PendulumConfig,
+    /// The environment's parameters (`[physics]`); world settings are merged over them.
+    pub physics: EnvParams,
+    /// The perturbation wrappers every world is built with; world settings may change them.
+    pub perturb: Perturbations,
     pub difficulty: f64,
     /// When set, every stream must carry `authorization: Bearer <token>`.
     pub token: Option<String>,
 }
 
 impl ServeConfig {
-    /// Checks that the served environment can be built (name, physics, difficulty).
+    /// Checks that the served environment can be built (name, parameters, perturbations,
+    /// difficulty).
     pub fn validate(&self) -> Result<(), crate::env::EnvError> {
         registry::check_name(&self.env)?;
-        registry::make(&self.env, &self.physics, self.difficulty).map(|_| ())
+        registry::make(&self.env, &self.physics, &self.perturb, self.difficulty).map(|_| ())
     }
 }
 
@@ -87,7 +93,10 @@ enum Sequence {
 /// One world: an environment and the last step's values, which requested observations read.
 struct World {
     env: Box<dyn Env>,
-    physics: PendulumConfig,
+    physics: EnvParams,
+    perturb: Perturbations,
+    /// The observation bounds of this world's environment (see [`observation_bounds`]).
+    obs_bounds: Option<(Vec<f64>, Vec<f64>)>,
     difficulty: f64,
     /// Seed for the next sequence's reset (Gymnasium's `reset(seed)`; `None` continues).
     seed: Option<u64>,
@@ -110,21 +119,26 @@ struct Worlds {
     next: AtomicU64,
 }
 
-/// World settings: the world-level ones (`seed`, `difficulty`) and physics overrides.
+/// World settings: the world-level ones (`seed`, `difficulty`), perturbation overrides (a
+/// name of the `Perturbations` table) and parameter overrides (every other name: the
+/// environment judges them when the world is built).
 struct Settings {
     seed: Option<u64>,
     difficulty: Option<f64>,
     physics: toml::Table,
+    perturb: toml::Table,
 }
 
-/// Splits settings into seed, difficulty and physics. `allow_physics = false` refuses physics
-/// (Reset carries only per-sequence settings).
+/// Splits settings into seed, difficulty, perturbations and physics. `allow_physics = false`
+/// refuses the last two (Reset carries only per-sequence settings).
 fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool) -> Result<Settings, Fail> {
     let mut s = Settings {
         seed: None,
         difficulty: None,
         physics: toml::Table::new(),
+        perturb: toml::Table::new(),
     };
+    let perturb_fields = Perturbations::fields();
     let mut keys: Vec<&String> = raw.keys().collect();
     keys.sort();
     for name in keys {
@@ -151,13 +165,8 @@ fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool) -> Result<
                     format!("unknown setting `{other}` (this request takes seed and difficulty)"),
                 )
             }
-            ("impact", toml::Value::String(text)) => {
-                let impact: Impact = text.parse().map_err(|e: String| {
-                    Fail(INVALID_ARGUMENT, format!("setting `impact`: {e}"))
-                })?;
-                let v = toml::Value::try_from(impact)
-                    .map_err(|e| Fail(INVALID_ARGUMENT, format!("setting `impact`: {e}")))?;
-                s.physics.insert("impact".into(), v);
+            (name, v) if perturb_fields.iter().any(|f| f.name == name) => {
+                s.perturb.insert(name.to_string(), v);
             }
             (name, v) => {
                 s.physics.insert(name.to_string(), v);
@@ -167,48 +176,73 @@ fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool) -> Result<
     Ok(s)
 }
 
-/// `base` with `overrides` over it; serde (deny_unknown_fields) names unknown or ill-typed
-/// settings, and `validate` (in `registry::make`) bad values.
-fn merged_physics(base: &PendulumConfig, overrides: toml::Table) -> Result<PendulumConfig, Fail> {
-    if overrides.is_empty() {
-        return Ok(base.clone());
-    }
-    let mut table =
-        toml::Table::try_from(base).map_err(|e| Fail(INVALID_ARGUMENT, format!("physics: {e}")))?;
-    crate::fields::merge(&mut table, overrides);
-    toml::Value::Table(table)
-        .try_into::<PendulumConfig>()
-        .map_err(|e| {
-            Fail(
-                INVALID_ARGUMENT,
-                format!("invalid world setting: {}", e.message()),
-            )
-        })
+/// Builds a world's environment: `base` parameters with the setting overrides merged over them
+/// (the environment names an unknown key or a bad value when it is built), `perturb` with its
+/// overrides, at `difficulty`. Returns what was built and the merged settings; on error nothing
+/// has changed.
+fn build(
+    env: &str,
+    base: (&EnvParams, &Perturbations),
+    overrides: (toml::Table, toml::Table),
+    difficulty: f64,
+) -> Result<(Box<dyn Env>, EnvParams, Perturbations), Fail> {
+    let invalid =
+        |e: crate::env::EnvError| Fail(INVALID_ARGUMENT, format!("invalid world setting: {e}"));
+    let mut physics = base.0.clone();
+    physics.merge(overrides.0);
+    let perturb = base.1.merged(&overrides.1).map_err(invalid)?;
+    let built = registry::make(env, &physics, &perturb, difficulty).map_err(invalid)?;
+    Ok((built, physics, perturb))
 }
 
-/// The observation bounds of the served environments (None where they are unbounded, e.g.
-/// with observation noise). Why here: `EnvSpec` carries no observation bounds, and the
-/// dm_env_rpc spec should state the true ones.
-fn observation_bounds(name: &str, p: &PendulumConfig, dim: usize) -> Option<(Vec<f64>, Vec<f64>)> {
-    match name {
-        "pendulum-v0" | "pendulum-v1" if p.obs_noise == 0.0 && dim == 3 => {
-            // θ̇ is clipped to max_speed after a step but starts anywhere in init_thetadot.
-            let [lo, hi] = p.init_thetadot;
-            let mut s = p.max_speed.max(lo.abs()).max(hi.abs());
-            if name == "pendulum-v1" {
-                // v1 observations are float32: round the bound up to one.
-                let f = s as f32;
-                s = if (f as f64) < s {
-                    f32::from_bits(f.to_bits() + 1) as f64
-                } else {
-                    f as f64
-                };
-            }
-            Some((vec![-1.0, -1.0, -s], vec![1.0, 1.0, s]))
-        }
-        "bandit" if dim == 1 => Some((vec![1.0], vec![1.0])),
-        _ => None,
+/// The largest `f32` at or above `x` (a true upper bound on float32 values up to `x`).
+fn f32_up(x: f64) -> f64 {
+    let f = x as f32;
+    if (f as f64) < x {
+        f32::from_bits(f.to_bits() + 1) as f64
+    } else {
+        f as f64
     }
+}
+
+/// The observation bounds of a served environment, where they are known to hold (None: the
+/// spec claims none). Why here: `EnvSpec` carries no observation bounds, and the dm_env_rpc
+/// spec should state the true ones. Any observation noise makes them unbounded; delays only
+/// repeat observations, and an impact's push is clipped to `max_speed` like any other torque.
+fn observation_bounds(
+    env: &str,
+    spec: &EnvSpec,
+    physics: &EnvParams,
+    perturb: &Perturbations,
+) -> Option<(Vec<f64>, Vec<f64>)> {
+    if perturb.obs_noise != 0.0 {
+        return None;
+    }
+    let is = |names: &[&str]| {
+        spec.state_names
+            .iter()
+            .map(String::as_str)
+            .eq(names.iter().copied())
+    };
+    if spec.obs_dim == 3 && is(&["theta", "thetadot"]) && env.starts_with("pendulum-") {
+        // [cos θ, sin θ, θ̇]: θ̇ is clipped to max_speed after a step but starts anywhere in
+        // init_thetadot. The values come from the resolved parameters (every default filled in).
+        let p = registry::resolve(env, physics).ok()?;
+        let num = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+        let max_speed = num(p.get("max_speed")?)?;
+        let init = p.get("init_thetadot")?.as_array()?;
+        let mut s = max_speed;
+        for v in init {
+            s = s.max(num(v)?.abs());
+        }
+        // v1 observations are float32: round the bound up to one (still true for v0).
+        let s = f32_up(s);
+        return Some((vec![-1.0, -1.0, -s], vec![1.0, 1.0, s]));
+    }
+    if env == "bandit" && spec.obs_dim == 1 {
+        return Some((vec![1.0], vec![1.0]));
+    }
+    None
 }
 
 fn int64_spec(name: &str, v: i64) -> TensorSpec {
@@ -229,7 +263,7 @@ fn bound(b: f64, n: usize) -> Option<(Vec<f64>, Vec<f64>)> {
 }
 
 impl World {
-    fn specs(&self, name: &str) -> ActionObservationSpecs {
+    fn specs(&self) -> ActionObservationSpecs {
         let s = self.env.spec();
         let (np, na, no) = (s.action_dim, s.adversary_dim, s.obs_dim);
         let dim = |n: usize| [n as i32];
@@ -250,11 +284,7 @@ impl World {
         let observations = HashMap::from([
             (
                 uid::OBSERVATION,
-                tensors::double_spec(
-                    names::OBSERVATION,
-                    &dim(no),
-                    observation_bounds(name, &self.physics, no),
-                ),
+                tensors::double_spec(names::OBSERVATION, &dim(no), self.obs_bounds.clone()),
             ),
             (uid::REWARD, tensors::double_spec(names::REWARD, &[], None)),
             (
@@ -437,13 +467,19 @@ impl Session {
 
     fn create_world(&mut self, r: CreateWorldRequest) -> Reply {
         let s = parse_settings(&r.settings, true)?;
-        let physics = merged_physics(&self.cfg.physics, s.physics)?;
         let difficulty = s.difficulty.unwrap_or(self.cfg.difficulty);
-        let env = registry::make(&self.cfg.env, &physics, difficulty)
-            .map_err(|e| Fail(INVALID_ARGUMENT, e.to_string()))?;
+        let (env, physics, perturb) = build(
+            &self.cfg.env,
+            (&self.cfg.physics, &self.cfg.perturb),
+            (s.physics, s.perturb),
+            difficulty,
+        )?;
+        let obs_bounds = observation_bounds(&self.cfg.env, env.spec(), &physics, &perturb);
         let world = World {
             env,
             physics,
+            perturb,
+            obs_bounds,
             difficulty,
             seed: s.seed,
             joined: false,
@@ -496,7 +532,7 @@ impl Session {
             }
             w.joined = true;
             w.sequence = Sequence::Pending;
-            w.specs(&self.cfg.env)
+            w.specs()
         };
         self.joined = Some((r.world_name, world));
         Ok(Resp::JoinWorld(JoinWorldResponse { specs: Some(specs) }))
@@ -556,7 +592,7 @@ impl Session {
         }
         w.sequence = Sequence::Pending;
         Ok(Resp::Reset(ResetResponse {
-            specs: Some(w.specs(&self.cfg.env)),
+            specs: Some(w.specs()),
         }))
     }
 
@@ -565,12 +601,17 @@ impl Session {
         let s = parse_settings(&r.settings, true)?;
         let mut w = lock(&world);
         let difficulty = s.difficulty.unwrap_or(w.difficulty);
-        if !s.physics.is_empty() || s.difficulty.is_some() {
-            let physics = merged_physics(&w.physics, s.physics)?;
-            let env = registry::make(&self.cfg.env, &physics, difficulty)
-                .map_err(|e| Fail(INVALID_ARGUMENT, e.to_string()))?;
+        if !s.physics.is_empty() || !s.perturb.is_empty() || s.difficulty.is_some() {
+            let (env, physics, perturb) = build(
+                &self.cfg.env,
+                (&w.physics, &w.perturb),
+                (s.physics, s.perturb),
+                difficulty,
+            )?;
+            w.obs_bounds = observation_bounds(&self.cfg.env, env.spec(), &physics, &perturb);
             w.env = env;
             w.physics = physics;
+            w.perturb = perturb;
             w.difficulty = difficulty;
         }
         if s.seed.is_some() {
@@ -801,7 +842,8 @@ mod tests {
     fn service() -> Service {
         Service::new(ServeConfig {
             env: "pendulum-v1".into(),
-            physics: PendulumConfig::default(),
+            physics: EnvParams::new(),
+            perturb: Perturbations::default(),
             difficulty: 0.1,
             token: None,
         })
@@ -865,16 +907,27 @@ mod tests {
 
     #[test]
     fn observation_bounds_hold_for_the_pendulums_start_states() {
-        let p = PendulumConfig {
-            max_speed: 8.1,
-            ..PendulumConfig::default()
-        };
-        let (_, hi) = observation_bounds("pendulum-v1", &p, 3).unwrap();
+        let mut p = EnvParams::new();
+        p.set("max_speed", 8.1);
+        let spec = registry::spec("pendulum-v1", &p).unwrap();
+        let clean = Perturbations::default();
+        let (_, hi) = observation_bounds("pendulum-v1", &spec, &p, &clean).unwrap();
         assert!(hi[2] >= 8.1 && (hi[2] as f32) as f64 == hi[2]);
-        let noisy = PendulumConfig {
+        let mut wide = p.clone();
+        wide.set(
+            "init_thetadot",
+            toml::Value::Array(vec![(-9.5).into(), 1.0.into()]),
+        );
+        let spec = registry::spec("pendulum-v1", &wide).unwrap();
+        let (lo, _) = observation_bounds("pendulum-v1", &spec, &wide, &clean).unwrap();
+        assert_eq!(lo, vec![-1.0, -1.0, -9.5]);
+        let noisy = Perturbations {
             obs_noise: 0.1,
-            ..PendulumConfig::default()
+            ..Perturbations::default()
         };
-        assert!(observation_bounds("pendulum-v1", &noisy, 3).is_none());
+        assert!(observation_bounds("pendulum-v1", &spec, &p, &noisy).is_none());
+        let bandit = registry::spec("bandit", &EnvParams::new()).unwrap();
+        assert!(observation_bounds("bandit", &bandit, &EnvParams::new(), &clean).is_some());
+        assert!(observation_bounds("bandit", &bandit, &EnvParams::new(), &noisy).is_none());
     }
 }

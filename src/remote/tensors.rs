@@ -147,7 +147,7 @@ pub fn resolve_shape(t: &Tensor, what: &str) -> Result<(Vec<usize>, bool), Strin
     let mut shape: Vec<usize> = t.shape.iter().map(|&d| d.max(0) as usize).collect();
     if negative == 1 {
         // The inferred dimension takes what the payload holds beyond the known dimensions.
-        let inferred = if known == 0 || len % known != 0 {
+        let inferred = if known == 0 || !len.is_multiple_of(known) {
             return Err(format!(
                 "{what}: {len} element(s) do not fill shape {:?}",
                 t.shape

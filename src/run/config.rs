@@ -7,8 +7,11 @@
 //! [TF1] = TensorFlow 1 defaults the code relied on. See `../shared/PAPER.md`.
 
 use crate::checks;
-use crate::env::pendulum::PendulumConfig;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
+use crate::env::randomize::Randomize;
 use crate::env::registry;
+use crate::fields::{self, Field, Kind};
 use crate::nn::Activation;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -48,6 +51,26 @@ pub enum Curriculum {
     Linear,
     /// D rises in `difficulty_levels` equal steps from `difficulty_start` to `difficulty`.
     Steps,
+    /// D starts at `difficulty_start` and moves by `adaptive_step` after every episode: up while
+    /// the moving average of the protagonist's return is above `adaptive_band`, down while it is
+    /// below, clamped to [`difficulty_start`, `difficulty`] (see `algo::schedule::adapt`).
+    Adaptive,
+}
+
+/// Action-robust training (Tessler, Efroni, Mannor 2019, "Action Robust Reinforcement Learning
+/// and Applications in Continuous Control"): the adversary acts in the protagonist's action
+/// space and its action is mixed into the one applied, instead of pushing through the
+/// environment's adversary channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionRobust {
+    /// The adversary (if any) pushes through the environment, bounded by D·max_torque.
+    None,
+    /// Probabilistic robust MDP: with probability `alpha` the adversary's action replaces the
+    /// protagonist's on that step.
+    Pr,
+    /// Noisy robust MDP: the applied action is (1 − alpha)·a + alpha·ā on every step.
+    Nr,
 }
 
 /// What the time limit means to the learner.
@@ -80,112 +103,293 @@ macro_rules! kebab_enum_text {
 }
 kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
-kebab_enum_text!(Curriculum { Constant = "constant", Linear = "linear", Steps = "steps" });
+kebab_enum_text!(Curriculum {
+    Constant = "constant",
+    Linear = "linear",
+    Steps = "steps",
+    Adaptive = "adaptive"
+});
+kebab_enum_text!(ActionRobust { None = "none", Pr = "pr", Nr = "nr" });
 kebab_enum_text!(Truncation { Bootstrap = "bootstrap", Terminal = "terminal" });
+kebab_enum_text!(LrSchedule { Constant = "constant", Linear = "linear" });
+kebab_enum_text!(SelectOn { Clean = "clean", Adversary = "adversary", Random = "random" });
 
-/// Everything a training run depends on. `config.toml` in a run directory is this, resolved.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrainConfig {
-    /// `ar-a3c` (default) or `a3c`.
-    pub algo: Algo,
-    /// Environment name (`ara3c env list`). Default `pendulum-v1`, today's Gymnasium task, which
-    /// is what users compare against; the paper's `pendulum-v0` differs only in integration order.
-    pub env: String,
-    /// Seed of every random stream (weights, actions, resets). Same seed + one worker ⇒ the same
-    /// run, bit for bit.
-    pub seed: u64,
-    /// Episodes to train, over all workers. The paper trained 1500 in simulation [paper §4.4],
-    /// but with the paper's learning rates 1500 episodes leave a deterministic policy near −220
-    /// (measured over 5 seeds); 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
-    pub episodes: usize,
-    /// Worker threads. Two, to match the rig's two pendulums [paper §4.1, code].
-    pub workers: usize,
-    /// Steps between updates of the global network (n of the n-step return) [code: 10].
-    pub t_max: usize,
-    /// Discount factor [code: 0.9].
-    pub gamma: f64,
-    /// Entropy bonus β [code: 0.01; A3C].
-    pub entropy_beta: f64,
-    /// Actor learning rate [code: 1e-4].
-    pub actor_lr: f64,
-    /// Critic learning rate [code: 1e-3].
-    pub critic_lr: f64,
-    /// RMSProp decay [TF1: 0.9].
-    pub rmsprop_decay: f64,
-    /// RMSProp ε [TF1: 1e-10].
-    pub rmsprop_eps: f64,
-    /// Clip each agent's gradient to this L2 norm before the update; 0 disables [not in the
-    /// code; off by default].
-    pub max_grad_norm: f64,
-    /// Standard deviation of the initial weights [code: N(0, 0.1)].
-    pub init_std: f64,
-    /// Actor hidden layers [paper: 1×200].
-    pub actor_hidden: Vec<usize>,
-    /// Critic hidden layers [paper: 1×100].
-    pub critic_hidden: Vec<usize>,
-    /// Hidden activation [code: ReLU6].
-    pub activation: Activation,
-    /// Rewards are scaled to (r + reward_offset) / reward_scale for learning [code: (r + 8)/8];
-    /// the adversary gets the negation. Reported returns are always the raw environment's.
-    pub reward_offset: f64,
-    pub reward_scale: f64,
-    /// Time-limit handling [correct: bootstrap; code: terminal].
-    pub truncation: Truncation,
-    /// Update schedule [paper: simultaneous; code: alternating].
-    pub schedule: Schedule,
-    /// Episodes per turn in the alternating schedule [code: 20].
-    pub alternate_every: usize,
-    /// Difficulty D: the adversary's torque is bounded by ±D·max_torque [code: last used 0.2].
-    /// With a curriculum it is the final difficulty.
-    pub difficulty: f64,
-    pub curriculum: Curriculum,
-    /// Starting difficulty D₀ of a curriculum.
-    pub difficulty_start: f64,
-    /// Number of levels of the `steps` curriculum.
-    pub difficulty_levels: usize,
-    /// Train only the adversary against a fixed protagonist that plays its mean action: the
-    /// best-response attack of `ara3c attack` (not in the paper).
-    pub freeze_protagonist: bool,
-    /// Episodes between checkpoints.
-    pub checkpoint_every: usize,
-    /// Physics of the environment (see `ara3c env list`).
-    pub physics: PendulumConfig,
+/// How the learning rates of both agents' networks change over the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LrSchedule {
+    /// The configured rates throughout (the paper's and the original code's).
+    Constant,
+    /// lr · (1 − episode / episodes), evaluated at the episode a batch belongs to: linear to zero
+    /// over the run, as in Mnih et al. 2016. A pure function of the episode index, so a resumed
+    /// run follows the same schedule (as long as `episodes` is unchanged).
+    Linear,
 }
 
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            algo: Algo::ArA3c,
-            env: "pendulum-v1".to_string(),
-            seed: 0,
-            episodes: 10_000,
-            workers: 2,
-            t_max: 10,
-            gamma: 0.9,
-            entropy_beta: 0.01,
-            actor_lr: 1e-4,
-            critic_lr: 1e-3,
-            rmsprop_decay: 0.9,
-            rmsprop_eps: 1e-10,
-            max_grad_norm: 0.0,
-            init_std: 0.1,
-            actor_hidden: vec![200],
-            critic_hidden: vec![100],
-            activation: Activation::Relu6,
-            reward_offset: 8.0,
-            reward_scale: 8.0,
-            truncation: Truncation::Bootstrap,
-            schedule: Schedule::Simultaneous,
-            alternate_every: 20,
-            difficulty: 0.2,
-            curriculum: Curriculum::Constant,
-            difficulty_start: 0.0,
-            difficulty_levels: 5,
-            freeze_protagonist: false,
-            checkpoint_every: 100,
-            physics: PendulumConfig::default(),
+/// Which evaluation during training decides the best policy (`best.safetensors`). Each name is
+/// one evaluation setting of the protagonist, always played on its mean; the clean evaluation is
+/// recorded beside it in `evals.csv` whatever is selected on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SelectOn {
+    /// No adversary, D = 0: the ordinary return.
+    Clean,
+    /// Against the run's own co-trained adversary (its snapshot at the same moment), at the
+    /// run's final D (AR-A3C only).
+    Adversary,
+    /// Against a uniformly random disturbance in ±D·max_torque, at the run's D.
+    Random,
+}
+
+/// Declares a config struct whose fields are each written once: doc comment (its first line is
+/// the flag's help; the lines after give the reasoning and the source), name, type, default and
+/// [`Kind`] (`NoFlag` for a field the command line does not set on its own, e.g. a table).
+/// Generates the struct (serde, unknown keys refused, missing keys defaulted), its `Default`,
+/// and `fields()`, the table from which the command line derives the flags.
+///
+/// Why a macro: the struct, its defaults and the flags were three parallel lists that had to be
+/// kept in step by hand; now a field added here is in the TOML, the defaults and the CLI.
+macro_rules! config_struct {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $(
+                #[doc = $help:literal]
+                $(#[doc = $doc:literal])*
+                $field:ident : $ty:ty = $default:expr, $kind:ident;
+            )*
         }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $(
+                #[doc = $help]
+                $(#[doc = $doc])*
+                pub $field: $ty,
+            )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                $name {
+                    $($field: $default,)*
+                }
+            }
+        }
+
+        impl $name {
+            /// Every field that has a flag: name, kind, default (as flag text) and one-line help.
+            // Built by pushing: a field without a flag (`NoFlag`) pushes nothing.
+            #[allow(clippy::vec_init_then_push)]
+            pub fn fields() -> Vec<Field> {
+                let defaults =
+                    toml::Table::try_from(Self::default()).expect("the defaults serialise");
+                let mut fields = Vec::new();
+                $( config_struct!(@field fields, defaults, $field, $kind, $help); )*
+                fields
+            }
+        }
+    };
+    (@field $fields:ident, $defaults:ident, $field:ident, NoFlag, $help:literal) => {};
+    (@field $fields:ident, $defaults:ident, $field:ident, $kind:ident, $help:literal) => {
+        $fields.push(Field::new(
+            stringify!($field),
+            Kind::$kind,
+            flag_text(&$defaults[stringify!($field)]),
+            $help.trim().trim_end_matches('.'),
+        ));
+    };
+}
+
+/// A TOML value as it is written on the command line (`200,100`, `none` for an empty list).
+fn flag_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Float(f) => format!("{f:?}"),
+        toml::Value::Array(items) if items.is_empty() => "none".to_string(),
+        toml::Value::Array(items) => items.iter().map(flag_text).collect::<Vec<_>>().join(","),
+        other => other.to_string(),
+    }
+}
+
+config_struct! {
+    /// Everything a training run depends on. `config.toml` in a run directory is this, resolved.
+    pub struct TrainConfig {
+        /// Algorithm: ar-a3c (protagonist + adversary) or a3c (no adversary).
+        ///
+        /// AR-A3C is the paper's; A3C is AR-A3C with the adversary absent [A3C].
+        algo: Algo = Algo::ArA3c, Text;
+        /// Environment (see `ara3c env list`).
+        ///
+        /// Default `pendulum-v1`, today's Gymnasium task, which is what users compare against;
+        /// the paper's `pendulum-v0` differs only in integration order.
+        env: String = "pendulum-v1".to_string(), Text;
+        /// Seed of every random stream (weights, actions, resets).
+        ///
+        /// Same seed + one worker ⇒ the same run, bit for bit.
+        seed: u64 = 0, Int;
+        /// Episodes to train, over all workers.
+        ///
+        /// The paper trained 1500 in simulation [paper §4.4], but with the paper's learning
+        /// rates 1500 episodes leave a deterministic policy near −220 (measured over 5 seeds);
+        /// 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
+        episodes: usize = 10_000, Int;
+        /// Worker threads.
+        ///
+        /// Two, to match the rig's two pendulums [paper §4.1, code].
+        workers: usize = 2, Int;
+        /// Steps between updates of the global network (n of the n-step return).
+        ///
+        /// [code: 10]
+        t_max: usize = 10, Int;
+        /// Discount factor.
+        ///
+        /// [code: 0.9]
+        gamma: f64 = 0.9, Float;
+        /// Entropy bonus beta.
+        ///
+        /// [code: 0.01; A3C]
+        entropy_beta: f64 = 0.01, Float;
+        /// Actor learning rate.
+        ///
+        /// [code: 1e-4]
+        actor_lr: f64 = 1e-4, Float;
+        /// Critic learning rate.
+        ///
+        /// [code: 1e-3]
+        critic_lr: f64 = 1e-3, Float;
+        /// RMSProp decay.
+        ///
+        /// [TF1: 0.9]
+        rmsprop_decay: f64 = 0.9, Float;
+        /// RMSProp epsilon.
+        ///
+        /// [TF1: 1e-10]
+        rmsprop_eps: f64 = 1e-10, Float;
+        /// Clip each agent's gradient to this L2 norm before the update (0 = off).
+        ///
+        /// [not in the code; off by default]
+        max_grad_norm: f64 = 0.0, Float;
+        /// Standard deviation of the initial weights.
+        ///
+        /// [code: N(0, 0.1)]
+        init_std: f64 = 0.1, Float;
+        /// Actor hidden layers, e.g. 200 or 64,64 (none = no hidden layer).
+        ///
+        /// [paper: 1×200]
+        actor_hidden: Vec<usize> = vec![200], IntList;
+        /// Critic hidden layers, e.g. 100.
+        ///
+        /// [paper: 1×100]
+        critic_hidden: Vec<usize> = vec![100], IntList;
+        /// Hidden activation: relu6 | relu | tanh.
+        ///
+        /// [code: ReLU6]
+        activation: Activation = Activation::Relu6, Text;
+        /// Learning reward = (r + reward_offset) / reward_scale.
+        ///
+        /// [code: (r + 8)/8]; the adversary gets the negation. Reported returns are always the
+        /// raw environment's.
+        reward_offset: f64 = 8.0, Float;
+        /// Divisor of the learning reward (see reward_offset).
+        ///
+        /// [code: 8]
+        reward_scale: f64 = 8.0, Float;
+        /// Time-limit handling: bootstrap (correct) | terminal (the original code).
+        ///
+        /// [correct: bootstrap; code: terminal]
+        truncation: Truncation = Truncation::Bootstrap, Text;
+        /// Update schedule: simultaneous (the paper) | alternating (the original code).
+        ///
+        /// [paper: simultaneous; code: alternating]
+        schedule: Schedule = Schedule::Simultaneous, Text;
+        /// Episodes per turn of the alternating schedule.
+        ///
+        /// [code: 20]
+        alternate_every: usize = 20, Int;
+        /// Difficulty D: the adversary's torque is bounded by ±D·max_torque (final D of a curriculum).
+        ///
+        /// [code: last used 0.2]
+        difficulty: f64 = 0.2, Float;
+        /// Difficulty curriculum: constant | linear | steps | adaptive.
+        ///
+        /// "Multi-level training", the paper's future work; `adaptive` steers D from the
+        /// protagonist's recent return toward `adaptive_band`.
+        curriculum: Curriculum = Curriculum::Constant, Text;
+        /// Starting difficulty D0 of a curriculum.
+        difficulty_start: f64 = 0.0, Float;
+        /// Levels of the steps curriculum.
+        difficulty_levels: usize = 5, Int;
+        /// Target band LOW,HIGH of the moving average of the raw return (adaptive curriculum).
+        ///
+        /// Above HIGH the task is too easy and D rises, below LOW it falls: the adversary stays
+        /// "challenging yet solvable". The default suits the pendulum (a balanced swing-up scores
+        /// about −150; −400 is a swing-up that barely holds).
+        adaptive_band: Vec<f64> = vec![-400.0, -200.0], Range;
+        /// Change of D per episode outside the band (adaptive curriculum).
+        adaptive_step: f64 = 0.01, Float;
+        /// Adversaries in the population: one drawn per episode, each learning from its own episodes.
+        ///
+        /// RAP (Vinitsky et al. 2020). 1 = the single adversary of AR-A3C. Agents are named
+        /// `adversary`, `adversary1`, …; the policy file's `adversary` is the first.
+        adversaries: usize = 1, Int;
+        /// Action-robust training: none | pr (the adversary's action replaces, with probability alpha) | nr (blend).
+        ///
+        /// Tessler et al. 2019. Under pr/nr the adversary acts in the protagonist's action space
+        /// (bound = max torque), alpha sets its strength and D is not used.
+        action_robust: ActionRobust = ActionRobust::None, Text;
+        /// Strength alpha of action-robust training, in [0, 1].
+        ///
+        /// [Tessler et al. 2019: 0.1]
+        alpha: f64 = 0.1, Float;
+        /// Observations stacked for the agents (the last k, newest first; 1 = no history).
+        ///
+        /// Lets a policy infer the dynamics it is in under `[randomize]`; recorded in the policy
+        /// file, so evaluation stacks the same way.
+        obs_history: usize = 1, Int;
+        /// Train only the adversary against a fixed protagonist playing its mean (`ara3c attack` does this for you).
+        ///
+        /// The best-response attack (not in the paper).
+        freeze_protagonist: bool = false, Bool;
+        /// Learning-rate schedule of both agents: constant | linear (to zero over the run).
+        ///
+        /// [code: constant; A3C: linear annealing to 0]. Linear: lr·(1 − episode/episodes) at
+        /// the episode of each batch, for the actor and the critic, protagonist and adversary.
+        lr_schedule: LrSchedule = LrSchedule::Constant, Text;
+        /// Episodes between evaluations of the protagonist during training (0 = none).
+        ///
+        /// Deterministic (μ), on the evaluation's own seed stream, of a snapshot taken at the
+        /// watermark; results go to evals.csv and the best policy so far to best.safetensors
+        /// (like Stable-Baselines3's `EvalCallback`).
+        eval_every: usize = 0, Int;
+        /// Episodes of each evaluation during training.
+        ///
+        /// The same initial states every time (common random numbers), so evaluations compare
+        /// snapshots, not draws; kept small because it runs on the run loop's thread.
+        eval_episodes: usize = 50, Int;
+        /// The evaluation that picks the best policy: clean | adversary (its own, at D) | random (at D).
+        ///
+        /// Selecting on the clean return alone can pick a brittle policy: one that happens to
+        /// score well unperturbed but collapses under the disturbance it was trained against.
+        select_on: SelectOn = SelectOn::Clean, Text;
+        /// Episodes between checkpoints.
+        checkpoint_every: usize = 100, Int;
+        /// The environment's own parameters (see `ara3c env list`).
+        ///
+        /// A table passed to the environment unread; keys not set take the environment's
+        /// defaults. Its flags are the environment's own (the physics flags).
+        physics: EnvParams = EnvParams::default(), NoFlag;
+        /// Noise, delays and an impact, applied as wrappers over the environment.
+        ///
+        /// A table; its flags are the perturbation flags.
+        perturb: Perturbations = Perturbations::default(), NoFlag;
+        /// Domain randomisation: environment parameters drawn uniformly per episode, e.g. `m = [0.5, 2.0]`.
+        ///
+        /// A table from a float parameter of the environment (see `ara3c env list`) to its
+        /// range [low, high]; drawn from the episode's random stream over `[physics]`.
+        randomize: Randomize = Randomize::default(), NoFlag;
     }
 }
 
@@ -224,20 +428,31 @@ impl TrainConfig {
         Self::from_toml_str(&text).with_context(|| format!("config {}", path.display()))?;
         let overlay: toml::Table = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("config {}: {}", path.display(), e.message()))?;
-        let mut merged = toml::Table::try_from(base).expect("a TrainConfig always serialises");
-        fn merge(into: &mut toml::Table, from: toml::Table) {
-            for (k, v) in from {
-                match (into.get_mut(&k), v) {
-                    (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
-                    (_, v) => {
-                        into.insert(k, v);
-                    }
-                }
-            }
-        }
-        merge(&mut merged, overlay);
-        Self::from_toml_str(&toml::to_string(&merged)?)
+        base.with_overrides(overlay)
             .with_context(|| format!("config {}", path.display()))
+    }
+
+    /// This config with the keys of `overrides` replaced (tables merge key by key), e.g. the
+    /// flags given on the command line. Serde checks the result as it checks a file: an unknown
+    /// key or a value of the wrong type is an error that names the key.
+    pub fn with_overrides(&self, overrides: toml::Table) -> Result<Self> {
+        self.check_seed()?;
+        let apply = |overrides: toml::Table| -> Result<Self, String> {
+            let mut merged = toml::Table::try_from(self).expect("a checked TrainConfig serialises");
+            fields::merge(&mut merged, overrides);
+            merged
+                .try_into()
+                .map_err(|e: toml::de::Error| e.message().trim().to_string())
+        };
+        apply(overrides.clone()).map_err(|why| {
+            // Serde's message on a table says what is wrong but not where: find the key.
+            let single =
+                |k: &String, v: &toml::Value| toml::Table::from_iter([(k.clone(), v.clone())]);
+            match overrides.iter().find(|(k, v)| apply(single(k, v)).is_err()) {
+                Some((key, _)) => field_error(key, why),
+                None => anyhow::anyhow!("{why}"),
+            }
+        })
     }
 
     pub fn to_toml(&self) -> String {
@@ -246,10 +461,12 @@ impl TrainConfig {
 
     /// Checks every field; the error names the first invalid one and says what is allowed.
     pub fn validate(&self) -> Result<()> {
+        self.check_seed()?;
         registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
-        self.physics
+        registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        self.perturb
             .validate()
-            .map_err(|e| field_error("physics", e))?;
+            .map_err(|e| field_error("perturb", e))?;
         let positive_int = [
             ("episodes", self.episodes),
             ("workers", self.workers),
@@ -257,15 +474,36 @@ impl TrainConfig {
             ("alternate_every", self.alternate_every),
             ("difficulty_levels", self.difficulty_levels),
             ("checkpoint_every", self.checkpoint_every),
+            ("adversaries", self.adversaries),
+            ("obs_history", self.obs_history),
         ];
         for (name, v) in positive_int {
             if v == 0 {
                 return Err(field_error(name, "must be at least 1"));
             }
         }
+        if self.eval_every > 0 && self.eval_episodes == 0 {
+            return Err(field_error(
+                "eval_episodes",
+                "must be at least 1 when eval_every is set",
+            ));
+        }
+        if self.select_on == SelectOn::Adversary && !self.has_adversary() {
+            return Err(field_error(
+                "select_on",
+                format!("`adversary` needs an adversary, but algo = {} trains none (use clean or random)", self.algo),
+            ));
+        }
+        if self.select_on == SelectOn::Adversary && self.action_robust != ActionRobust::None {
+            return Err(field_error(
+                "select_on",
+                format!("`adversary` plays the adversary through the environment, but under action_robust = {} it acts in the protagonist's action space (use clean or random)", self.action_robust),
+            ));
+        }
         if self.workers > 256 {
             return Err(field_error("workers", "at most 256 threads"));
         }
+        self.validate_methods()?;
         let positive = [
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
@@ -314,52 +552,123 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The checks of the robust-training options (population, action-robust, adaptive
+    /// curriculum, domain randomisation, observation history).
+    fn validate_methods(&self) -> Result<()> {
+        use crate::algo::methods::MAX_ADVERSARIES;
+        if self.adversaries > MAX_ADVERSARIES {
+            return Err(field_error(
+                "adversaries",
+                format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
+            ));
+        }
+        if self.adversaries > 1 && !self.has_adversary() {
+            return Err(field_error(
+                "adversaries",
+                format!(
+                    "a population of {} needs adversaries (algo = ar-a3c)",
+                    self.adversaries
+                ),
+            ));
+        }
+        if self.obs_history > 64 {
+            return Err(field_error(
+                "obs_history",
+                format!("at most 64 observations, got {}", self.obs_history),
+            ));
+        }
+        if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
+            return Err(field_error(
+                "alpha",
+                format!("must lie in [0, 1], got {}", self.alpha),
+            ));
+        }
+        match self.adaptive_band[..] {
+            [low, high] if low.is_finite() && high.is_finite() && low < high => {}
+            [low, high] if low.is_finite() && high.is_finite() => {
+                return Err(field_error(
+                    "adaptive_band",
+                    format!(
+                        "[{low}, {high}] cannot be met: it must be [low, high] with low < high"
+                    ),
+                ))
+            }
+            _ => {
+                return Err(field_error(
+                    "adaptive_band",
+                    format!(
+                        "must be two finite numbers [low, high], got {:?}",
+                        self.adaptive_band
+                    ),
+                ))
+            }
+        }
+        if let Some((name, why)) =
+            checks::first_not_positive(&[("adaptive_step", self.adaptive_step)])
+        {
+            return Err(field_error(name, why));
+        }
+        if self.curriculum == Curriculum::Adaptive && self.difficulty_start > self.difficulty {
+            return Err(field_error(
+                "difficulty_start",
+                format!(
+                    "the adaptive curriculum keeps D in [difficulty_start, difficulty], but {} > {}",
+                    self.difficulty_start, self.difficulty
+                ),
+            ));
+        }
+        if self.action_robust != ActionRobust::None {
+            if !self.has_adversary() {
+                return Err(field_error(
+                    "action_robust",
+                    format!("{} needs an adversary (algo = ar-a3c)", self.action_robust),
+                ));
+            }
+            if self.curriculum != Curriculum::Constant {
+                return Err(field_error(
+                    "curriculum",
+                    format!(
+                        "action_robust = {} sets the adversary's strength with alpha, not D: use curriculum = constant",
+                        self.action_robust
+                    ),
+                ));
+            }
+        }
+        self.randomize
+            .validate(&self.env, &self.physics)
+            .map_err(|e| field_error("randomize", e))?;
+        Ok(())
+    }
+
     /// Whether an adversary acts and learns in this run.
     pub fn has_adversary(&self) -> bool {
         self.algo == Algo::ArA3c
     }
 
-    /// The difficulty for episode `episode` (0-based) of the run.
-    pub fn difficulty_at(&self, episode: usize) -> f64 {
-        if !self.has_adversary() {
-            return 0.0;
+    /// TOML integers are signed 64-bit: a larger seed cannot be written into `config.toml`.
+    fn check_seed(&self) -> Result<()> {
+        if self.seed > i64::MAX as u64 {
+            return Err(field_error(
+                "seed",
+                format!(
+                    "{} is too large: at most {} (config files hold signed 64-bit integers)",
+                    self.seed,
+                    i64::MAX
+                ),
+            ));
         }
-        let (d0, d1) = (self.difficulty_start, self.difficulty);
-        let frac = |num: f64, den: f64| {
-            if den > 0.0 {
-                (num / den).clamp(0.0, 1.0)
-            } else {
-                1.0
-            }
-        };
-        match self.curriculum {
-            Curriculum::Constant => d1,
-            Curriculum::Linear => {
-                d0 + (d1 - d0) * frac(episode as f64, self.episodes.saturating_sub(1) as f64)
-            }
-            Curriculum::Steps => {
-                let levels = self.difficulty_levels;
-                let level = (episode * levels / self.episodes.max(1)).min(levels - 1);
-                d0 + (d1 - d0) * frac(level as f64, (levels - 1) as f64)
-            }
-        }
+        Ok(())
     }
 
-    /// Which agents update in episode `episode` under the schedule: (protagonist, adversary).
-    pub fn learners_at(&self, episode: usize) -> (bool, bool) {
-        if !self.has_adversary() {
-            return (true, false);
-        }
-        if self.freeze_protagonist {
-            return (false, true);
-        }
-        match self.schedule {
-            Schedule::Simultaneous => (true, true),
-            Schedule::Alternating => {
-                let protagonist_turn = (episode / self.alternate_every) % 2 == 0;
-                (protagonist_turn, !protagonist_turn)
-            }
-        }
+    /// This config with the environment's parameters resolved (every default filled in), as a
+    /// run directory records it.
+    pub fn resolved(&self) -> Result<Self> {
+        let physics =
+            registry::resolve(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        Ok(TrainConfig {
+            physics,
+            ..self.clone()
+        })
     }
 
     /// Scaled reward the protagonist learns from; the adversary learns from its negation.
@@ -369,14 +678,46 @@ impl TrainConfig {
 }
 
 /// Checks that a resumed run keeps everything but its length: resuming with other settings
-/// would silently produce a run no config describes.
+/// would silently produce a run no config describes. Both sides are compared resolved (every
+/// environment default filled in), and the error names each field that differs.
 pub fn check_resume_compatible(saved: &TrainConfig, requested: &TrainConfig) -> Result<()> {
-    let mut a = saved.clone();
-    a.episodes = requested.episodes;
-    if &a != requested {
-        bail!("the resumed run's settings differ from its config.toml; only --episodes may change on --resume");
+    let mut a = saved.resolved()?;
+    let b = requested.resolved()?;
+    a.episodes = b.episodes;
+    if a == b {
+        return Ok(());
     }
-    Ok(())
+    let (ta, tb) = (
+        toml::Table::try_from(&a).expect("a TrainConfig always serialises"),
+        toml::Table::try_from(&b).expect("a TrainConfig always serialises"),
+    );
+    let mut changed = vec![];
+    diff_tables("", &ta, &tb, &mut changed);
+    bail!(
+        "the resumed run's settings differ from its config.toml ({}); only --episodes may change on --resume",
+        changed.join(", ")
+    );
+}
+
+/// `key (saved → requested)` for every key whose value differs, sub-tables key by key.
+fn diff_tables(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    for k in keys {
+        let name = format!("{prefix}{k}");
+        match (a.get(k), b.get(k)) {
+            (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                diff_tables(&format!("{name}."), x, y, out)
+            }
+            (x, y) if x != y => {
+                let show =
+                    |v: Option<&toml::Value>| v.map_or("unset".to_string(), |v| v.to_string());
+                out.push(format!("{name}: {} -> {}", show(x), show(y)));
+            }
+            _ => {}
+        }
+    }
 }
 
 #[cfg(test)]
@@ -389,6 +730,60 @@ mod tests {
         cfg.validate().unwrap();
         let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn every_field_but_the_tables_has_a_flag_with_its_default() {
+        let fields = TrainConfig::fields();
+        let defaults = toml::Table::try_from(TrainConfig::default()).unwrap();
+        let names: Vec<&str> = fields.iter().map(|f| f.name).collect();
+        let keys: Vec<&str> = defaults
+            .iter()
+            .filter(|(_, v)| !v.is_table())
+            .map(|(k, _)| k.as_str())
+            .collect();
+        let (mut a, mut b) = (names.clone(), keys);
+        a.sort();
+        b.sort();
+        assert_eq!(a, b);
+        let f = |n: &str| fields::find(&fields, n, "config").unwrap().clone();
+        assert_eq!(f("actor_hidden").default, "200");
+        assert_eq!(f("rmsprop_eps").default, "1e-10");
+        assert_eq!(f("algo").default, "ar-a3c");
+        assert_eq!(f("freeze_protagonist").kind, Kind::Bool);
+        assert!(fields
+            .iter()
+            .all(|f| !f.help.is_empty() && !f.help.contains('\n')));
+        // Each flag's text, turned into a value, gives back the default.
+        let mut flags = toml::Table::new();
+        for f in &fields {
+            flags.insert(f.name.to_string(), f.to_value(&f.default).unwrap());
+        }
+        assert_eq!(
+            TrainConfig::default().with_overrides(flags).unwrap(),
+            TrainConfig::default()
+        );
+    }
+
+    #[test]
+    fn overrides_replace_keys_and_serde_names_bad_ones() {
+        let base = TrainConfig {
+            gamma: 0.8,
+            ..Default::default()
+        };
+        let over: toml::Table = toml::from_str("episodes = 7\nactor_hidden = [64, 64]").unwrap();
+        let cfg = base.with_overrides(over).unwrap();
+        assert_eq!((cfg.episodes, cfg.gamma), (7, 0.8));
+        assert_eq!(cfg.actor_hidden, vec![64, 64]);
+        for (toml, key) in [
+            ("algo = \"x\"", "ar-a3c"),
+            ("episodes = 1.5", "episodes"),
+            ("bogus = 1", "bogus"),
+        ] {
+            let over: toml::Table = toml::from_str(toml).unwrap();
+            let err = base.with_overrides(over).unwrap_err().to_string();
+            assert!(err.contains(key) && !err.contains('\n'), "{toml}: {err}");
+        }
     }
 
     #[test]
@@ -406,7 +801,10 @@ mod tests {
             (cfg.env.as_str(), cfg.gamma, cfg.difficulty),
             ("pendulum-v0", 0.8, 0.4)
         );
-        assert_eq!((cfg.physics.end_mass, cfg.physics.m), (0.02, 1.0));
+        assert_eq!(
+            (cfg.physics.get("end_mass"), cfg.physics.get("m")),
+            (Some(&toml::Value::Float(0.02)), None)
+        );
         std::fs::write(&path, "\nbogus = 1\n").unwrap();
         let err = format!(
             "{:#}",
@@ -421,10 +819,10 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("episodez"), "{err}");
-        let err = TrainConfig::from_toml_str("[physics]\nmass = 3")
+        let err = TrainConfig::from_toml_str("[perturb]\nnoise = 3")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("mass"), "{err}");
+        assert!(err.contains("noise"), "{err}");
         for (toml, field) in [
             ("workers = 0", "workers"),
             ("actor_lr = -1e-4", "actor_lr"),
@@ -432,61 +830,18 @@ mod tests {
             ("critic_lr = nan", "critic_lr"),
             ("difficulty = -0.1", "difficulty"),
             ("env = \"cartpole\"", "env"),
+            ("eval_every = 10\neval_episodes = 0", "eval_episodes"),
+            ("algo = \"a3c\"\nselect_on = \"adversary\"", "select_on"),
             ("actor_hidden = [200, 0]", "actor_hidden"),
             ("[physics]\nm = 0", "physics"),
+            ("[physics]\nmass = 3", "mass"),
+            ("[physics]\nobs_noise = 0.1", "[perturb]"),
+            ("env = \"bandit\"\n[physics]\ng = 9.8", "bandit"),
+            ("[perturb]\nobs_noise = -1", "perturb"),
         ] {
             let cfg = TrainConfig::from_toml_str(toml).unwrap();
             let err = cfg.validate().unwrap_err().to_string();
             assert!(err.contains(field), "{toml}: {err}");
         }
-    }
-
-    #[test]
-    fn curricula_rise_from_start_to_end() {
-        let cfg = TrainConfig {
-            episodes: 101,
-            difficulty_start: 0.0,
-            difficulty: 1.0,
-            curriculum: Curriculum::Linear,
-            ..Default::default()
-        };
-        assert_eq!(cfg.difficulty_at(0), 0.0);
-        assert!((cfg.difficulty_at(50) - 0.5).abs() < 1e-12);
-        assert_eq!(cfg.difficulty_at(100), 1.0);
-        let steps = TrainConfig {
-            curriculum: Curriculum::Steps,
-            difficulty_levels: 3,
-            episodes: 90,
-            ..cfg
-        };
-        let ds: Vec<f64> = [0, 29, 30, 59, 60, 89]
-            .iter()
-            .map(|&e| steps.difficulty_at(e))
-            .collect();
-        assert_eq!(ds, vec![0.0, 0.0, 0.5, 0.5, 1.0, 1.0]);
-        let a3c = TrainConfig {
-            algo: Algo::A3c,
-            ..Default::default()
-        };
-        assert_eq!(a3c.difficulty_at(10), 0.0);
-    }
-
-    #[test]
-    fn alternating_schedule_takes_turns() {
-        let cfg = TrainConfig {
-            schedule: Schedule::Alternating,
-            alternate_every: 20,
-            ..Default::default()
-        };
-        assert_eq!(cfg.learners_at(0), (true, false));
-        assert_eq!(cfg.learners_at(19), (true, false));
-        assert_eq!(cfg.learners_at(20), (false, true));
-        assert_eq!(cfg.learners_at(40), (true, false));
-        assert_eq!(TrainConfig::default().learners_at(20), (true, true));
-        let a3c = TrainConfig {
-            algo: Algo::A3c,
-            ..Default::default()
-        };
-        assert_eq!(a3c.learners_at(20), (true, false));
     }
 }

@@ -6,16 +6,20 @@
 //! `sigma` (actor) or `value` (critic). Metadata gives the format version, the activation and the
 //! action bounds, so that a reader needs nothing else.
 //!
-//! Checkpoint (`checkpoint.safetensors`): the flat parameter vectors and RMSProp accumulators of
-//! every network plus the run's counters in the metadata. Random streams are derived from
-//! (seed, episode), so the counters are the complete random state.
+//! Checkpoint (`checkpoint.safetensors`, format version 2): for every agent of the training state
+//! and each of its networks, the flat parameters `{agent}.{net}.params` and every tensor of the
+//! network's optimiser state `{agent}.{net}.opt.{name}` (RMSProp: `ms`); the metadata lists the
+//! agents and holds the run's counters. Random streams are derived from (seed, episode), so the
+//! counters are the complete random state. Written and read through the agents' names and the
+//! optimisers' named state only, so a new algorithm (other agents, another optimiser) needs no
+//! code here. Version 1 (fixed protagonist/adversary RMSProp tensors) is refused.
 
-use crate::algo::ar_a3c::{
-    f32_into, sample_actions, AgentNets, AgentParams, GlobalAgent, TrainState,
-};
-use crate::nn::optim::RmsProp;
+use crate::algo::agents::{f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY};
+use crate::algo::TrainState;
+use crate::env::params::EnvParams;
+use crate::env::perturb::Perturbations;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp, Workspace};
-use crate::run::config::TrainConfig;
+use crate::run::config::{ActionRobust, TrainConfig};
 use anyhow::{anyhow, bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
@@ -26,9 +30,75 @@ use std::path::Path;
 
 pub const POLICY_FORMAT: &str = "ara3c-policy";
 pub const CHECKPOINT_FORMAT: &str = "ara3c-checkpoint";
+/// Version of the policy format (`docs/policy-format.md`).
 pub const FORMAT_VERSION: &str = "1";
+/// Version of the checkpoint format; checkpoints of other versions are refused.
+pub const CHECKPOINT_VERSION: &str = "2";
 pub const POLICY_FILE: &str = "policy.safetensors";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// The policy of the best evaluation during training (`eval_every`), in the policy format.
+pub const BEST_FILE: &str = "best.safetensors";
+
+/// Which policy of a run directory a command plays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PolicyChoice {
+    /// `policy.safetensors`: the policy at the end of training.
+    #[default]
+    Final,
+    /// `best.safetensors`: the best evaluation during training.
+    Best,
+}
+
+impl std::str::FromStr for PolicyChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "final" => Ok(PolicyChoice::Final),
+            "best" => Ok(PolicyChoice::Best),
+            _ => Err(format!("`{s}` is not one of: final, best")),
+        }
+    }
+}
+
+/// The run directory of a policy path: the directory itself, or the folder holding the file
+/// (where a run's `config.toml` sits beside `policy.safetensors` and `best.safetensors`).
+pub fn run_dir_of(path: &Path) -> std::path::PathBuf {
+    if path.is_dir() {
+        return path.to_path_buf();
+    }
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    }
+}
+
+/// The policy file a path names: a file as it is, or in a run directory the file `choice`
+/// picks. A choice given with a file is an error (it would be silently ignored), as is a run
+/// without the file asked for.
+pub fn policy_file(path: &Path, choice: Option<PolicyChoice>) -> Result<std::path::PathBuf> {
+    if !path.is_dir() {
+        if choice.is_some() {
+            bail!(
+                "--policy-choice applies to a run directory, but {} is a file",
+                path.display()
+            );
+        }
+        return Ok(path.to_path_buf());
+    }
+    Ok(match choice.unwrap_or_default() {
+        PolicyChoice::Final => path.join(POLICY_FILE),
+        PolicyChoice::Best => {
+            let best = path.join(BEST_FILE);
+            if !best.exists() {
+                bail!(
+                    "{} has no {BEST_FILE} (train with --eval-every N to keep the best policy)",
+                    path.display()
+                );
+            }
+            best
+        }
+    })
+}
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, flushed to disk, then
 /// renamed over the target. A crash leaves either the old file or the new one, never half of one.
@@ -135,6 +205,9 @@ fn canonicalise_header(bytes: &mut [u8]) -> Result<()> {
 pub struct StoredAgent {
     pub nets: AgentNets,
     pub params: AgentParams,
+    /// Observations the networks read stacked (metadata `obs_history`, 1 when absent): the
+    /// environment must be wrapped in `ObsHistory` with this many (evaluation does so).
+    pub obs_history: usize,
 }
 
 /// A policy file's contents.
@@ -145,20 +218,34 @@ pub struct PolicyFile {
     pub metadata: HashMap<String, String>,
 }
 
-/// Saves the protagonist (and adversary) of a run as a policy file.
+/// Saves the agents of a run as a policy file: each `(name, networks, weights)`, by its name
+/// (the format knows `protagonist` and `adversary`).
 pub fn save_policy(
     path: &Path,
-    protagonist: (&AgentNets, &AgentParams),
-    adversary: Option<(&AgentNets, &AgentParams)>,
+    agents: &[(&str, &AgentNets, &AgentParams)],
     cfg: &TrainConfig,
 ) -> Result<()> {
+    save_policy_with(path, agents, cfg, &[])
+}
+
+/// [`save_policy`] with more metadata entries (`best.safetensors` records the evaluation that
+/// chose it, so that a resumed run compares against it).
+pub fn save_policy_with(
+    path: &Path,
+    agents: &[(&str, &AgentNets, &AgentParams)],
+    cfg: &TrainConfig,
+    extra: &[(String, String)],
+) -> Result<()> {
+    let Some((_, first, _)) = agents.first() else {
+        bail!("a policy file needs at least one agent");
+    };
     let mut tensors = Vec::new();
     let mut metadata = HashMap::from([
         ("format".to_string(), POLICY_FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
         (
             "activation".to_string(),
-            protagonist.0.actor.mlp.activation().name().to_string(),
+            first.actor.mlp.activation().name().to_string(),
         ),
         ("sigma_floor".to_string(), "1e-4".to_string()),
         ("env".to_string(), cfg.env.clone()),
@@ -167,13 +254,17 @@ pub fn save_policy(
             "ara3c_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
-        ("max_torque".to_string(), cfg.physics.max_torque.to_string()),
+        // The protagonist's bound (the pendulum's max torque), from the spec: the file does not
+        // know the environment's parameters.
+        (
+            "max_torque".to_string(),
+            crate::env::registry::spec(&cfg.env, &cfg.physics)
+                .map(|s| s.action_bound.to_string())
+                .unwrap_or_default(),
+        ),
         ("difficulty".to_string(), cfg.difficulty.to_string()),
     ]);
-    for (agent, stored) in [("protagonist", Some(protagonist)), ("adversary", adversary)] {
-        let Some((nets, params)) = stored else {
-            continue;
-        };
+    for &(agent, nets, params) in agents {
         network_tensors(
             &format!("{agent}.actor"),
             &nets.actor.mlp,
@@ -191,14 +282,96 @@ pub fn save_policy(
             nets.actor.bound.to_string(),
         );
     }
-    if adversary.is_some() {
-        metadata.insert(
-            "adversary.action_scale".to_string(),
-            "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
-                .to_string(),
-        );
+    metadata.extend(extra.iter().cloned());
+    if agents.iter().any(|(name, _, _)| *name == ADVERSARY) {
+        let scale = match cfg.action_robust {
+            ActionRobust::None => {
+                "the adversary's action in [-1, 1] is multiplied by difficulty * max_torque"
+                    .to_string()
+            }
+            ActionRobust::Pr => format!(
+                "action-robust (pr): the adversary acts in the protagonist's action space; with probability alpha = {} its action replaces the protagonist's",
+                cfg.alpha
+            ),
+            ActionRobust::Nr => format!(
+                "action-robust (nr): the adversary acts in the protagonist's action space; the applied action is (1 - alpha) * a + alpha * adversary, alpha = {}",
+                cfg.alpha
+            ),
+        };
+        metadata.insert("adversary.action_scale".to_string(), scale);
     }
+    // The robust-training options, only when set: a default run's file is unchanged.
+    let adversaries = agents
+        .iter()
+        .filter(|(name, _, _)| name.starts_with(ADVERSARY))
+        .count();
+    if adversaries > 1 {
+        metadata.insert("adversaries".to_string(), adversaries.to_string());
+    }
+    if cfg.action_robust != ActionRobust::None {
+        metadata.insert("action_robust".to_string(), cfg.action_robust.to_string());
+        metadata.insert("alpha".to_string(), cfg.alpha.to_string());
+    }
+    if cfg.obs_history > 1 {
+        metadata.insert("obs_history".to_string(), cfg.obs_history.to_string());
+    }
+    // What the policy was trained on, so a file copied out of its run still evaluates on the
+    // right world (`eval` uses these when no config.toml is beside the file).
+    let resolved = cfg.resolved()?;
+    metadata.insert("physics".to_string(), toml_text(&resolved.physics)?);
+    metadata.insert("perturb".to_string(), toml_text(&resolved.perturb)?);
+    let views: Vec<(&str, &[usize], &[u8])> = tensors
+        .iter()
+        .map(|(n, shape, data)| (n.as_str(), shape.as_slice(), data.as_slice()))
+        .collect();
+    metadata.insert(CHECKSUM_KEY.to_string(), tensors_digest(views));
     write_atomic(path, &serialize(&tensors, metadata)?)
+}
+
+impl PolicyFile {
+    /// The world the policy was trained on, from its metadata: environment parameters and
+    /// perturbations (None for files written before ara3c recorded them, or by other tools).
+    pub fn trained_world(&self) -> Result<Option<(EnvParams, Perturbations)>> {
+        let (Some(physics), Some(perturb)) =
+            (self.metadata.get("physics"), self.metadata.get("perturb"))
+        else {
+            return Ok(None);
+        };
+        let physics: EnvParams = toml::from_str(physics)
+            .map_err(|e| anyhow!("metadata `physics` is not a TOML table ({})", e.message()))?;
+        let perturb: Perturbations = toml::from_str(perturb)
+            .map_err(|e| anyhow!("metadata `perturb` is not valid ({})", e.message()))?;
+        Ok(Some((physics, perturb)))
+    }
+}
+
+/// Metadata key of the policy file's checksum (see [`tensors_digest`]).
+pub const CHECKSUM_KEY: &str = "tensors_sha256";
+
+/// SHA-256 over every tensor, in name order: for each, its name, a 0 byte, its shape as
+/// little-endian u64s, and its data. A flipped byte anywhere in the weights changes it, so
+/// corruption is detected rather than guessed (NaN checks catch only some of it).
+pub fn tensors_digest<'a>(
+    tensors: impl IntoIterator<Item = (&'a str, &'a [usize], &'a [u8])>,
+) -> String {
+    use sha2::{Digest, Sha256};
+    let mut sorted: Vec<_> = tensors.into_iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    let mut h = Sha256::new();
+    for (name, shape, data) in sorted {
+        h.update(name.as_bytes());
+        h.update([0u8]);
+        for d in shape {
+            h.update((*d as u64).to_le_bytes());
+        }
+        h.update(data);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A value as TOML text (for metadata, which holds strings).
+fn toml_text<T: serde::Serialize>(value: &T) -> Result<String> {
+    Ok(toml::to_string(value)?)
 }
 
 /// Reads one network's layers `{prefix}.hidden0…` and the heads, checking every shape.
@@ -210,6 +383,9 @@ struct ReadNetwork {
     /// (layer name, weight [out, in], bias) in file order.
     layers: Vec<(String, Vec<f32>, Vec<f32>)>,
 }
+
+/// The widest layer a policy file may hold (the config allows the same).
+const MAX_LAYER: usize = 65536;
 
 fn read_network(st: &SafeTensors<'_>, prefix: &str, heads: &[&str]) -> Result<ReadNetwork> {
     let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>)> {
@@ -235,6 +411,19 @@ fn read_network(st: &SafeTensors<'_>, prefix: &str, heads: &[&str]) -> Result<Re
         let [out, inp] = wshape[..] else {
             bail!("tensor `{prefix}.{layer}.weight` has shape {wshape:?}, expected [out, in]");
         };
+        if out == 0 || inp == 0 || out > MAX_LAYER || inp > MAX_LAYER {
+            bail!(
+                "tensor `{prefix}.{layer}.weight` has shape [{out}, {inp}]: every layer needs 1..={MAX_LAYER} units"
+            );
+        }
+        for (name, values) in [("weight", &w), ("bias", &b)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                bail!(
+                    "tensor `{prefix}.{layer}.{name}` holds a non-finite value ({}) at index {i}: the file is corrupt",
+                    values[i]
+                );
+            }
+        }
         if bshape != [out] {
             bail!("tensor `{prefix}.{layer}.bias` has shape {bshape:?}, expected [{out}]");
         }
@@ -313,6 +502,18 @@ fn read_agent(
         .ok_or_else(|| {
             anyhow!("metadata `{agent}.action_bound` is missing or not a positive number")
         })?;
+    let obs_history: usize = match meta.get("obs_history") {
+        None => 1,
+        Some(k) => k
+            .parse()
+            .ok()
+            .filter(|&k| k >= 1 && obs_dim % k == 0)
+            .ok_or_else(|| {
+                anyhow!(
+                    "metadata `obs_history` is {k:?}, not a count dividing the {obs_dim} inputs"
+                )
+            })?,
+    };
     let actor = GaussianActor::new(obs_dim, a_heads[0], &a_hidden, activation, bound);
     let critic = Critic::new(obs_dim, &c_hidden, activation);
     let params = AgentParams {
@@ -322,16 +523,19 @@ fn read_agent(
     Ok(StoredAgent {
         nets: AgentNets { actor, critic },
         params,
+        obs_history,
     })
 }
 
 /// Reads a policy file, or `DIR/policy.safetensors` when given a run directory.
 pub fn load_policy(path: &Path) -> Result<PolicyFile> {
-    let file = if path.is_dir() {
-        path.join(POLICY_FILE)
-    } else {
-        path.to_path_buf()
-    };
+    load_policy_choice(path, None)
+}
+
+/// Reads a policy file, or the policy of a run directory that `choice` picks (default final):
+/// see [`policy_file`].
+pub fn load_policy_choice(path: &Path, choice: Option<PolicyChoice>) -> Result<PolicyFile> {
+    let file = policy_file(path, choice)?;
     let bytes =
         std::fs::read(&file).with_context(|| format!("cannot read policy {}", file.display()))?;
     parse_policy(&bytes).with_context(|| format!("{} is not a valid ara3c policy", file.display()))
@@ -357,6 +561,13 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
         .map_err(|e: String| anyhow!(e))?;
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
+    if let Some(expected) = meta.get(CHECKSUM_KEY) {
+        let views: Vec<(String, TensorView<'_>)> = st.tensors();
+        let digest = tensors_digest(views.iter().map(|(n, v)| (n.as_str(), v.shape(), v.data())));
+        if &digest != expected {
+            bail!("its tensors do not match their checksum (metadata `{CHECKSUM_KEY}`): the file is corrupt");
+        }
+    }
     let protagonist = read_agent(&st, "protagonist", &meta, activation)?;
     let adversary = if st.tensor("adversary.actor.mu.weight").is_ok() {
         Some(read_agent(&st, "adversary", &meta, activation)?)
@@ -370,33 +581,33 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
     })
 }
 
-/// Saves a checkpoint of the training state.
+fn param_name(agent: &str, net: &str) -> String {
+    format!("{agent}.{net}.params")
+}
+
+fn opt_name(agent: &str, net: &str, state: &str) -> String {
+    format!("{agent}.{net}.opt.{state}")
+}
+
+/// Saves a checkpoint of the training state: every agent's networks and optimiser state.
 pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Result<()> {
     let mut tensors = Vec::new();
-    for (agent, global) in [
-        ("protagonist", Some(&state.protagonist)),
-        ("adversary", state.adversary.as_ref()),
-    ] {
-        let Some(g) = global else { continue };
-        for (net, params, ms) in [
-            ("actor", &g.params.actor, &g.actor_opt.ms),
-            ("critic", &g.params.critic, &g.critic_opt.ms),
-        ] {
-            tensors.push((
-                format!("{agent}.{net}.params"),
-                vec![params.len()],
-                f32_bytes(params),
-            ));
-            tensors.push((
-                format!("{agent}.{net}.rmsprop_ms"),
-                vec![ms.len()],
-                f32_bytes(ms),
-            ));
+    let mut push = |name: String, values: &[f32]| {
+        tensors.push((name, vec![values.len()], f32_bytes(values)));
+    };
+    for agent in &state.agents {
+        for (net, params, opt) in agent.global.networks() {
+            push(param_name(agent.name, net), params);
+            for (name, values) in opt.state() {
+                push(opt_name(agent.name, net, name), values);
+            }
         }
     }
     let metadata = HashMap::from([
         ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
-        ("format_version".to_string(), FORMAT_VERSION.to_string()),
+        ("format_version".to_string(), CHECKPOINT_VERSION.to_string()),
+        ("algo".to_string(), cfg.algo.to_string()),
+        ("agents".to_string(), state.agent_names()),
         ("next_episode".to_string(), state.next_episode.to_string()),
         ("global_steps".to_string(), state.global_steps.to_string()),
         (
@@ -414,19 +625,31 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
             "ara3c_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
+        (
+            "config".to_string(),
+            cfg.resolved()
+                .map(|c| c.to_toml())
+                .unwrap_or_else(|_| cfg.to_toml()),
+        ),
     ]);
+    let mut metadata = metadata;
+    if let Some(d) = state.difficulty {
+        // The adaptive curriculum's current D: part of the run's state.
+        metadata.insert("difficulty".to_string(), format!("{d:?}"));
+    }
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
 
-/// Reads a checkpoint and checks it against the run's config (network sizes, agents, seed).
-pub fn load_checkpoint(path: &Path, cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+/// Reads a checkpoint into `fresh`, the config's initial state (its agents, network sizes and
+/// optimisers say what the file must hold), checking the seed too.
+pub fn load_checkpoint(path: &Path, cfg: &TrainConfig, fresh: TrainState) -> Result<TrainState> {
     let bytes = std::fs::read(path)
         .with_context(|| format!("cannot read checkpoint {}", path.display()))?;
     parse_checkpoint(&bytes, cfg, fresh)
         .with_context(|| format!("checkpoint {} is unusable", path.display()))
 }
 
-fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Result<TrainState> {
+fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> Result<TrainState> {
     let (_, header) =
         SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
@@ -437,6 +660,13 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
         meta.get(k)
             .ok_or_else(|| anyhow!("metadata `{k}` is missing"))
     };
+    let version = field("format_version")?;
+    if version != CHECKPOINT_VERSION {
+        bail!(
+            "it is checkpoint format version {version}, but this ara3c reads version {CHECKPOINT_VERSION}: \
+             finish the run with the ara3c that started it, or start it again"
+        );
+    }
     if field("seed")? != &cfg.seed.to_string() {
         bail!(
             "it was written with seed {} but the config says {}",
@@ -444,13 +674,31 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
             cfg.seed
         );
     }
+    // The config the checkpoint was trained with: a config.toml edited since is refused.
+    if let Some(text) = meta.get("config") {
+        let trained = TrainConfig::from_toml_str(text)
+            .map_err(|e| anyhow!("metadata `config` is not a training config ({e})"))?;
+        crate::run::config::check_resume_compatible(&trained, cfg).map_err(|e| {
+            anyhow!(
+                "{e:#} (config.toml no longer matches the config this checkpoint was trained with)"
+            )
+        })?;
+    }
+    if field("agents")? != &state.agent_names() {
+        bail!(
+            "it holds the agents {} but algo = {} trains {}",
+            field("agents")?,
+            cfg.algo,
+            state.agent_names()
+        );
+    }
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
-    let read = |name: String, len: usize| -> Result<Vec<f32>> {
-        let view = st.tensor(&name).map_err(|_| {
-            anyhow!("missing tensor `{name}` (does the config's algo match the run?)")
-        })?;
-        let v = f32_from_view(&view, &name)?;
+    let read = |name: &str, len: usize| -> Result<Vec<f32>> {
+        let view = st
+            .tensor(name)
+            .map_err(|_| anyhow!("missing tensor `{name}`"))?;
+        let v = f32_from_view(&view, name)?;
         if v.len() != len {
             bail!(
                 "tensor `{name}` holds {} values but the config's network needs {len}",
@@ -462,52 +710,50 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, fresh: &TrainState) -> Resu
         }
         Ok(v)
     };
-    let restore = |agent: &str, fresh: &GlobalAgent| -> Result<GlobalAgent> {
-        let mut g = fresh.clone();
-        g.params.actor = read(format!("{agent}.actor.params"), fresh.params.actor.len())?;
-        g.params.critic = read(format!("{agent}.critic.params"), fresh.params.critic.len())?;
-        g.actor_opt = RmsProp {
-            ms: read(
-                format!("{agent}.actor.rmsprop_ms"),
-                fresh.actor_opt.ms.len(),
-            )?,
-            ..fresh.actor_opt.clone()
-        };
-        g.critic_opt = RmsProp {
-            ms: read(
-                format!("{agent}.critic.rmsprop_ms"),
-                fresh.critic_opt.ms.len(),
-            )?,
-            ..fresh.critic_opt.clone()
-        };
-        Ok(g)
-    };
-    if st.tensor("adversary.actor.params").is_ok() != fresh.adversary.is_some() {
-        bail!("its agents do not match algo = {}", cfg.algo);
+    let mut expected = 0;
+    for agent in &mut state.agents {
+        for (net, params, opt) in agent.global.networks_mut() {
+            *params = read(&param_name(agent.name, net), params.len())?;
+            let layout: Vec<(&str, usize)> =
+                opt.state().iter().map(|(n, v)| (*n, v.len())).collect();
+            for (name, len) in layout {
+                let tensor = opt_name(agent.name, net, name);
+                let values = read(&tensor, len)?;
+                opt.load_state(name, &values)
+                    .map_err(|e| anyhow!("tensor `{tensor}`: {e}"))?;
+                expected += 1;
+            }
+            expected += 1;
+        }
+    }
+    if st.len() != expected {
+        bail!(
+            "it holds {} tensors but the config's agents account for {expected}",
+            st.len()
+        );
     }
     let parse_num = |k: &str| -> Result<f64> {
         field(k)?
             .parse::<f64>()
             .map_err(|_| anyhow!("metadata `{k}` is not a number"))
     };
-    Ok(TrainState {
-        protagonist: restore("protagonist", &fresh.protagonist)?,
-        adversary: match &fresh.adversary {
-            Some(a) => Some(restore("adversary", a)?),
-            None => None,
-        },
-        next_episode: field("next_episode")?
-            .parse()
-            .map_err(|_| anyhow!("metadata `next_episode` is not a count"))?,
-        global_steps: field("global_steps")?
-            .parse()
-            .map_err(|_| anyhow!("metadata `global_steps` is not a count"))?,
-        moving_average: match field("moving_average")?.as_str() {
-            "none" => None,
-            _ => Some(parse_num("moving_average")?),
-        },
-        wall_seconds: parse_num("wall_seconds")?,
-    })
+    state.next_episode = field("next_episode")?
+        .parse()
+        .map_err(|_| anyhow!("metadata `next_episode` is not a count"))?;
+    state.global_steps = field("global_steps")?
+        .parse()
+        .map_err(|_| anyhow!("metadata `global_steps` is not a count"))?;
+    state.moving_average = match field("moving_average")?.as_str() {
+        "none" => None,
+        _ => Some(parse_num("moving_average")?),
+    };
+    state.wall_seconds = parse_num("wall_seconds")?;
+    if meta.contains_key("difficulty") {
+        state.difficulty = Some(parse_num("difficulty")?);
+    } else if state.difficulty.is_some() {
+        bail!("metadata `difficulty` (the adaptive curriculum's D) is missing");
+    }
+    Ok(state)
 }
 
 /// A protagonist (or adversary) ready to act.

@@ -13,6 +13,15 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
         s,
         &format!("[7/{STAGES}] figure 7: recovery after an impact"),
     );
+    let base_spec = registry::spec(&base.env, &base.physics)?;
+    if base_spec.state_index("theta").is_none() {
+        skipped(
+            report,
+            "Figure 7: recovery after an impact",
+            &format!("`{}` has no angle `theta` to recover", base.env),
+        );
+        return Ok(());
+    }
     let mut rec_rows = vec![];
     let mut rec_series = vec![];
     for algo in ALGOS {
@@ -25,7 +34,7 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
             let r = recover::recover(&mut actor, &mut Opponent::None, &settings, IMPACT, 1000)?;
             per_step.push(r.per_step.iter().map(|p| p.mean_reward).collect());
             // An episode that never recovers counts as the rest of the episode.
-            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base.physics.dt;
+            let horizon = (1000 - IMPACT.start - IMPACT.steps) as f64 * base_spec.time_step();
             let t: Vec<f64> = r
                 .recovery_seconds
                 .iter()
@@ -33,11 +42,15 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
                 .collect();
             times.push(t.iter().sum::<f64>() / t.len() as f64);
         }
-        let n = per_step.len() as f64;
-        let x: Vec<f64> = (0..per_step[0].len()).map(|i| i as f64).collect();
-        let y: Vec<f64> = x
-            .iter()
-            .map(|&i| per_step.iter().map(|p| p[i as usize]).sum::<f64>() / n)
+        // Episodes that end early (a task that terminates) make the seeds' curves differ in
+        // length: the mean at each step is over the seeds still running there.
+        let longest = per_step.iter().map(Vec::len).max().unwrap_or(0);
+        let x: Vec<f64> = (0..longest).map(|i| i as f64).collect();
+        let y: Vec<f64> = (0..longest)
+            .map(|i| {
+                let at: Vec<f64> = per_step.iter().filter_map(|p| p.get(i).copied()).collect();
+                at.iter().sum::<f64>() / at.len() as f64
+            })
             .collect();
         rec_series.push(plot::Series {
             label: algo.to_string(),
@@ -96,22 +109,30 @@ pub(super) fn trace(c: &mut Ctx<'_>) -> Result<()> {
         0,
         Some(&mut trace),
     )?;
+    let base_spec = registry::spec(&base.env, &base.physics)?;
     let (panels, phase) =
-        figures::trace_charts(&trace, base.physics.dt, "AR-A3C seed 0 vs its adversary");
+        figures::trace_charts(&trace, &base_spec, "AR-A3C seed 0 vs its adversary");
     plot::stacked_charts(&s.out.join("fig8-trace.png"), &panels)?;
-    plot::line_chart(&s.out.join("fig8-phase.png"), &phase)?;
+    if let Some(phase) = &phase {
+        plot::line_chart(&s.out.join("fig8-phase.png"), phase)?;
+    }
     std::fs::write(
         s.out.join("fig8-trace.csv"),
-        figures::trace_csv(&trace, base.physics.dt),
+        figures::trace_csv(&trace, &base_spec),
     )?;
     let with = trace
         .iter()
-        .filter(|t| t.adversary_torque * t.protagonist_torque > 0.0)
+        .filter(|t| t.adversary[0] * t.protagonist[0] > 0.0)
         .count();
+    let phase_image = if phase.is_some() {
+        "![phase](fig8-phase.png)\n"
+    } else {
+        ""
+    };
     let _ = writeln!(
         report,
-        "## Figure 8: an episode against the trained adversary\n\n![fig8](fig8-trace.png)\n![phase](fig8-phase.png)\n\n\
-         The adversary pushed *with* the protagonist on {with} of {} steps (the paper saw it do so to overshoot the top).\n",
+        "## Figure 8: an episode against the trained adversary\n\n![fig8](fig8-trace.png)\n{phase_image}\n\
+         The adversary pushed *with* the protagonist (first action dimension) on {with} of {} steps (the paper saw it do so to overshoot the top).\n",
         trace.len()
     );
     Ok(())

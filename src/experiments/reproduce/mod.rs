@@ -14,12 +14,16 @@
 mod attacks;
 mod claims;
 mod impact;
+pub mod study;
 mod sweeps;
 mod training;
 
-pub use claims::{difference, Difference};
+pub use study::{study, Method, StudySettings, METHODS};
 
-use crate::env::pendulum::Impact;
+pub use claims::{difference, paired_difference, Difference};
+
+use crate::env::perturb::Impact;
+use crate::env::registry;
 use crate::experiments::attack::{self, AttackReport, AttackSettings};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::figures;
@@ -135,26 +139,38 @@ fn cached<T: Serialize + for<'de> Deserialize<'de>>(
     key: serde_json::Value,
     compute: impl FnOnce() -> Result<T>,
 ) -> Result<T> {
+    cached_json(s.quiet, path, key, compute)
+}
+
+/// [`cached`] for any caller (the robustness card and study): `quiet` silences the note that
+/// a stale result is recomputed.
+pub(crate) fn cached_json<T: Serialize + for<'de> Deserialize<'de>>(
+    quiet: bool,
+    path: &Path,
+    key: serde_json::Value,
+    compute: impl FnOnce() -> Result<T>,
+) -> Result<T> {
     if let Ok(text) = std::fs::read_to_string(path) {
         match serde_json::from_str::<CacheEntry<T>>(&text) {
             Ok(entry) if entry.key == key => return Ok(entry.value),
-            _ => say(
-                s,
-                &format!(
-                    "  {} was computed with other settings or policies: recomputing",
-                    path.display()
-                ),
+            _ if !quiet => eprintln!(
+                "  {} was computed with other settings or policies: recomputing",
+                path.display()
             ),
+            _ => {}
         }
     }
     let value = compute()?;
     let entry = CacheEntry { key, value };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     write_atomic(path, serde_json::to_string_pretty(&entry)?.as_bytes())?;
     Ok(entry.value)
 }
 
 /// A digest of a run's policy file: cached results name the exact policies they measured.
-fn fingerprint(dir: &Path) -> Result<String> {
+pub(crate) fn fingerprint(dir: &Path) -> Result<String> {
     let path = dir.join(policy::POLICY_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
     Ok(policy::sha256_hex(&bytes))
@@ -179,11 +195,17 @@ fn settings_for(cfg: &TrainConfig, episodes: usize, difficulty: f64) -> EvalSett
     EvalSettings {
         env: cfg.env.clone(),
         physics: cfg.physics.clone(),
+        perturb: cfg.perturb.clone(),
         difficulty,
         episodes,
         seed: EVAL_SEED,
         stochastic: false,
     }
+}
+
+/// A section the environment cannot support, said in the report instead of failing the rest.
+fn skipped(report: &mut String, title: &str, why: &str) {
+    let _ = writeln!(report, "## {title}\n\nSkipped: {why}.\n");
 }
 
 /// `mean [lo, hi]` across seeds, or the mean alone when one seed gives no interval.
@@ -295,7 +317,10 @@ fn header(s: &ReproduceSettings, base: &TrainConfig) -> String {
         base.schedule,
         base.curriculum,
         base.difficulty_start,
-        base.physics.actuator,
+        base.physics
+            .get("actuator")
+            .and_then(|v| v.as_str())
+            .unwrap_or("single-actuator"),
         s.eval_episodes
     );
     report

@@ -4,8 +4,8 @@
 use super::*;
 
 /// Trains one run, reusing it when finished and resuming it when interrupted.
-fn ensure_trained(
-    s: &ReproduceSettings,
+pub(super) fn ensure_trained(
+    quiet: bool,
     cfg: TrainConfig,
     dir: &Path,
     stop: &AtomicBool,
@@ -34,12 +34,15 @@ fn ensure_trained(
     let opts = RunOptions {
         out: dir.to_path_buf(),
         resume,
-        quiet: s.quiet,
+        quiet,
         log_json: false,
     };
     let summary = run::train_run(cfg, &opts, stop)?;
     if summary.interrupted {
-        bail!("interrupted; run the same command again to continue");
+        return Err(crate::interrupt::Interrupted {
+            saved: "run the same command again to continue".into(),
+        }
+        .into());
     }
     Ok(summary)
 }
@@ -52,7 +55,10 @@ pub(super) fn training(c: &mut Ctx<'_>) -> Result<()> {
     for algo in ALGOS {
         for seed in 0..s.seeds {
             if stop.load(Ordering::Relaxed) {
-                bail!("interrupted; run the same command again to continue");
+                return Err(crate::interrupt::Interrupted {
+                    saved: "run the same command again to continue".into(),
+                }
+                .into());
             }
             say(
                 s,
@@ -61,7 +67,7 @@ pub(super) fn training(c: &mut Ctx<'_>) -> Result<()> {
             let dir = run_dir(s, algo, seed);
             summaries.push((
                 algo,
-                ensure_trained(s, run_config(s, algo, seed), &dir, stop)?,
+                ensure_trained(s.quiet, run_config(s, algo, seed), &dir, stop)?,
             ));
         }
     }
