@@ -29,4 +29,5 @@ pub mod experiments;
 pub mod fields;
 pub mod interrupt;
 pub mod nn;
+pub mod remote;
 pub mod run;

@@ -10,6 +10,7 @@ pub(crate) mod fields;
 mod options;
 mod reproduce_cmd;
 mod robustness_cmd;
+mod serve_cmd;
 mod train_cmd;
 
 use anyhow::Result;
@@ -49,6 +50,8 @@ enum Command {
     Reproduce(reproduce_cmd::ReproduceCmd),
     /// Measure training throughput (environment steps per second).
     Bench(reproduce_cmd::BenchCmd),
+    /// Serve an environment over the network (dm_env_rpc v1 gRPC), one world per client.
+    Serve(Box<serve_cmd::ServeCmd>),
 }
 
 pub fn run() -> Result<ExitCode> {
@@ -69,5 +72,6 @@ pub fn run() -> Result<ExitCode> {
         Command::Robustness(cmd) => robustness_cmd::run(*cmd, stop),
         Command::Reproduce(cmd) => reproduce_cmd::run_reproduce(cmd, stop),
         Command::Bench(cmd) => reproduce_cmd::run_bench(cmd),
+        Command::Serve(cmd) => serve_cmd::run(*cmd, stop),
     }
 }

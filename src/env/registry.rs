@@ -43,35 +43,55 @@ pub fn entry(name: &str) -> Result<&'static EnvEntry, EnvError> {
         .ok_or_else(|| EnvError::Unknown(name.to_string()))
 }
 
-/// Whether `name` is a registered environment.
+/// Whether `name` is a registered environment (or a well-formed `dm-env-rpc://` URL).
 pub fn check_name(name: &str) -> Result<(), EnvError> {
+    if crate::remote::is_remote(name) {
+        return crate::remote::RemoteUrl::parse(name).map(|_| ());
+    }
     entry(name).map(|_| ())
 }
 
-/// The spec of environment `name` with `params`, without building it.
+/// The spec of environment `name` with `params`, without building it. A remote environment's
+/// spec is the server's (this connects, joins and leaves; its world settings are the URL's).
 pub fn spec(name: &str, params: &EnvParams) -> Result<EnvSpec, EnvError> {
+    if crate::remote::is_remote(name) {
+        return crate::remote::remote_spec(name);
+    }
     (entry(name)?.spec)(params)
 }
 
-/// The parameters of environment `name` with every default filled in.
+/// The parameters of environment `name` with every default filled in. A remote environment's
+/// parameters are the server's, so they are returned as given.
 pub fn resolve(name: &str, params: &EnvParams) -> Result<EnvParams, EnvError> {
+    if crate::remote::is_remote(name) {
+        return Ok(params.clone());
+    }
     (entry(name)?.resolve)(params)
 }
 
-/// The parameter table of environment `name`.
+/// The parameter table of environment `name` (a remote environment declares none here: its
+/// world settings go in the URL).
 pub fn parameters(name: &str) -> Result<Vec<Field>, EnvError> {
+    if crate::remote::is_remote(name) {
+        return Ok(vec![]);
+    }
     Ok((entry(name)?.parameters)())
 }
 
 /// Builds environment `name` with `params`, wrapped in the active `perturb`ations (none: not
-/// wrapped at all), its adversary bounded by `difficulty`.
+/// wrapped at all), its adversary bounded by `difficulty`. A `dm-env-rpc://` name connects to
+/// that server (src/remote/): the world's physics come from the URL's settings.
 pub fn make(
     name: &str,
     params: &EnvParams,
     perturb: &Perturbations,
     difficulty: f64,
 ) -> Result<Box<dyn Env>, EnvError> {
-    let env = (entry(name)?.make)(params)?;
+    let env = if crate::remote::is_remote(name) {
+        crate::remote::make_remote(name, 0.0)?
+    } else {
+        (entry(name)?.make)(params)?
+    };
     let mut env = perturb.wrap(env)?;
     env.set_difficulty(difficulty)?;
     Ok(env)
