@@ -1,6 +1,7 @@
 //! Training that ends on a good policy (issue 14): evaluations during training, the best policy
 //! kept, learning-rate schedules, and the choice of policy on the command line.
 
+mod common;
 use ara3c::algo::TrainState;
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
 use ara3c::run::config::{Algo, LrSchedule, SelectOn, TrainConfig};
@@ -8,8 +9,9 @@ use ara3c::run::evaluation::{eval_seed, read_best};
 use ara3c::run::observer::RunObserver;
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
+use common::{ara3c, without_wall};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::atomic::AtomicBool;
 
 fn opts(dir: &Path) -> RunOptions {
@@ -35,19 +37,6 @@ fn small(seed: u64) -> TrainConfig {
         eval_episodes: 3,
         ..Default::default()
     }
-}
-
-/// A CSV file's rows with the wall-time column (index 2) removed.
-fn without_wall(path: &Path) -> Vec<String> {
-    std::fs::read_to_string(path)
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut f: Vec<&str> = l.split(',').collect();
-            f.remove(2);
-            f.join(",")
-        })
-        .collect()
 }
 
 fn read(path: &Path) -> Vec<u8> {
@@ -312,13 +301,6 @@ fn a_resumed_run_keeps_a_better_best_from_before() {
         vec![10, 20, 30, 40]
     );
     assert!(rows[2..].iter().all(|r| !r.2));
-}
-
-fn ara3c(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(args)
-        .output()
-        .expect("run ara3c")
 }
 
 fn assert_clear_error(o: &Output, needle: &str) {

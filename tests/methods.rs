@@ -2,11 +2,13 @@
 //! give the same bytes twice, a run split and resumed equals the uninterrupted one, the option
 //! has the effect it claims, and bad values are one-line errors naming the field.
 
+mod common;
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
 use ara3c::experiments::reproduce::paper_config;
 use ara3c::run::config::{ActionRobust, Algo, Curriculum, TrainConfig};
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, presets, RunOptions};
+use common::without_wall;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
@@ -37,15 +39,7 @@ fn small(toml: &str) -> TrainConfig {
 
 /// progress.csv without its wall-time column.
 fn progress_without_wall(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("progress.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut f: Vec<&str> = l.split(',').collect();
-            f.remove(2);
-            f.join(",")
-        })
-        .collect()
+    without_wall(&dir.join("progress.csv"))
 }
 
 /// The difficulty column of progress.csv.

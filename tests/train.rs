@@ -1,11 +1,13 @@
 //! The trainer: reproducibility, resume, convergence on a problem with a known optimum, and the
 //! files of a run directory.
 
+mod common;
 use ara3c::env::bandit::TARGET;
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
 use ara3c::run::config::{Algo, Schedule, TrainConfig};
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
+use common::without_wall;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
@@ -39,15 +41,7 @@ fn small(seed: u64) -> TrainConfig {
 
 /// progress.csv without its wall-time column.
 fn progress_without_wall(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join("progress.csv"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut f: Vec<&str> = l.split(',').collect();
-            f.remove(2);
-            f.join(",")
-        })
-        .collect()
+    without_wall(&dir.join("progress.csv"))
 }
 
 #[test]

@@ -39,6 +39,31 @@ fn check_std(name: &str, std: f64) -> Result<(), EnvError> {
     }
 }
 
+/// The `Env` methods a wrapper hands to the environment it wraps unchanged, written once.
+macro_rules! forward_to_inner {
+    ($($method:ident),+ $(,)?) => { $( forward_to_inner!(@ $method); )+ };
+    (@ spec) => {
+        fn spec(&self) -> &EnvSpec {
+            self.inner.spec()
+        }
+    };
+    (@ state) => {
+        fn state(&self) -> Vec<f64> {
+            self.inner.state()
+        }
+    };
+    (@ set_difficulty) => {
+        fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
+            self.inner.set_difficulty(difficulty)
+        }
+    };
+    (@ set_external_force) => {
+        fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
+            self.inner.set_external_force(force)
+        }
+    };
+}
+
 /// Gaussian noise of standard deviation `std` on every observation value (a noisy sensor).
 pub struct ObsNoise {
     inner: Box<dyn Env>,
@@ -68,9 +93,7 @@ impl ObsNoise {
 }
 
 impl Env for ObsNoise {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         let clean = self.inner.reset(seed)?;
@@ -90,22 +113,10 @@ impl Env for ObsNoise {
         })
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         let clean = self.inner.set_state(state)?;
         Self::noisy(&mut self.obs, clean, self.std, &mut self.rng);
         Ok(&self.obs)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -132,9 +143,7 @@ impl ActuatorNoise {
 }
 
 impl Env for ActuatorNoise {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
@@ -160,20 +169,8 @@ impl Env for ActuatorNoise {
         }
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         self.inner.set_state(state)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -199,9 +196,7 @@ impl ActuatorGain {
 }
 
 impl Env for ActuatorGain {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         self.inner.reset(seed)
@@ -215,20 +210,8 @@ impl Env for ActuatorGain {
         self.inner.step(&self.action, adversary)
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         self.inner.set_state(state)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -261,9 +244,7 @@ impl ImpactForce {
 }
 
 impl Env for ImpactForce {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         self.steps = 0;
@@ -282,21 +263,9 @@ impl Env for ImpactForce {
         Ok(step)
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         self.steps = 0;
         self.inner.set_state(state)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -338,9 +307,7 @@ fn fill(history: &mut [f64], obs: &[f64]) {
 }
 
 impl Env for ObsDelay {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         let obs = self.inner.reset(seed)?;
@@ -363,23 +330,11 @@ impl Env for ObsDelay {
         })
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         let obs = self.inner.set_state(state)?;
         fill(&mut self.history, obs);
         self.newest = 0;
         Ok(obs)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -415,9 +370,7 @@ impl ActionDelay {
 }
 
 impl Env for ActionDelay {
-    fn spec(&self) -> &EnvSpec {
-        self.inner.spec()
-    }
+    forward_to_inner!(spec, state, set_difficulty, set_external_force);
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         self.clear();
@@ -439,21 +392,9 @@ impl Env for ActionDelay {
         Ok(step)
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         self.clear();
         self.inner.set_state(state)
-    }
-
-    fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
-        self.inner.set_difficulty(difficulty)
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }
 
@@ -493,6 +434,8 @@ impl ObsHistory {
 }
 
 impl Env for ObsHistory {
+    forward_to_inner!(state, set_external_force);
+
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }
@@ -514,10 +457,6 @@ impl Env for ObsHistory {
         })
     }
 
-    fn state(&self) -> Vec<f64> {
-        self.inner.state()
-    }
-
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
         let obs = self.inner.set_state(state)?;
         fill(&mut self.stack, obs);
@@ -529,9 +468,5 @@ impl Env for ObsHistory {
         // The adversary's bound lives in the spec.
         self.spec.adversary_bound = self.inner.spec().adversary_bound;
         Ok(())
-    }
-
-    fn set_external_force(&mut self, force: &[f64]) -> Result<(), EnvError> {
-        self.inner.set_external_force(force)
     }
 }

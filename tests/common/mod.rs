@@ -2,6 +2,7 @@
 // Each test binary uses a different subset.
 #![allow(dead_code)]
 
+use std::path::Path;
 use std::process::{Command, Output};
 
 /// Runs `ara3c ARGS` and returns what it did.
@@ -30,4 +31,18 @@ pub fn ok(args: &[&str]) -> String {
         stderr(&o)
     );
     stdout(&o)
+}
+
+/// A CSV file's rows with the wall-time column (index 2) removed: what two runs of the same
+/// seed must agree on byte for byte.
+pub fn without_wall(path: &Path) -> Vec<String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(2);
+            f.join(",")
+        })
+        .collect()
 }
