@@ -217,7 +217,8 @@ fn bad_input_is_one_clear_line() {
     );
     assert_clear_error(
         &ara3c(&["eval", "--policy", "/x", "--impact", "3@x"]),
-        "impact",
+        // A perturbation is named as one, not as a parameter of the environment.
+        "invalid perturbation `impact`",
     );
 }
 

@@ -47,6 +47,9 @@ pub enum EnvError {
     },
     #[error("invalid environment parameter `{name}`: {reason}")]
     InvalidParameter { name: String, reason: String },
+    /// A perturbation (a wrapper over any environment) set to a value it cannot take.
+    #[error("invalid perturbation `{name}`: {reason}")]
+    InvalidPerturbation { name: String, reason: String },
     #[error("step called before reset: call reset first")]
     NotReset,
     #[error("step called after the episode ended (terminated or truncated): call reset first")]

@@ -167,7 +167,7 @@ impl Default for Perturbations {
 }
 
 fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
-    EnvError::InvalidParameter {
+    EnvError::InvalidPerturbation {
         name: name.to_string(),
         reason: reason.into(),
     }

@@ -32,7 +32,7 @@ fn check_std(name: &str, std: f64) -> Result<(), EnvError> {
     if std.is_finite() && std >= 0.0 {
         Ok(())
     } else {
-        Err(EnvError::InvalidParameter {
+        Err(EnvError::InvalidPerturbation {
             name: name.into(),
             reason: format!("must be zero or positive, got {std}"),
         })
@@ -228,7 +228,7 @@ pub struct ImpactForce {
 impl ImpactForce {
     pub fn new(mut inner: Box<dyn Env>, impact: Impact) -> Result<Self, EnvError> {
         if !impact.torque.is_finite() {
-            return Err(EnvError::InvalidParameter {
+            return Err(EnvError::InvalidPerturbation {
                 name: "impact".into(),
                 reason: format!("torque must be a finite number, got {}", impact.torque),
             });

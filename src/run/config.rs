@@ -435,6 +435,20 @@ fn field_error(field: &str, why: impl fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("invalid config field `{field}`: {why}")
 }
 
+/// Serde's Rust type names (`expected usize`) in the words a config's author uses.
+fn plain_type_names(msg: &str) -> String {
+    ["usize", "u64", "u32", "u16", "u8"]
+        .iter()
+        .fold(msg.to_string(), |m, t| {
+            m.replace(
+                &format!("expected {t}"),
+                "expected a whole number (0 or more)",
+            )
+        })
+        .replace("expected f64", "expected a number")
+        .replace("expected f32", "expected a number")
+}
+
 impl TrainConfig {
     /// Reads a TOML file over the defaults. Unknown keys are errors.
     pub fn from_toml_file(path: &Path) -> Result<Self> {
@@ -446,11 +460,21 @@ impl TrainConfig {
     pub fn from_toml_str(text: &str) -> Result<Self> {
         // toml's messages name the key and line; keep only their first line.
         toml::from_str(text).map_err(|e| {
-            let msg = e.message().to_string();
+            let msg = plain_type_names(e.message().trim());
             match e.span() {
                 Some(span) => {
                     let line = text[..span.start].matches('\n').count() + 1;
-                    anyhow::anyhow!("line {line}: {msg}")
+                    // Serde names the type it wanted, not the field: name the line's key.
+                    let key = text
+                        .lines()
+                        .nth(line - 1)
+                        .and_then(|l| l.split_once('='))
+                        .map(|(k, _)| k.trim())
+                        .filter(|k| !k.is_empty() && !msg.contains(&format!("`{k}`")));
+                    match key {
+                        Some(k) => anyhow::anyhow!("line {line}: `{k}`: {msg}"),
+                        None => anyhow::anyhow!("line {line}: {msg}"),
+                    }
                 }
                 None => anyhow::anyhow!("{msg}"),
             }
@@ -480,7 +504,7 @@ impl TrainConfig {
             fields::merge(&mut merged, overrides);
             merged
                 .try_into()
-                .map_err(|e: toml::de::Error| e.message().trim().to_string())
+                .map_err(|e: toml::de::Error| plain_type_names(e.message().trim()))
         };
         apply(overrides.clone()).map_err(|why| {
             // Serde's message on a table says what is wrong but not where: find the key.
@@ -789,6 +813,31 @@ mod tests {
         cfg.validate().unwrap();
         let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_type_names_its_key_and_line_in_plain_words() {
+        let err = TrainConfig::from_toml_str("seed = 3\nepisodes = 1e30\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.starts_with("line 2: `episodes`: "), "{err}");
+        assert!(
+            err.contains("whole number") && !err.contains("usize"),
+            "{err}"
+        );
+        let err = TrainConfig::from_toml_str("gamma = \"high\"")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`gamma`") && err.contains("a number"), "{err}");
+        let over = toml::Table::from_iter([("episodes".into(), toml::Value::Float(1e30))]);
+        let err = TrainConfig::default()
+            .with_overrides(over)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("`episodes`") && err.contains("whole number"),
+            "{err}"
+        );
     }
 
     #[test]
