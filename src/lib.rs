@@ -22,6 +22,28 @@
 //! # Ok::<(), ara3c::env::EnvError>(())
 //! ```
 
+/// `FromStr` and `Display` for an enum written as kebab-case words (`"ar-a3c"`), with one error
+/// for every such enum: "`x` is not one of: a, b". Defined before the modules so that all of
+/// them can use it (a `macro_rules!` is visible in the text after it).
+macro_rules! kebab_enum_text {
+    ($t:ty { $($v:ident = $s:literal),+ $(,)? }) => {
+        impl std::str::FromStr for $t {
+            type Err = String;
+            fn from_str(s: &str) -> Result<Self, String> {
+                match s {
+                    $($s => Ok(<$t>::$v),)+
+                    _ => Err(format!("`{s}` is not one of: {}", [$($s),+].join(", "))),
+                }
+            }
+        }
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(match self { $(<$t>::$v => $s,)+ })
+            }
+        }
+    };
+}
+
 pub mod algo;
 pub mod background;
 pub mod checks;

@@ -45,8 +45,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
-use std::fmt;
-use std::str::FromStr;
 
 /// Which reference the dynamics reproduce.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,27 +69,7 @@ pub enum ActuatorModel {
     TwoMotors,
 }
 
-impl FromStr for ActuatorModel {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "single-actuator" => Ok(Self::SingleActuator),
-            "two-motors" => Ok(Self::TwoMotors),
-            _ => Err(format!(
-                "unknown actuator model `{s}` (choose single-actuator or two-motors)"
-            )),
-        }
-    }
-}
-
-impl fmt::Display for ActuatorModel {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::SingleActuator => "single-actuator",
-            Self::TwoMotors => "two-motors",
-        })
-    }
-}
+kebab_enum_text!(ActuatorModel { SingleActuator = "single-actuator", TwoMotors = "two-motors" });
 
 /// Physical and game parameters of the pendulum. Defaults are Gymnasium's / gym's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -56,8 +56,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
-use std::fmt;
-use std::str::FromStr;
 
 /// The registered name.
 pub const NAME: &str = "rig-v0";
@@ -77,27 +75,7 @@ pub enum SoftLimit {
     Original,
 }
 
-impl FromStr for SoftLimit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "scale" => Ok(Self::Scale),
-            "original" => Ok(Self::Original),
-            _ => Err(format!(
-                "unknown soft limit `{s}` (choose scale or original)"
-            )),
-        }
-    }
-}
-
-impl fmt::Display for SoftLimit {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Self::Scale => "scale",
-            Self::Original => "original",
-        })
-    }
-}
+kebab_enum_text!(SoftLimit { Scale = "scale", Original = "original" });
 
 /// The rig's parameters (`[physics]` when `env = "rig-v0"`). Sources in brackets.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

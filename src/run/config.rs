@@ -17,7 +17,6 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
-use std::str::FromStr;
 
 /// Which algorithm to train.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -83,24 +82,6 @@ pub enum Truncation {
     Terminal,
 }
 
-macro_rules! kebab_enum_text {
-    ($t:ty { $($v:ident = $s:literal),+ $(,)? }) => {
-        impl FromStr for $t {
-            type Err = String;
-            fn from_str(s: &str) -> Result<Self, String> {
-                match s {
-                    $($s => Ok(<$t>::$v),)+
-                    _ => Err(format!("`{s}` is not one of: {}", [$($s),+].join(", "))),
-                }
-            }
-        }
-        impl fmt::Display for $t {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str(match self { $(<$t>::$v => $s,)+ })
-            }
-        }
-    };
-}
 kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
 kebab_enum_text!(Curriculum {

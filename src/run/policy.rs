@@ -49,16 +49,7 @@ pub enum PolicyChoice {
     Best,
 }
 
-impl std::str::FromStr for PolicyChoice {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "final" => Ok(PolicyChoice::Final),
-            "best" => Ok(PolicyChoice::Best),
-            _ => Err(format!("`{s}` is not one of: final, best")),
-        }
-    }
-}
+kebab_enum_text!(PolicyChoice { Final = "final", Best = "best" });
 
 /// The run directory of a policy path: the directory itself, or the folder holding the file
 /// (where a run's `config.toml` sits beside `policy.safetensors` and `best.safetensors`).
