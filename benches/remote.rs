@@ -10,30 +10,17 @@
 //! Python one: `python examples/gym_pendulum_server.py --port 50052` and
 //! `ARA3C_BENCH_URL=dm-env-rpc://127.0.0.1:50052 cargo bench --bench remote`.
 
+mod common;
+use common::lock_step;
+
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env};
+use ara3c::env::registry;
 use ara3c::remote::{RemoteEnv, ServeConfig, ServerHandle};
 use std::time::Instant;
 
-fn lock_step(env: &mut dyn Env, steps: usize) -> f64 {
-    env.reset(Some(0)).unwrap();
-    let t0 = Instant::now();
-    for i in 0..steps {
-        let a = [((i % 7) as f64 - 3.0) * 0.5];
-        let s = env.step(&a, &[0.1]).unwrap();
-        if s.truncated || s.terminated {
-            env.reset(None).unwrap();
-        }
-    }
-    steps as f64 / t0.elapsed().as_secs_f64()
-}
-
 fn main() {
-    let steps: usize = std::env::var("ARA3C_BENCH_STEPS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20_000);
+    let steps = common::steps();
     let server = ServerHandle::start(
         ServeConfig {
             env: "pendulum-v1".into(),
