@@ -53,9 +53,27 @@ pub struct ReproduceCmd {
     /// No progress output.
     #[arg(long)]
     quiet: bool,
+    /// The sim-to-real stage instead: pendulum-v0 policies (A3C, AR-A3C, the robust default)
+    /// deployed on the rig model rig-v0, fine-tuned there vs trained from scratch, clog sweep and
+    /// impact (docs/rig.md). --episodes: simulation episodes (default 3000).
+    #[arg(long, conflicts_with_all = ["study", "config"])]
+    rig: bool,
+    /// With --rig: episodes of fine-tuning and of training from scratch on the rig [default: 300].
+    #[arg(long, requires = "rig", value_parser = at_least_one)]
+    rig_episodes: Option<usize>,
+    /// With --rig: a rig-v0 parameter file for the rig's world (e.g. from `ara3c rig
+    /// calibrate`, or `gear_ratio = 5`) [default: none, the model's defaults].
+    #[arg(long, requires = "rig", value_name = "FILE")]
+    rig_params: Option<PathBuf>,
+    /// With --rig: evaluation episodes per return [default: 100, 30 with --quick].
+    #[arg(long, requires = "rig", value_parser = at_least_one)]
+    eval_episodes: Option<usize>,
 }
 
 pub fn run_reproduce(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    if cmd.rig {
+        return run_rig(cmd, stop);
+    }
     if cmd.study == Study::Robustness {
         return run_study(cmd, stop);
     }
@@ -103,6 +121,42 @@ fn refuse_per_run_fields(path: &Path, fields: &[&str]) -> Result<()> {
         );
     }
     Ok(())
+}
+
+fn run_rig(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    let out = cmd.out.clone().unwrap_or_else(|| PathBuf::from("rig"));
+    let mut s = reproduce::RigSettings::new(out, cmd.seeds.unwrap_or(3));
+    if cmd.quick {
+        s.sim_episodes = 1000;
+        s.eval_episodes = 30;
+        s.impact_episodes = 5;
+    }
+    if let Some(e) = cmd.episodes {
+        s.sim_episodes = e;
+    }
+    if let Some(e) = cmd.rig_episodes {
+        s.rig_episodes = e;
+    }
+    if let Some(e) = cmd.eval_episodes {
+        s.eval_episodes = e;
+    }
+    if let Some(path) = &cmd.rig_params {
+        if !path.is_file() {
+            bail!("--rig-params {}: no such file", path.display());
+        }
+        let abs = std::fs::canonicalize(path)
+            .with_context(|| format!("--rig-params {}", path.display()))?;
+        s.rig_physics.set("params_file", abs.display().to_string());
+    }
+    s.quiet = cmd.quiet;
+    let started = Instant::now();
+    let path = reproduce::rig_stage(&s, stop)?;
+    println!(
+        "wrote {} in {:.1} s",
+        path.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run_study(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {

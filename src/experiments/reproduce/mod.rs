@@ -8,16 +8,19 @@
 //!
 //! Stages, in order, each in its own file: `training` (runs, figure 2a), `sweeps` (clean task,
 //! figures 2b and 5), `attacks` (best response), `impact` (figures 7 and 8); `claims` holds the
-//! statistics of the verdicts. They share a [`Ctx`]: the settings, the base config, the report
+//! statistics of the verdicts. `reproduce --rig` is its own stage (`rig`): the sim-to-real
+//! experiment on the rig model. They share a [`Ctx`]: the settings, the base config, the report
 //! being written and the claims collected.
 
 mod attacks;
 mod claims;
 mod impact;
+pub mod rig;
 pub mod study;
 mod sweeps;
 mod training;
 
+pub use rig::{rig_stage, RigMethod, RigSettings, RIG_METHODS};
 pub use study::{study, Method, StudySettings, METHODS};
 
 pub use claims::{difference, paired_difference, Difference};
