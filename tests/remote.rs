@@ -2,6 +2,8 @@
 //! bit for bit, bad requests get errors while the server goes on serving others, and a server
 //! that dies is an `EnvError::Connection`, never a panic.
 
+mod common;
+
 use ara3c::algo::{self, TrainState};
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::PendulumConfig;
@@ -13,6 +15,7 @@ use ara3c::remote::proto::environment_response::Payload as Resp;
 use ara3c::remote::proto::*;
 use ara3c::remote::{tensors, uid, RemoteEnv, ServeConfig, ServerHandle};
 use ara3c::run::{config::TrainConfig, policy};
+use common::server::Server;
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
@@ -398,37 +401,25 @@ fn a_token_is_required_when_set() {
     assert!(e.to_string().contains("token"), "{e}");
 }
 
-/// `ara3c serve` as a separate process on `port` (0 = any); returns it and its port.
-fn spawn_server(port: u16) -> (Child, u16) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["serve", "--env", "pendulum-v1", "--listen"])
-        .arg(format!("127.0.0.1:{port}"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port = line
-        .split_whitespace()
-        .nth(2)
-        .and_then(|a| a.rsplit(':').next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
-    (child, port)
+/// `ara3c serve` as a separate process on `port` (0 = any).
+fn spawn_server(port: u16) -> Server {
+    Server::start(
+        Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args(["serve", "--env", "pendulum-v1", "--listen"])
+            .arg(format!("127.0.0.1:{port}"))
+            .stderr(Stdio::inherit()),
+    )
 }
 
 #[test]
 fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
-    let (mut child, port) = spawn_server(0);
+    let mut child = spawn_server(0);
+    let port = child.port();
     let url = format!("dm-env-rpc://127.0.0.1:{port}");
     let mut env = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.2).unwrap();
     env.reset(Some(3)).unwrap();
     env.step(&[0.5], &[0.1]).unwrap();
-    child.kill().unwrap();
-    child.wait().unwrap();
+    child.kill();
     let e = env.step(&[0.5], &[0.1]).unwrap_err();
     assert!(matches!(e, EnvError::Connection(_)), "{e}");
     // Further steps fail the same way until a reset; a reset with no server fails cleanly.
@@ -437,7 +428,7 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     assert!(matches!(e, EnvError::Connection(_)), "{e}");
     assert!(e.to_string().contains(&port.to_string()), "{e}");
     // The server comes back on the same port: the next reset reconnects, same episode.
-    let (mut child, _) = spawn_server(port);
+    let mut child = spawn_server(port);
     let mut local = registry::make(
         "pendulum-v1",
         &EnvParams::new(),
@@ -446,8 +437,7 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     )
     .unwrap();
     assert_identical(env.as_mut(), local.as_mut(), 1, 30);
-    child.kill().unwrap();
-    child.wait().unwrap();
+    child.kill();
 }
 
 /// The resolved config and checkpoint of a training run (its server must be up: the spec is
@@ -525,7 +515,8 @@ fn wait_for_episodes(dir: &std::path::Path, n: usize, child: &mut Child) {
 
 #[test]
 fn training_survives_its_server_killed_and_restarted_ten_times() {
-    let (mut server, port) = spawn_server(0);
+    let mut server = spawn_server(0);
+    let port = server.port();
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let url = format!("dm-env-rpc://127.0.0.1:{port}?time_limit=50");
@@ -557,9 +548,8 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
     wait_for_episodes(&run, 5, &mut train);
     for _ in 0..10 {
         let seen = warned();
-        server.kill().unwrap();
-        server.wait().unwrap();
-        server = spawn_server(port).0;
+        server.kill();
+        server = spawn_server(port);
         let deadline = Instant::now() + Duration::from_secs(60);
         while warned() == seen {
             assert!(train.try_wait().unwrap().is_none(), "training ended early");
@@ -597,13 +587,13 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
         (state.next_episode, state.global_steps),
         (episodes, episodes as u64 * 50)
     );
-    server.kill().unwrap();
-    server.wait().unwrap();
+    server.kill();
 }
 
 #[test]
 fn a_server_gone_for_good_stops_training_with_its_checkpoint_saved() {
-    let (mut server, port) = spawn_server(0);
+    let mut server = spawn_server(0);
+    let port = server.port();
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let url = format!("dm-env-rpc://127.0.0.1:{port}?time_limit=50");
@@ -622,8 +612,7 @@ fn a_server_gone_for_good_stops_training_with_its_checkpoint_saved() {
         ],
     );
     wait_for_episodes(&run, 7, &mut train);
-    server.kill().unwrap();
-    server.wait().unwrap();
+    server.kill();
     let status = train.wait().unwrap();
     let stderr = stderr.join().unwrap();
     assert!(!status.success(), "{stderr}");
@@ -646,7 +635,7 @@ fn a_server_gone_for_good_stops_training_with_its_checkpoint_saved() {
         serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["interrupted"], true);
     assert_eq!(summary["episodes_finished"], booked);
-    let (mut server, _) = spawn_server(port);
+    let mut server = spawn_server(port);
     let (_, state) = checkpoint_of(&run);
     assert_eq!(state.next_episode, booked);
     assert_eq!(state.global_steps, booked as u64 * 50);
@@ -663,8 +652,7 @@ fn a_server_gone_for_good_stops_training_with_its_checkpoint_saved() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(progress_episodes(&run).len(), booked + 3);
-    server.kill().unwrap();
-    server.wait().unwrap();
+    server.kill();
 }
 
 /// A request whose `step` field has the wrong wire type: not a valid EnvironmentRequest.
@@ -711,17 +699,12 @@ fn send_undecodable<M: prost::Message + Default + Send + 'static>(
 #[test]
 fn undecodable_bytes_get_errors_and_the_server_keeps_serving() {
     // `ara3c serve` as its own process, so that a panic anywhere in it would show.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["serve", "--env", "pendulum-v1", "--listen", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.split_whitespace().nth(2).unwrap().to_string();
+    let mut server = Server::start(
+        Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args(["serve", "--env", "pendulum-v1", "--listen", "127.0.0.1:0"])
+            .stderr(Stdio::piped()),
+    );
+    let addr = server.addr.clone();
     let mut good = RemoteEnv::connect(&format!("dm-env-rpc://{addr}"), 0.5).unwrap();
     good.reset(Some(1)).unwrap();
 
@@ -758,9 +741,8 @@ fn undecodable_bytes_get_errors_and_the_server_keeps_serving() {
         let _ = tcp.read_to_end(&mut sink);
     }
     good.step(&[0.1], &[0.2]).unwrap();
-    assert!(child.try_wait().unwrap().is_none(), "the server exited");
-    child.kill().unwrap();
-    let out = child.wait_with_output().unwrap();
+    assert!(server.running(), "the server exited");
+    let out = server.kill_with_output();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{stderr}");
 }

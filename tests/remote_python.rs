@@ -10,29 +10,11 @@
 
 use ara3c::env::Env;
 use ara3c::remote::RemoteEnv;
-use std::io::{BufRead, BufReader};
+use common::server::Server;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 
 mod common;
-
-/// Starts a server that prints `listening on HOST:PORT ...` first; returns it and the address.
-fn start(cmd: &mut Command) -> (Child, String) {
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start the server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line.split_whitespace().nth(2).unwrap_or("").to_string();
-    if !addr.starts_with("127.0.0.1:") {
-        child.kill().ok();
-        panic!("no address in {line:?}");
-    }
-    (child, addr)
-}
 
 /// Runs tests/python/compliance_test.py against `addr`; returns its summary.
 fn compliance(python: &Path, addr: &str, kind: &str) -> String {
@@ -72,16 +54,10 @@ fn compliance(python: &Path, addr: &str, kind: &str) -> String {
 #[test]
 fn the_reference_compliance_suite_passes_against_ara3c_serve() {
     let python = common::python::python();
-    let (mut server, addr) = start(Command::new(env!("CARGO_BIN_EXE_ara3c")).args([
-        "serve",
-        "--env",
-        "pendulum-v1",
-        "--listen",
-        "127.0.0.1:0",
-    ]));
+    let mut server = Server::ara3c(&["serve", "--env", "pendulum-v1", "--listen", "127.0.0.1:0"]);
+    let addr = server.addr.clone();
     let result = std::panic::catch_unwind(|| compliance(&python, &addr, "ara3c"));
-    server.kill().ok();
-    server.wait().ok();
+    server.kill();
     let summary = result.unwrap();
     assert!(!summary.contains("skipped"), "{summary}");
 }
@@ -90,7 +66,8 @@ fn the_reference_compliance_suite_passes_against_ara3c_serve() {
 fn gymnasiums_pendulum_served_from_python_is_compliant_and_a_working_remote_env() {
     let python = common::python::python();
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/gym_pendulum_server.py");
-    let (mut server, addr) = start(Command::new(&python).arg(example).args(["--port", "0"]));
+    let mut server = Server::start(Command::new(&python).arg(example).args(["--port", "0"]));
+    let addr = server.addr.clone();
     let result = std::panic::catch_unwind(|| {
         compliance(&python, &addr, "gym");
         let url = format!("dm-env-rpc://{addr}");
@@ -130,8 +107,7 @@ fn gymnasiums_pendulum_served_from_python_is_compliant_and_a_working_remote_env(
         env.reset(None).unwrap();
         env.step(&[0.0], &[]).unwrap();
     });
-    server.kill().ok();
-    server.wait().ok();
+    server.kill();
     result.unwrap();
 }
 
@@ -157,7 +133,8 @@ fn eval_returns(run: &Path, args: &[&str]) -> Vec<f64> {
 fn a3c_over_gymnasiums_pendulum_learns_and_evaluates_like_the_local_pendulum_v1() {
     let python = common::python::python();
     let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/gym_pendulum_server.py");
-    let (mut server, addr) = start(Command::new(&python).arg(example).args(["--port", "0"]));
+    let mut server = Server::start(Command::new(&python).arg(example).args(["--port", "0"]));
+    let addr = server.addr.clone();
     let result = std::panic::catch_unwind(|| {
         let dir = tempfile::tempdir().unwrap();
         let url = format!("dm-env-rpc://{addr}");
@@ -218,7 +195,6 @@ fn a3c_over_gymnasiums_pendulum_learns_and_evaluates_like_the_local_pendulum_v1(
             }
         }
     });
-    server.kill().ok();
-    server.wait().ok();
+    server.kill();
     result.unwrap();
 }

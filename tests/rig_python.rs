@@ -12,38 +12,22 @@ use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
 use ara3c::env::registry;
 use serde_json::Value;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 
 #[test]
 fn roslibpy_drives_the_twin_and_the_rod_moves_as_the_model_says() {
     let python = common::python::python();
-    let twin = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["rig", "twin", "--lockstep", "--env", "pendulum-v0"])
-        .args(["--listen", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Killed when dropped, also when the test panics.
-    struct Proc(std::process::Child);
-    impl Drop for Proc {
-        fn drop(&mut self) {
-            self.0.kill().ok();
-            self.0.wait().ok();
-        }
-    }
-    let mut twin = Proc(twin);
-    let mut line = String::new();
-    BufReader::new(twin.0.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let port: u16 = line
-        .split_whitespace()
-        .nth(2)
-        .and_then(|a| a.rsplit(':').next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
+    let twin = common::server::Server::ara3c(&[
+        "rig",
+        "twin",
+        "--lockstep",
+        "--env",
+        "pendulum-v0",
+        "--listen",
+        "127.0.0.1:0",
+    ]);
+    let port = twin.port();
 
     // Swing it: push one way, then the other, with the adversary pulling against; one command
     // past the limit (the rig clamps it).

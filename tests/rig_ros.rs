@@ -11,11 +11,11 @@ use ara3c::env::{registry, Env, EnvError};
 use ara3c::rig::protocol::RigState;
 use ara3c::rig::twin::{Limits, Pacing};
 use ara3c::rig::{RigEnv, TwinConfig, TwinHandle};
+use common::server::Server;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
-use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::{self, Message};
 
@@ -83,6 +83,22 @@ impl Raw {
             }
         }
         panic!("no such message within 2 s");
+    }
+
+    /// Every message until one satisfies `pred` (within 3 s), that one last: nothing before it
+    /// is lost.
+    fn log_until(&mut self, pred: impl Fn(&Value) -> bool) -> Vec<Value> {
+        let end = Instant::now() + Duration::from_secs(3);
+        let mut log = vec![];
+        while Instant::now() < end {
+            let got = self.collect(Duration::from_millis(20));
+            if let Some(i) = got.iter().position(&pred) {
+                log.extend(got.into_iter().take(i + 1));
+                return log;
+            }
+            log.extend(got);
+        }
+        panic!("no such message within 3 s");
     }
 
     fn call(&mut self, service: &str, id: &str) -> Value {
@@ -383,55 +399,27 @@ fn a_url_whose_model_is_not_the_rigs_is_refused_by_name() {
     );
 }
 
-/// A twin process, killed when dropped (also when a test panics: no stray twins).
-struct Proc(Child);
-
-impl Proc {
-    fn kill(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-/// `ara3c rig twin` as a process on `port` (0 = any): returns it and its port.
-fn spawn_twin(port: u16) -> (Proc, u16) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args([
-            "rig",
-            "twin",
-            "--lockstep",
-            "--env",
-            "pendulum-v0",
-            "--listen",
-        ])
-        .arg(format!("127.0.0.1:{port}"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert!(line.starts_with("listening on "), "{line:?}");
-    let port = line
-        .split_whitespace()
-        .nth(2)
-        .and_then(|a| a.rsplit(':').next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no port in {line:?}"));
-    (Proc(child), port)
+/// `ara3c rig twin --lockstep --env pendulum-v0` as a process on `port` (0 = any).
+fn spawn_twin(port: u16) -> Server {
+    Server::start(
+        Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args([
+                "rig",
+                "twin",
+                "--lockstep",
+                "--env",
+                "pendulum-v0",
+                "--listen",
+            ])
+            .arg(format!("127.0.0.1:{port}"))
+            .stderr(Stdio::inherit()),
+    )
 }
 
 #[test]
 fn a_killed_twin_is_a_connection_error_and_reset_reconnects() {
-    let (mut child, port) = spawn_twin(0);
+    let mut child = spawn_twin(0);
+    let port = child.port();
     let url = format!("rig://ws://127.0.0.1:{port}?env=pendulum-v0&timeout_ms=1000");
     let mut env = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
     env.reset(None).unwrap();
@@ -443,7 +431,7 @@ fn a_killed_twin_is_a_connection_error_and_reset_reconnects() {
     let e = env.reset(None).unwrap_err();
     assert!(matches!(e, EnvError::Connection(_)), "{e}");
     assert!(e.to_string().contains(&port.to_string()), "{e}");
-    let (mut child, _) = spawn_twin(port);
+    let mut child = spawn_twin(port);
     let obs = env.reset(None).unwrap().to_vec();
     assert!(
         (obs[0] + 1.0).abs() < 1e-12,
@@ -498,7 +486,8 @@ fn a_stalled_rig_is_a_connection_error_within_the_timeout() {
 
 #[test]
 fn train_drives_a_twin_end_to_end() {
-    let (mut child, port) = spawn_twin(0);
+    let mut child = spawn_twin(0);
+    let port = child.port();
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let url = format!("rig://ws://127.0.0.1:{port}?env=pendulum-v0");
@@ -527,4 +516,160 @@ fn the_twin_refuses_a_model_that_is_not_a_rod_in_one_line() {
     let err = common::stderr(&out);
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(err.contains("bandit") && err.contains("theta"), "{err}");
+}
+
+/// rig-v0 with a thermal budget of `limit` seconds at 1500 mA and a cool-down of `cooldown` s.
+fn hot_rig(pacing: Pacing, limit: f64, cooldown: f64) -> TwinConfig {
+    let mut physics = EnvParams::new();
+    physics.set("thermal_limit_s", limit);
+    physics.set("cooldown_s", cooldown);
+    TwinConfig {
+        physics,
+        pacing,
+        ..TwinConfig::new("rig-v0")
+    }
+}
+
+fn status_value(v: &Value, key: &str) -> Option<String> {
+    v["msg"]["values"]
+        .as_array()?
+        .iter()
+        .find(|kv| kv["key"] == key)
+        .and_then(|kv| kv["value"].as_str())
+        .map(String::from)
+}
+
+fn is_status(v: &Value, state: &str) -> bool {
+    v["op"] == "publish"
+        && v["topic"] == "/rig/status"
+        && status_value(v, "state").as_deref() == Some(state)
+}
+
+#[test]
+fn a_spent_thermal_budget_pauses_the_real_time_rig_behind_the_contract() {
+    // 0.2 s of budget at 1500 mA: a few periods at 3000 mA spend it; the rig then cools 0.8 s.
+    let t = twin(hot_rig(Pacing::Realtime, 0.2, 0.8));
+    let mut raw = Raw::connect(&t);
+    raw.send(json!({"op": "subscribe", "topic": "/rig/status"}));
+    raw.send(json!({"op": "subscribe", "topic": "/rig/joint_states"}));
+    assert_eq!(raw.call("/rig/reset", "r1")["values"]["success"], true);
+    // Full current for ~0.3 s (a command every period, or the watchdog cuts it).
+    let end = Instant::now() + Duration::from_millis(300);
+    while Instant::now() < end {
+        raw.command(P, 3000.0);
+        raw.collect(Duration::from_millis(15));
+    }
+    raw.send(json!({"op": "call_service", "id": "r2", "service": "/rig/reset", "args": {}}));
+    let log = raw.log_until(|v| v["op"] == "service_response" && v["id"] == "r2");
+    let cooling = log
+        .iter()
+        .find(|v| is_status(v, "cooling"))
+        .expect("the status says `cooling` before the answer");
+    let left: f64 = status_value(cooling, "cooldown_remaining_s")
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((left - 0.8).abs() < 0.05, "{cooling}");
+    assert_eq!(cooling["msg"]["level"], 1);
+    let refused = log.last().unwrap();
+    assert_eq!(refused["values"]["success"], false, "{refused}");
+    let why = refused["values"]["message"].as_str().unwrap();
+    assert!(why.contains("cooling"), "{why}");
+    // While cooling: commands change nothing, a second reset is refused with the time left.
+    raw.command(P, 3000.0);
+    let during = raw.collect(Duration::from_millis(200));
+    let e = efforts(&during);
+    assert!(!e.is_empty() && e.iter().all(|c| *c == [0.0, 0.0]), "{e:?}");
+    let again = raw.call("/rig/reset", "r3");
+    assert_eq!(again["values"]["success"], false);
+    assert!(again["values"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("s left"));
+    // The cool-down ends on the rig's clock: budget refilled, motors off until a reset.
+    let done = raw.until(|v| is_status(v, "terminated"));
+    assert_eq!(status_value(&done, "motor_heat").as_deref(), Some("0.0000"));
+    assert_eq!(raw.call("/rig/reset", "r4")["values"]["success"], true);
+    raw.command(P, 3000.0);
+    let after = raw.collect(Duration::from_millis(150));
+    assert!(
+        efforts(&after).iter().any(|c| c[0] == 3000.0),
+        "the motors drive again: {:?}",
+        efforts(&after)
+    );
+}
+
+#[test]
+fn the_client_waits_through_a_cool_down_instead_of_failing() {
+    let t = twin(hot_rig(Pacing::Realtime, 0.2, 0.8));
+    let mut env = RigEnv::connect(&t.url("time_limit=10&timeout_ms=500")).unwrap();
+    for episode in 0..3 {
+        let t0 = Instant::now();
+        env.reset(None).unwrap();
+        let waited = t0.elapsed();
+        // The first episode spends the budget (full current, 10 periods), so every later
+        // reset waits the cool-down out; the timeout (0.5 s) is shorter than the pause.
+        if episode == 0 {
+            assert!(waited < Duration::from_millis(500), "{waited:?}");
+        } else {
+            assert!(waited >= Duration::from_millis(700), "{waited:?}");
+        }
+        let mut steps = 0;
+        loop {
+            let s = env.step(&[2.0], &[]).unwrap();
+            steps += 1;
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        assert_eq!(steps, 10, "a whole episode after the pause");
+        assert_eq!(env.rig_state(), Some(RigState::Running));
+    }
+    let (pauses, seconds) = env.cooldowns();
+    assert_eq!(pauses, 2);
+    assert!((seconds - 1.6).abs() < 0.1, "{seconds}");
+}
+
+#[test]
+fn in_lockstep_a_cool_down_passes_in_simulated_time() {
+    // 600 s of cool-down: in lock-step it costs no wall time, and the stamps jump by it.
+    let t = twin(hot_rig(Pacing::Lockstep, 0.2, 600.0));
+    let mut raw = Raw::connect(&t);
+    raw.send(json!({"op": "subscribe", "topic": "/rig/status"}));
+    raw.send(json!({"op": "subscribe", "topic": "/rig/joint_states"}));
+    assert_eq!(raw.call("/rig/reset", "r1")["values"]["success"], true);
+    for _ in 0..10 {
+        raw.command(P, 3000.0);
+    }
+    let log = raw.log_until(|v| is_joint(v) && v["msg"]["header"]["seq"] == 11);
+    let before = log.last().unwrap().clone();
+    let t0 = Instant::now();
+    raw.send(json!({"op": "call_service", "id": "r2", "service": "/rig/reset", "args": {}}));
+    let log = raw.log_until(|v| v["op"] == "service_response" && v["id"] == "r2");
+    assert!(t0.elapsed() < Duration::from_secs(1));
+    let cooling = log.iter().find(|v| is_status(v, "cooling")).unwrap();
+    assert_eq!(
+        status_value(cooling, "cooldown_remaining_s").as_deref(),
+        Some("600.000")
+    );
+    let first = log.iter().find(|v| is_joint(v)).unwrap();
+    let ok = log.last().unwrap();
+    assert_eq!(ok["values"]["success"], true, "{ok}");
+    assert!(ok["values"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("600.0 s (simulated)"));
+    let stamp = |v: &Value| v["msg"]["header"]["stamp"]["secs"].as_f64().unwrap();
+    assert!(stamp(first) - stamp(&before) >= 600.0, "{before} {first}");
+
+    // The client notes the pause and goes on.
+    let t = twin(hot_rig(Pacing::Lockstep, 0.2, 600.0));
+    let mut env = RigEnv::connect(&t.url("time_limit=10")).unwrap();
+    for _ in 0..3 {
+        env.reset(None).unwrap();
+        for _ in 0..10 {
+            env.step(&[2.0], &[]).unwrap();
+        }
+    }
+    assert_eq!(env.cooldowns(), (2, 1200.0));
 }

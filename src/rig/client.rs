@@ -10,8 +10,9 @@
 //! environment (to rounding in the mA conversion; `tests/rig.rs`).
 //!
 //! Episodes are the trainer's: the time limit is counted here; a rig that reports `overspeed`
-//! ends the episode (truncated: the state is not terminal in the task), `terminated` ends it
-//! as terminal, and a latched emergency stop is an [`EnvError::Connection`] (training must not
+//! (or `cooling`) ends the episode (truncated: the state is not terminal in the task),
+//! `terminated` ends it as terminal; a reset refused because the rig is `cooling` (a motor's
+//! thermal budget is spent) is waited through — the status says how long — and tried again, and a latched emergency stop is an [`EnvError::Connection`] (training must not
 //! go on; the run stops with its checkpoint after the worker's retries). `reset(seed)` ignores
 //! the seed: the rig starts at rest at the bottom.
 //!
@@ -58,6 +59,11 @@ struct Link {
     state: RigState,
     message: String,
     hardware_id: Option<String>,
+    /// While the rig cools down: the seconds left when its status said so.
+    cooldown_left: Option<f64>,
+    /// Cool-downs this connection has seen begin, and their announced seconds.
+    pauses: u64,
+    paused_s: f64,
 }
 
 impl Link {
@@ -109,6 +115,16 @@ impl Link {
                     }
                     if topic == c.status_topic {
                         let (state, message, hw) = protocol::read_diagnostic(msg)?;
+                        self.cooldown_left = (state == RigState::Cooling).then(|| {
+                            protocol::diagnostic_value(msg, "cooldown_remaining_s")
+                                .and_then(|v| v.parse::<f64>().ok())
+                                .filter(|v| v.is_finite() && *v >= 0.0)
+                                .unwrap_or(0.0)
+                        });
+                        if state == RigState::Cooling && self.state != RigState::Cooling {
+                            self.pauses += 1;
+                            self.paused_s += self.cooldown_left.unwrap_or(0.0);
+                        }
                         self.state = state;
                         self.message = message;
                         self.hardware_id = Some(hw);
@@ -170,6 +186,10 @@ pub struct RigEnv {
     done: bool,
     steps: usize,
     calls: u64,
+    /// Thermal cool-downs waited through (or, in lock-step, passed in simulated time) and their
+    /// announced seconds, over every connection.
+    pauses: u64,
+    paused_s: f64,
     state: Vec<f64>,
     obs: Vec<f64>,
     applied_p: [f64; 1],
@@ -232,6 +252,8 @@ impl RigEnv {
             done: false,
             steps: 0,
             calls: 0,
+            pauses: 0,
+            paused_s: 0.0,
             applied_p: [0.0],
             applied_a: [0.0],
         };
@@ -293,6 +315,9 @@ impl RigEnv {
             state: RigState::Running,
             message: String::new(),
             hardware_id: None,
+            cooldown_left: None,
+            pauses: 0,
+            paused_s: 0.0,
         };
         for v in [
             json!({"op": "subscribe", "id": "ara3c-status", "topic": c.status_topic, "type": c.status_type}),
@@ -318,7 +343,10 @@ impl RigEnv {
 
     /// A failed exchange: the connection is dropped (the next reset reconnects).
     fn lost(&mut self, e: String) -> EnvError {
-        self.link = None;
+        if let Some(l) = self.link.take() {
+            self.pauses += l.pauses;
+            self.paused_s += l.paused_s;
+        }
         self.started = false;
         conn_err(&self.url, e)
     }
@@ -380,26 +408,25 @@ impl RigEnv {
     pub fn rig_state(&self) -> Option<RigState> {
         self.link.as_ref().map(|l| l.state)
     }
-}
 
-impl Env for RigEnv {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
+    /// Thermal cool-downs the rig has called for since this environment was built, and their
+    /// seconds (real time: waited; lock-step: simulated).
+    pub fn cooldowns(&self) -> (u64, f64) {
+        let (p, s) = self
+            .link
+            .as_ref()
+            .map_or((0, 0.0), |l| (l.pauses, l.paused_s));
+        (self.pauses + p, self.paused_s + s)
     }
 
-    fn reset(&mut self, _seed: Option<u64>) -> Result<&[f64], EnvError> {
-        self.started = false;
-        if self.link.is_none() {
-            self.open()?;
-        }
-        // No local e-stop check here: a stop cleared by another client may not have reached
-        // this connection yet, and the rig itself refuses a reset while it is stopped.
+    /// One call of the reset service: (success, message, the last joint state before the answer).
+    fn call_reset(&mut self) -> Result<(bool, String, Option<Reading>), EnvError> {
         self.calls += 1;
         let id = format!("ara3c-reset-{}", self.calls);
         let c = &self.contract;
         let deadline = Instant::now() + self.timeout();
         let timeout_ms = self.url.timeout_ms;
-        let link = self.link.as_mut().expect("opened above");
+        let link = self.link.as_mut().expect("connected");
         let res = self.rt.block_on(async {
             link.send(
                 json!({"op": "call_service", "id": id, "service": c.reset_service, "args": {}}),
@@ -419,7 +446,62 @@ impl Env for RigEnv {
                 }
             }
         });
-        let (success, message, last) = res.map_err(|e| self.lost(e))?;
+        res.map_err(|e| self.lost(e))
+    }
+
+    /// Waits while the rig says it is cooling down: until its status leaves `cooling`, for at
+    /// most the seconds it announced plus the timeout (a rig that stays silent past that is a
+    /// connection failure). Says once on stderr what it waits for: a real pause is minutes.
+    fn wait_cooling(&mut self) -> Result<(), EnvError> {
+        let c = &self.contract;
+        let timeout = self.timeout();
+        let url = self.url.ws.clone();
+        let link = self.link.as_mut().expect("connected");
+        let left = link.cooldown_left.unwrap_or(0.0);
+        eprintln!(
+            "rig {url}: {} — waiting {left:.1} s for the motors to cool down",
+            link.message
+        );
+        let deadline = Instant::now() + Duration::from_secs_f64(left) + timeout;
+        let res = self.rt.block_on(async {
+            while link.state == RigState::Cooling {
+                if link.read(c, Some(deadline)).await?.is_none() {
+                    return Err(format!(
+                        "the rig was still cooling down {} ms after the {left:.1} s it announced",
+                        timeout.as_millis()
+                    ));
+                }
+            }
+            Ok(())
+        });
+        res.map_err(|e| self.lost(e))
+    }
+}
+
+impl Env for RigEnv {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, _seed: Option<u64>) -> Result<&[f64], EnvError> {
+        self.started = false;
+        if self.link.is_none() {
+            self.open()?;
+        }
+        // No local e-stop check here: a stop cleared by another client may not have reached
+        // this connection yet, and the rig itself refuses a reset while it is stopped.
+        let before = self.cooldowns().0;
+        let (success, message, last) = self.call_reset()?;
+        let (success, message, last) = if !success && self.rig_state() == Some(RigState::Cooling) {
+            // A thermal pause is not a failure: wait it out, then reset again.
+            self.wait_cooling()?;
+            self.call_reset()?
+        } else {
+            if self.cooldowns().0 > before {
+                eprintln!("rig {}: {message}", self.url.ws);
+            }
+            (success, message, last)
+        };
         if !success {
             return Err(conn_err(
                 &self.url,
@@ -477,6 +559,7 @@ impl Env for RigEnv {
         let terminated = model_terminated || rig == RigState::Terminated;
         let truncated = !terminated
             && (rig == RigState::Overspeed
+                || rig == RigState::Cooling
                 || (self.spec.time_limit > 0 && self.steps >= self.spec.time_limit));
         self.done = terminated || truncated;
         Ok(Step {

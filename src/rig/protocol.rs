@@ -255,6 +255,9 @@ pub enum RigState {
     Terminated,
     /// Emergency stop: motors off until `clear_estop`, and reset is refused.
     EStop,
+    /// A motor's thermal budget is spent: motors off and reset refused until the cool-down is
+    /// over (the status's `cooldown_remaining_s` says how long); then `terminated`.
+    Cooling,
 }
 
 impl RigState {
@@ -264,6 +267,7 @@ impl RigState {
             RigState::Overspeed => "overspeed",
             RigState::Terminated => "terminated",
             RigState::EStop => "estop",
+            RigState::Cooling => "cooling",
         }
     }
 
@@ -273,6 +277,7 @@ impl RigState {
             RigState::Overspeed,
             RigState::Terminated,
             RigState::EStop,
+            RigState::Cooling,
         ]
         .into_iter()
         .find(|r| r.as_str() == s)
@@ -280,20 +285,38 @@ impl RigState {
 }
 
 /// A `diagnostic_msgs/DiagnosticStatus` (level 0 OK, 1 WARN, 2 ERROR); `hardware_id` names
-/// the model so a client can check it drives the environment it thinks it does.
-pub fn diagnostic(state: RigState, message: &str, hardware_id: &str) -> Value {
+/// the model so a client can check it drives the environment it thinks it does. `values` come
+/// after `state` (a `KeyValue`'s value is a string in ROS).
+pub fn diagnostic(
+    state: RigState,
+    message: &str,
+    hardware_id: &str,
+    values: &[(&str, String)],
+) -> Value {
     let level = match state {
         RigState::Running => 0,
-        RigState::Overspeed | RigState::Terminated => 1,
+        RigState::Overspeed | RigState::Terminated | RigState::Cooling => 1,
         RigState::EStop => 2,
     };
+    let mut kv = vec![json!({"key": "state", "value": state.as_str()})];
+    kv.extend(values.iter().map(|(k, v)| json!({"key": k, "value": v})));
     json!({
         "level": level,
         "name": "rig",
         "message": message,
         "hardware_id": hardware_id,
-        "values": [{"key": "state", "value": state.as_str()}],
+        "values": kv,
     })
+}
+
+/// The value of `key` in a status's `values`, if there.
+pub fn diagnostic_value<'a>(msg: &'a Value, key: &str) -> Option<&'a str> {
+    msg.get("values")?
+        .as_array()?
+        .iter()
+        .find(|kv| kv.get("key").and_then(Value::as_str) == Some(key))?
+        .get("value")?
+        .as_str()
 }
 
 /// Reads a status: (state, message, hardware_id).

@@ -161,6 +161,8 @@ pub struct Safety {
     limits: Limits,
     state: RigState,
     held: [Option<Held>; 2],
+    /// While cooling: the clock (control periods) the cool-down ends at.
+    cool_until: f64,
 }
 
 /// The protagonist motor's index in commands and currents.
@@ -174,6 +176,7 @@ impl Safety {
             limits,
             state: RigState::Running,
             held: [None, None],
+            cool_until: 0.0,
         }
     }
 
@@ -243,13 +246,41 @@ impl Safety {
         }
     }
 
+    /// A motor's thermal budget is spent: motors off, resets refused, until `clock` reaches
+    /// `until` (control periods) and [`Safety::finish_cooling`] sees it.
+    pub fn cool(&mut self, until: f64) {
+        if self.state != RigState::EStop {
+            self.state = RigState::Cooling;
+            self.cool_until = until;
+            self.held = [None, None];
+        }
+    }
+
+    /// Control periods of cool-down left at `clock` (None when not cooling).
+    pub fn cooling_left(&self, clock: f64) -> Option<f64> {
+        (self.state == RigState::Cooling).then(|| (self.cool_until - clock).max(0.0))
+    }
+
+    /// Ends a cool-down whose time is up: the motors stay off until a reset (`Terminated`).
+    /// True when it just ended (the caller refills the thermal budget).
+    pub fn finish_cooling(&mut self, clock: f64) -> bool {
+        if self.state == RigState::Cooling && clock >= self.cool_until {
+            self.state = RigState::Terminated;
+            return true;
+        }
+        false
+    }
+
     /// A new episode: clears `Overspeed`/`Terminated` and forgets old commands. Refused under
-    /// an emergency stop, which only `clear_estop` ends.
+    /// an emergency stop, which only `clear_estop` ends, and during a cool-down.
     pub fn reset(&mut self) -> Result<(), String> {
         if self.state == RigState::EStop {
             return Err(
                 "the emergency stop is latched: clear it explicitly (clear_estop) first".into(),
             );
+        }
+        if self.state == RigState::Cooling {
+            return Err("the motors are cooling down (thermal budget spent): reset again when the status leaves `cooling`".into());
         }
         self.state = RigState::Running;
         self.held = [None, None];
@@ -294,6 +325,12 @@ struct Rig {
     thetadot_i: usize,
     /// The model's own episode ended (time limit): the next step continues from its state.
     env_done: bool,
+    /// The model's thermal budget (`motor_heat` in its state, ≥ 1 = spent) and the cool-down
+    /// it calls for (s); 0 = the model has none.
+    heat_i: Option<usize>,
+    cooldown_s: f64,
+    /// Control periods of simulated time that lock-step cool-downs added to the clock.
+    paused_periods: f64,
     steps: u64,
     seq: u64,
     started: Instant,
@@ -306,7 +343,22 @@ impl Rig {
         let spec = cfg.validate()?;
         // The adversary motor is a full motor: the trainer bounds it (D·max), the rig does not.
         let env = registry::make(&cfg.env, &cfg.physics, &cfg.perturb, 1.0)?;
+        let resolved = registry::resolve(&cfg.env, &cfg.physics)?;
+        let number = |k: &str| {
+            resolved
+                .get(k)
+                .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+        };
+        let thermal = number("thermal_limit_s").unwrap_or(0.0) > 0.0;
+        let cooldown_s = if thermal {
+            number("cooldown_s").unwrap_or(0.0)
+        } else {
+            0.0
+        };
         let mut rig = Rig {
+            heat_i: spec.state_index("motor_heat"),
+            cooldown_s,
+            paused_periods: 0.0,
             scale: super::units_per_ma(spec.action_bound),
             theta_i: spec.state_index("theta").unwrap_or(0),
             thetadot_i: spec.state_index("thetadot").unwrap_or(1),
@@ -334,7 +386,7 @@ impl Rig {
     fn clock(&self) -> f64 {
         match self.cfg.pacing {
             Pacing::Realtime => self.started.elapsed().as_secs_f64() / self.period(),
-            Pacing::Lockstep => self.steps as f64,
+            Pacing::Lockstep => self.steps as f64 + self.paused_periods,
         }
     }
 
@@ -344,7 +396,7 @@ impl Rig {
             Pacing::Realtime => std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0.0, |d| d.as_secs_f64()),
-            Pacing::Lockstep => self.steps as f64 * self.period(),
+            Pacing::Lockstep => (self.steps as f64 + self.paused_periods) * self.period(),
         }
     }
 
@@ -360,8 +412,107 @@ impl Rig {
     fn status_text(&self) -> String {
         protocol::publish(
             &self.cfg.contract.status_topic,
-            protocol::diagnostic(self.safety.state(), &self.status_message, &self.cfg.env),
+            protocol::diagnostic(
+                self.safety.state(),
+                &self.status_message,
+                &self.cfg.env,
+                &self.status_values(),
+            ),
         )
+    }
+
+    /// The thermal state in the status: the budget used, and while cooling the time left.
+    fn status_values(&self) -> Vec<(&'static str, String)> {
+        let mut v = vec![];
+        if let Some(i) = self.heat_i {
+            v.push(("motor_heat", format!("{:.4}", self.env.state()[i])));
+        }
+        if let Some(left) = self.safety.cooling_left(self.clock()) {
+            v.push((
+                "cooldown_remaining_s",
+                format!("{:.3}", left * self.period()),
+            ));
+        }
+        v
+    }
+
+    /// Whether a motor's thermal budget is spent (the model's `motor_heat` ≥ 1).
+    fn budget_spent(&self) -> bool {
+        self.cooldown_s > 0.0 && self.heat_i.is_some_and(|i| self.env.state()[i] >= 1.0)
+    }
+
+    /// Ends a cool-down whose time is up: the budget is refilled, motors off until a reset.
+    fn end_cooling(&mut self) {
+        if !self.safety.finish_cooling(self.clock()) {
+            return;
+        }
+        if let Some(i) = self.heat_i {
+            let mut s = self.env.state();
+            s[i] = 0.0;
+            if let Err(e) = self.env.set_state(&s) {
+                return self.fault(e);
+            }
+        }
+        self.set_status(
+            "cooled down: the thermal budget is refilled; reset to start an episode".into(),
+        );
+    }
+
+    /// The reset service: a cool-down first if a motor's budget is spent (real time: the reset
+    /// is refused until it is over; lock-step: it passes at once in simulated time), then the
+    /// rod at rest at the bottom and a new episode.
+    fn reset_service(&mut self) -> (bool, String) {
+        let state = self.safety.state();
+        let mut cooled = String::new();
+        if state != RigState::EStop && state != RigState::Cooling && self.budget_spent() {
+            if let Err(e) = self.rest() {
+                self.fault(e.clone());
+                return (false, format!("model fault: {e}"));
+            }
+            let periods = self.cooldown_s / self.period();
+            self.safety.cool(self.clock() + periods);
+            self.set_status(format!(
+                "cooling down: a motor's thermal budget is spent; motors off for {:.1} s",
+                self.cooldown_s
+            ));
+            if self.cfg.pacing == Pacing::Realtime {
+                return (
+                    false,
+                    format!(
+                        "cooling down: {:.1} s left; reset again when the status leaves `cooling`",
+                        self.cooldown_s
+                    ),
+                );
+            }
+            // Lock-step: time is the rig's, so the pause passes at once in simulated time
+            // (the stamps jump by it).
+            self.paused_periods += periods;
+            self.end_cooling();
+            cooled = format!(" after a cool-down of {:.1} s (simulated)", self.cooldown_s);
+        }
+        match self.safety.reset() {
+            Ok(()) => match self.rest() {
+                Ok(()) => {
+                    self.set_status("running".into());
+                    self.publish_state([0.0, 0.0]);
+                    (true, format!("the rod is at rest at the bottom{cooled}"))
+                }
+                Err(e) => {
+                    self.fault(e.clone());
+                    (false, format!("model fault: {e}"))
+                }
+            },
+            Err(why) => match self.safety.cooling_left(self.clock()) {
+                Some(left) => (
+                    false,
+                    format!(
+                        "cooling down: {:.1} s left; reset again when the status leaves `cooling`",
+                        left * self.period()
+                    ),
+                ),
+                None => (false, why),
+            },
+        }
     }
 
     fn publish_status(&self, to: Option<u64>) {
@@ -402,6 +553,7 @@ impl Rig {
 
     /// One control period with the currents the safety layer allows.
     fn step(&mut self) {
+        self.end_cooling();
         let currents = self.safety.currents(self.clock());
         if self.env_done {
             // The rig has no episodes: physics goes on past the model's time limit.
@@ -486,20 +638,7 @@ impl Rig {
             Event::Call { service, conn, id } => {
                 let c = &self.cfg.contract;
                 let (ok, message) = if service == c.reset_service {
-                    match self.safety.reset() {
-                        Ok(()) => match self.rest() {
-                            Ok(()) => {
-                                self.set_status("running".into());
-                                self.publish_state([0.0, 0.0]);
-                                (true, "the rod is at rest at the bottom".to_string())
-                            }
-                            Err(e) => {
-                                self.fault(e.clone());
-                                (false, format!("model fault: {e}"))
-                            }
-                        },
-                        Err(why) => (false, why),
-                    }
+                    self.reset_service()
                 } else {
                     // The connection only forwards the contract's two services.
                     if self.safety.state() == RigState::EStop {

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod python;
+pub mod server;
 
 use std::path::Path;
 use std::process::{Command, Output};
