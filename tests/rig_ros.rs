@@ -673,3 +673,42 @@ fn in_lockstep_a_cool_down_passes_in_simulated_time() {
     }
     assert_eq!(env.cooldowns(), (2, 1200.0));
 }
+
+#[test]
+fn training_waits_through_the_rigs_cool_downs() {
+    // A real-time twin whose motors overheat within an episode (1 mA counts as continuous use)
+    // and cool down for half a second: training pauses at each reset and loses nothing.
+    let twin = Server::start(
+        Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .args(["rig", "twin", "--listen", "127.0.0.1:0"])
+            .args(["--thermal-limit-s", "0.2", "--thermal-current-ma", "1"])
+            .args(["--cooldown-s", "0.5"])
+            .stderr(Stdio::inherit()),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let url = format!("rig://ws://{}?time_limit=10", twin.addr);
+    let t0 = Instant::now();
+    let out = common::ara3c(&[
+        "train",
+        "--env",
+        &url,
+        "--episodes",
+        "3",
+        "--workers",
+        "1",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    let err = common::stderr(&out);
+    assert!(out.status.success(), "{err}");
+    let waits = err.lines().filter(|l| l.contains("waiting 0.5 s")).count();
+    assert_eq!(waits, 2, "{err}");
+    assert!(t0.elapsed() >= Duration::from_secs(1), "{:?}", t0.elapsed());
+    assert!(
+        !err.contains("reconnecting"),
+        "a pause is not a failure: {err}"
+    );
+    let progress = std::fs::read_to_string(run.join("progress.csv")).unwrap();
+    assert_eq!(progress.lines().count(), 4, "{progress}");
+}

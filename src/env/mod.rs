@@ -156,6 +156,21 @@ pub trait Env: Send {
     /// (the step counter restarts).
     fn set_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError>;
 
+    /// The state as the system's sensors report it, in `state`'s layout: what a rig publishes.
+    /// For most environments the state itself; the rig model measures through its encoder
+    /// (the angle in whole counts, the velocity differenced from them).
+    fn measured_state(&self) -> Vec<f64> {
+        self.state()
+    }
+
+    /// Sets the state from a measurement (`measured_state`'s layout) and returns the
+    /// observation of it. For most environments `set_state`; the rig model takes the velocity
+    /// as its velocity estimate instead of reading 0 as after a reset. `RigEnv` observes what a
+    /// rig reports through this.
+    fn set_measured_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.set_state(state)
+    }
+
     /// Changes the adversary's bound (difficulty × max torque) between episodes, for schedules.
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError>;
 

@@ -726,6 +726,22 @@ impl Env for Rig {
         Ok(self.start_episode())
     }
 
+    /// `[encoder angle, velocity estimate (unclipped), motor_heat]`: what the rig's controller
+    /// measures, and what the twin publishes as the joint state.
+    fn measured_state(&self) -> Vec<f64> {
+        let heat = self.thermal.heat[0].max(self.thermal.heat[1]);
+        vec![self.measured_theta(), self.v_raw, heat]
+    }
+
+    /// As `set_state`, but the velocity given is the velocity estimate too (a measurement
+    /// mid-motion, not a rod at rest after a reset), so the observation carries it.
+    fn set_measured_state(&mut self, state: &[f64]) -> Result<&[f64], EnvError> {
+        self.set_state(state)?;
+        self.v_raw = self.thetadot;
+        self.observe();
+        Ok(&self.obs)
+    }
+
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
         check_difficulty(difficulty)?;
         self.spec.adversary_bound = difficulty * self.cfg.max_action;

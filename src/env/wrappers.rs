@@ -51,6 +51,9 @@ macro_rules! forward_to_inner {
         fn state(&self) -> Vec<f64> {
             self.inner.state()
         }
+        fn measured_state(&self) -> Vec<f64> {
+            self.inner.measured_state()
+        }
     };
     (@ set_difficulty) => {
         fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {

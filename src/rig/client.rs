@@ -512,7 +512,7 @@ impl Env for RigEnv {
             return Err(self.lost("the rig answered the reset without a joint state".into()));
         };
         let s = self.measured(&r);
-        let obs = self.model.set_state(&s)?;
+        let obs = self.model.set_measured_state(&s)?;
         self.obs.copy_from_slice(obs);
         self.state = s;
         self.steps = 0;
@@ -543,13 +543,13 @@ impl Env for RigEnv {
         }
         // The reward of the transition, as the model scores it, with the applied currents.
         let (ap, aa) = (r.currents[0] * self.scale, r.currents[1] * self.scale);
-        self.model.set_state(&self.state)?;
+        self.model.set_measured_state(&self.state)?;
         let (reward, model_terminated) = {
             let s = self.model.step(&[ap], &[aa])?;
             (s.reward, s.terminated)
         };
         let next = self.measured(&r);
-        let obs = self.model.set_state(&next)?;
+        let obs = self.model.set_measured_state(&next)?;
         self.obs.copy_from_slice(obs);
         self.state = next;
         self.steps += 1;

@@ -526,7 +526,8 @@ impl Rig {
     }
 
     fn publish_state(&mut self, currents: [f64; 2]) {
-        let s = self.env.state();
+        // What the rig's sensors read (the rig model: its encoder), as a real rig publishes.
+        let s = self.env.measured_state();
         self.seq += 1;
         let r = Reading {
             seq: self.seq,
@@ -975,6 +976,30 @@ mod tests {
         s.reset().unwrap();
         s.command(PROTAGONIST, 1000.0, 0.0).unwrap();
         assert_eq!(s.currents(0.0), [1000.0, 0.0]);
+    }
+
+    #[test]
+    fn a_cool_down_keeps_the_motors_off_and_refuses_resets_until_it_is_over() {
+        let mut s = Safety::new(limits());
+        s.command(PROTAGONIST, 1000.0, 0.0).unwrap();
+        s.cool(30.0);
+        assert_eq!(s.state(), RigState::Cooling);
+        s.command(PROTAGONIST, 1000.0, 1.0).unwrap();
+        assert_eq!(s.currents(1.0), [0.0, 0.0]);
+        assert_eq!(s.cooling_left(10.0), Some(20.0));
+        assert!(s.reset().unwrap_err().contains("cooling"));
+        assert!(!s.finish_cooling(29.9));
+        assert!(s.finish_cooling(30.0));
+        assert!(!s.finish_cooling(31.0), "ends once");
+        assert_eq!(s.state(), RigState::Terminated, "motors off until a reset");
+        assert_eq!(s.cooling_left(31.0), None);
+        s.reset().unwrap();
+        s.command(PROTAGONIST, 1000.0, 31.0).unwrap();
+        assert_eq!(s.currents(31.0), [1000.0, 0.0]);
+        // An emergency stop wins over a cool-down.
+        s.estop();
+        s.cool(100.0);
+        assert_eq!(s.state(), RigState::EStop);
     }
 
     #[test]
