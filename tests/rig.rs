@@ -833,3 +833,108 @@ fn init_from_refuses_mismatched_shapes_in_one_line() {
         stderr(&o)
     );
 }
+
+/// `reproduce --rig` at a tiny size: the report's structure, the figure, and the cache (a
+/// rerun recomputes nothing; other evaluation settings recompute the returns, not the runs; a
+/// retrained simulation run gets its fine-tuning redone from the new checkpoint).
+#[test]
+fn the_rig_stage_reports_every_method_and_reuses_what_it_finished() {
+    use ara3c::experiments::reproduce::{rig_stage, RigSettings, RIG_METHODS};
+    use std::sync::atomic::AtomicBool;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = RigSettings::new(dir.path().to_path_buf(), 2);
+    s.sim_episodes = 3;
+    s.rig_episodes = 2;
+    s.eval_episodes = 2;
+    s.impact_episodes = 2;
+    s.impact_steps = 40;
+    s.quiet = true;
+    let stop = AtomicBool::new(false);
+    let path = rig_stage(&s, &stop).unwrap();
+    let report = std::fs::read_to_string(&path).unwrap();
+    for section in [
+        "## Transfer",
+        "twin zero-shot (rosbridge)",
+        "drop (zero-shot − pendulum-v0)",
+        "## Figure 5 on the rig",
+        "## Figure 7 on the rig",
+        "![transfer, clog, impact](rig-transfer.png)",
+    ] {
+        assert!(report.contains(section), "{section} missing:\n{report}");
+    }
+    assert_eq!(RIG_METHODS.len(), 3);
+    for m in RIG_METHODS {
+        // A summary row, two per-seed rows, a differences row, two clog rows, two impact rows.
+        let rows = report
+            .lines()
+            .filter(|l| l.starts_with(&format!("| {} |", m.name)))
+            .count();
+        assert_eq!(rows, 8, "{}:\n{report}", m.name);
+    }
+    assert!(report.contains("[95% CI"), "two seeds give intervals");
+    let png = std::fs::read(dir.path().join("rig-transfer.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let measured = dir.path().join("measured");
+    let files = || -> Vec<(String, std::time::SystemTime)> {
+        let mut v: Vec<_> = std::fs::read_dir(&measured)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                let t = e.metadata().unwrap().modified().unwrap();
+                (e.file_name().to_string_lossy().into_owned(), t)
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    // Per method and seed: 4 returns, the twin, 8 clogs, 2 impacts.
+    let first = files();
+    assert_eq!(first.len(), 3 * 2 * 15, "{first:?}");
+    let summary = |run: &str| {
+        std::fs::metadata(dir.path().join("runs").join(run).join("summary.json"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let ft_time = summary("ft-ar-a3c-seed1");
+    let strip = |r: &str| {
+        r.lines()
+            .map(|l| l.split(" This report took").next().unwrap().to_string())
+            .collect::<Vec<_>>()
+    };
+
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let again = std::fs::read_to_string(rig_stage(&s, &stop).unwrap()).unwrap();
+    assert_eq!(files(), first, "a rerun recomputes nothing");
+    assert_eq!(strip(&again), strip(&report));
+    assert_eq!(summary("ft-ar-a3c-seed1"), ft_time, "nor retrains");
+
+    // Other evaluation episodes: the returns are measured again, the runs are kept.
+    s.eval_episodes = 3;
+    rig_stage(&s, &stop).unwrap();
+    let now = files();
+    let changed = |name: &str| {
+        let t = |v: &[(String, std::time::SystemTime)]| v.iter().find(|f| f.0 == name).unwrap().1;
+        t(&now) != t(&first)
+    };
+    assert!(changed("a3c-seed0-sim.json") && changed("robust-seed1-fine-tuned-clog80g.json"));
+    assert!(
+        !changed("a3c-seed0-fine-tuned-impact.json"),
+        "impacts do not depend on it"
+    );
+    assert_eq!(summary("ft-ar-a3c-seed1"), ft_time);
+
+    // A simulation run retrained: its fine-tuning starts again from the new checkpoint.
+    let sim = dir.path().join("runs/sim-ar-a3c-seed1");
+    std::fs::remove_dir_all(&sim).unwrap();
+    rig_stage(&s, &stop).unwrap();
+    let origin: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("runs/ft-ar-a3c-seed1/origin.json")).unwrap(),
+    )
+    .unwrap();
+    let ckpt = std::fs::read(sim.join("checkpoint.safetensors")).unwrap();
+    assert_eq!(
+        origin["checkpoint_sha256"].as_str().unwrap(),
+        ara3c::run::policy::sha256_hex(&ckpt)
+    );
+}
