@@ -695,7 +695,7 @@ fn write_report(
     let mut charts = vec![
         Chart {
             title: format!(
-                "transfer: 0 pendulum-v0, 1 {RIG} zero-shot, 2 fine-tuned {}, 3 scratch {}",
+                "transfer (mean, 95% CI across seeds): 0 = on pendulum-v0, 1 = {RIG} zero-shot, 2 = fine-tuned {} episodes, 3 = from scratch {}",
                 s.rig_episodes, s.rig_episodes
             ),
             x_label: "stage".into(),
@@ -717,7 +717,7 @@ fn write_report(
             series: hit,
         });
     }
-    plot::grid_charts(&s.out.join("rig-transfer.png"), &charts, 1)?;
+    plot::stacked_charts(&s.out.join("rig-transfer.png"), &charts)?;
     let _ = writeln!(r, "![transfer, clog, impact](rig-transfer.png)\n");
 
     let _ = writeln!(
