@@ -490,16 +490,14 @@ impl Env for RigEnv {
         }
         // No local e-stop check here: a stop cleared by another client may not have reached
         // this connection yet, and the rig itself refuses a reset while it is stopped.
-        let before = self.cooldowns().0;
         let (success, message, last) = self.call_reset()?;
         let (success, message, last) = if !success && self.rig_state() == Some(RigState::Cooling) {
             // A thermal pause is not a failure: wait it out, then reset again.
             self.wait_cooling()?;
             self.call_reset()?
         } else {
-            if self.cooldowns().0 > before {
-                eprintln!("rig {}: {message}", self.url.ws);
-            }
+            // A pause that passed in the rig's own time (a lock-step twin) cost no waiting:
+            // counted in `cooldowns`, not printed.
             (success, message, last)
         };
         if !success {
