@@ -1,7 +1,10 @@
 //! The rig over rosbridge: the client env against the twin is the model stepped with the same
 //! currents, the twin's safety layer holds against a misbehaving client (watchdog, clamp,
-//! overspeed, NaN and malformed commands, emergency stop), and a killed or stalled rig is an
-//! `EnvError::Connection` that the next reset recovers from.
+//! overspeed, NaN and malformed commands, emergency stop), a spent thermal budget pauses the
+//! rig behind the contract (real time: resets refused and motors off until the cool-down is
+//! over; lock-step: the pause passes in simulated time) while the client and the trainer wait
+//! through it, and a killed or stalled rig is an `EnvError::Connection` that the next reset
+//! recovers from.
 
 mod common;
 
