@@ -592,6 +592,67 @@ fn row_forward_then_cached_update_equals_batch_update_at() {
     }
 }
 
+/// Acting on several observations at once (a worker with several environments) fills the
+/// same rows, bit for bit, as acting on them one by one; the rows outside the block are left
+/// alone.
+#[test]
+fn acting_on_a_block_of_rows_equals_row_by_row() {
+    every_level(acting_on_a_block_of_rows_equals_row_by_row_at);
+}
+
+fn acting_on_a_block_of_rows_equals_row_by_row_at() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    for hidden in [vec![200], vec![7, 5], vec![]] {
+        let actor = GaussianActor::new(3, 2, &hidden, Activation::Relu6, 2.0);
+        let params: Vec<f32> = actor.mlp.init_params(&mut rng, 0.3);
+        let n = 12;
+        let obs: Vec<f32> = (0..n * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut by_row = Workspace::new(&actor.mlp);
+        by_row.set_batch(&actor.mlp, n);
+        let (mut mu_r, mut sigma_r) = (vec![0.0f32; 2 * n], vec![0.0f32; 2 * n]);
+        for i in 0..n {
+            actor.act_row(
+                &params,
+                &obs[i * 3..i * 3 + 3],
+                i,
+                &mut by_row,
+                &mut mu_r[2 * i..2 * i + 2],
+                &mut sigma_r[2 * i..2 * i + 2],
+            );
+        }
+        // Blocks of 1, 4 and 7 rows.
+        let mut blocks = Workspace::new(&actor.mlp);
+        blocks.set_batch(&actor.mlp, n);
+        let (mut mu_b, mut sigma_b) = (vec![0.0f32; 2 * n], vec![0.0f32; 2 * n]);
+        for (first, m) in [(0, 1), (1, 4), (5, 7)] {
+            actor.act_rows(
+                &params,
+                &obs[first * 3..(first + m) * 3],
+                first,
+                m,
+                &mut blocks,
+                &mut mu_b[2 * first..2 * (first + m)],
+                &mut sigma_b[2 * first..2 * (first + m)],
+            );
+        }
+        assert_eq!((&mu_b, &sigma_b), (&mu_r, &sigma_r), "{hidden:?}");
+        for head in 0..2 {
+            assert_eq!(blocks.head(head), by_row.head(head));
+        }
+        for l in 0..hidden.len() {
+            assert_eq!(blocks.activation_output(l), by_row.activation_output(l));
+        }
+        // A block leaves the other rows as they were.
+        let before = blocks.head(0).to_vec();
+        let other: Vec<f32> = (0..2 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (mut mu2, mut sigma2) = ([0.0f32; 4], [0.0f32; 4]);
+        actor.act_rows(&params, &other, 3, 2, &mut blocks, &mut mu2, &mut sigma2);
+        assert_eq!(blocks.head(0)[..6], before[..6]);
+        assert_eq!(blocks.head(0)[10..], before[10..]);
+        assert_ne!(blocks.head(0)[6..10], before[6..10]);
+    }
+}
+
 #[test]
 fn fused_rmsprop_step_equals_step_then_copy() {
     every_level(fused_rmsprop_step_equals_step_then_copy_at);

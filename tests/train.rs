@@ -357,3 +357,179 @@ fn adversary_learns_to_hurt() {
         clean.stats.mean
     );
 }
+
+/// The tensors' checksum (`tensors_sha256`) of a run's policy.
+fn tensors_sha256(dir: &Path) -> String {
+    policy::load_policy(dir).unwrap().metadata["tensors_sha256"].clone()
+}
+
+/// `envs_per_worker = 1` (the default) is the worker as it was before several environments
+/// per worker existed, bit for bit. The checksums were recorded with the build before that
+/// change (commit beb2acb, `ARA3C_KERNELS=portable ara3c train --episodes 30 --workers 1
+/// --seed 7 …`): the robust default preset (AR-A3C, adaptive difficulty) and A3C with
+/// t_max = 7. The exact kernels give the same bytes on every x86-64 CPU (docs/performance.md);
+/// the fused `fma` level is only deterministic per build, so it cannot be golden.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn one_env_per_worker_trains_the_weights_of_the_previous_worker() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases: [(&[&str], &str); 2] = [
+        (
+            &[],
+            "c557bcad2a1e8137a3c929a5ff6e36fc4b7e83058d0f6be2c12315d9aa626a05",
+        ),
+        (
+            &["--algo", "a3c", "--t-max", "7"],
+            "5f24f773d5c78cd256779f21411dd61e6932d2293ab784aade66026e0cef6e1b",
+        ),
+    ];
+    for (i, (extra, golden)) in cases.iter().enumerate() {
+        let dir = tmp.path().join(format!("run{i}"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_ara3c"))
+            .env("ARA3C_KERNELS", "portable")
+            .args(["train", "--episodes", "30", "--workers", "1", "--seed", "7"])
+            .args(["--envs-per-worker", "1", "--quiet", "--out"])
+            .arg(&dir)
+            .args(*extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(tensors_sha256(&dir), *golden, "{extra:?}");
+    }
+}
+
+/// Several environments per worker: one worker is still deterministic, each finished
+/// episode is booked once, the learning differs from one environment's (fewer, larger
+/// updates), and it still finds the bandit's known optimum, with and without an adversary.
+#[test]
+fn several_envs_per_worker_are_deterministic_and_learn() {
+    let tmp = tempfile::tempdir().unwrap();
+    // As converges_on_a_problem_with_a_known_optimum; 4 environments make each update 4
+    // samples, so a quarter of the updates: 40 000 episodes give 10 000 updates, and a higher
+    // actor rate. Measured over seeds 0–5 (A3C and AR-A3C): |μ − target| ≤ 0.05.
+    let base = TrainConfig {
+        env: "bandit".into(),
+        episodes: 40_000,
+        t_max: 1,
+        actor_lr: 2e-3,
+        reward_offset: 0.0,
+        reward_scale: 1.0,
+        workers: 1,
+        envs_per_worker: 4,
+        ..defaults()
+    };
+    for (name, cfg) in [
+        (
+            "a3c",
+            TrainConfig {
+                algo: Algo::A3c,
+                ..base.clone()
+            },
+        ),
+        (
+            "ar-a3c",
+            TrainConfig {
+                difficulty: 0.1,
+                ..base.clone()
+            },
+        ),
+    ] {
+        let (a, b, one) = (
+            tmp.path().join(format!("{name}-a")),
+            tmp.path().join(format!("{name}-b")),
+            tmp.path().join(format!("{name}-one")),
+        );
+        let s = train(&cfg, &a);
+        assert_eq!(s.episodes_finished, 40_000);
+        train(&cfg, &b);
+        assert_eq!(
+            tensors_sha256(&a),
+            tensors_sha256(&b),
+            "{name}: not deterministic"
+        );
+        assert_eq!(progress_without_wall(&a), progress_without_wall(&b));
+        let episodes: Vec<usize> = progress_without_wall(&a)[1..]
+            .iter()
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        let mut sorted = episodes.clone();
+        sorted.sort();
+        assert_eq!(
+            sorted,
+            (0..40_000).collect::<Vec<_>>(),
+            "{name}: each episode once"
+        );
+        train(
+            &TrainConfig {
+                envs_per_worker: 1,
+                episodes: 200,
+                ..cfg.clone()
+            },
+            &one,
+        );
+        let four = tmp.path().join(format!("{name}-four"));
+        train(
+            &TrainConfig {
+                episodes: 200,
+                ..cfg.clone()
+            },
+            &four,
+        );
+        assert_ne!(
+            tensors_sha256(&one),
+            tensors_sha256(&four),
+            "{name}: k ignored"
+        );
+        let mu = bandit_mu(&a);
+        assert!(
+            (mu - TARGET).abs() < 0.1,
+            "{name}: mu = {mu}, best action {TARGET}"
+        );
+    }
+}
+
+/// A periodic checkpoint of a run with several environments per worker is taken while other
+/// episodes are in play; resumed, it gives a complete run whose every episode from the
+/// checkpoint on is played (again) and booked once.
+#[test]
+fn a_run_with_several_envs_per_worker_resumes_from_a_checkpoint() {
+    use ara3c::algo::{self, Event};
+    let cfg = TrainConfig {
+        envs_per_worker: 3,
+        checkpoint_every: 4,
+        ..small(6)
+    };
+    let spec = ara3c::env::registry::spec(&cfg.env, &cfg.physics).unwrap();
+    let run = |state| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let state = algo::train(&cfg, state, &AtomicBool::new(false), tx).unwrap();
+        let (mut episodes, mut checkpoints) = (vec![], vec![]);
+        for e in rx {
+            match e {
+                Event::Episode(r) => episodes.push(r.episode),
+                Event::Checkpoint(s) => checkpoints.push(*s),
+                _ => {}
+            }
+        }
+        (state, episodes, checkpoints)
+    };
+    let (whole, episodes, checkpoints) = run(algo::initial_state(&cfg, &spec));
+    assert_eq!((whole.next_episode, whole.global_steps), (30, 30 * 200));
+    assert_eq!(episodes.len(), 30);
+    let mid = checkpoints[0].clone();
+    assert!(mid.next_episode > 0 && mid.next_episode < 30);
+    let (resumed, episodes, _) = run(mid.clone());
+    let mut episodes = episodes;
+    episodes.sort();
+    assert_eq!(episodes, (mid.next_episode..30).collect::<Vec<_>>());
+    let replayed = (30 - mid.next_episode) as u64 * 200;
+    assert_eq!(
+        (resumed.next_episode, resumed.global_steps),
+        (30, mid.global_steps + replayed)
+    );
+    assert_ne!(resumed.agents, mid.agents, "the resumed run learned");
+}

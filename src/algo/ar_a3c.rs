@@ -123,7 +123,8 @@ struct Learner {
     bootstrap_ws: Workspace<f32>,
     /// Rows of the current batch.
     rows: usize,
-    t_max: usize,
+    /// Rows of a full batch: t_max steps of each of the worker's environments.
+    full: usize,
     actor_grads: Vec<f32>,
     critic_grads: Vec<f32>,
     returns: Vec<f32>,
@@ -131,6 +132,7 @@ struct Learner {
     advantages: Vec<f32>,
     /// Actions taken in the current batch (normalised for the adversary).
     actions: Vec<f32>,
+    /// μ and σ of the last acting pass, `[environments][action_dim]`.
     mu: Vec<f32>,
     sigma: Vec<f32>,
     /// Bound of the sampled action (±bound); the adversary samples in [−1, 1].
@@ -142,24 +144,25 @@ struct Learner {
 impl Learner {
     fn new(nets: AgentNets, global: &GlobalAgent, cfg: &TrainConfig) -> Self {
         let dim = nets.actor.action_dim;
+        let (k, full) = (cfg.envs_per_worker, cfg.t_max * cfg.envs_per_worker);
         Learner {
             actor_ws: {
                 let mut ws = Workspace::new(&nets.actor.mlp);
-                ws.set_batch(&nets.actor.mlp, cfg.t_max);
+                ws.set_batch(&nets.actor.mlp, full);
                 ws
             },
             critic_ws: Workspace::new(&nets.critic.mlp),
             bootstrap_ws: Workspace::new(&nets.critic.mlp),
             rows: 0,
-            t_max: cfg.t_max,
+            full,
             actor_grads: vec![0.0; global.params.actor.len()],
             critic_grads: vec![0.0; global.params.critic.len()],
-            returns: Vec::with_capacity(cfg.t_max),
-            values: Vec::with_capacity(cfg.t_max),
-            advantages: Vec::with_capacity(cfg.t_max),
-            actions: Vec::with_capacity(cfg.t_max * dim),
-            mu: vec![0.0; dim],
-            sigma: vec![0.0; dim],
+            returns: Vec::with_capacity(full),
+            values: Vec::with_capacity(full),
+            advantages: Vec::with_capacity(full),
+            actions: Vec::with_capacity(full * dim),
+            mu: vec![0.0; k * dim],
+            sigma: vec![0.0; k * dim],
             bound: nets.actor.bound as f32,
             stats: LearnStats::default(),
             local: global.params.clone(),
@@ -167,25 +170,41 @@ impl Learner {
         }
     }
 
-    /// Samples an action a ~ N(μ, σ), clipped to the bound (as the original code did), or plays μ
-    /// when `rng` is None; appends it to the batch and writes it to `out` (in the agent's units).
-    fn act(&mut self, obs: &[f32], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
-        if self.rows == self.actor_ws.batch_size() {
+    /// The acting pass on `m` observations (`[m][obs_dim]`, one per environment): μ and σ of
+    /// each, their rows appended to the batch. With one environment this is the vector
+    /// product of the paper's worker; with several, one small matrix product per layer.
+    fn forward(&mut self, obs: &[f32], m: usize) {
+        if self.rows + m > self.actor_ws.batch_size() {
             // Only after a short last batch shrank the workspace.
             self.actor_ws
-                .set_batch(&self.nets.actor.mlp, self.t_max.max(self.rows + 1));
+                .set_batch(&self.nets.actor.mlp, self.full.max(self.rows + m));
         }
-        self.nets.actor.act_row(
+        self.nets.actor.act_rows(
             &self.local.actor,
             obs,
             self.rows,
+            m,
             &mut self.actor_ws,
             &mut self.mu,
             &mut self.sigma,
         );
-        self.rows += 1;
+        self.rows += m;
+    }
+
+    /// Samples the action of environment `i` of the last [`Learner::forward`], a ~ N(μ, σ),
+    /// clipped to the bound (as the original code did), or plays μ when `rng` is None; appends
+    /// it to the batch and writes it to `out` (in the agent's units). Call it for the
+    /// environments in order.
+    fn sample(&mut self, i: usize, rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
+        let d = self.nets.actor.action_dim;
         let first = self.actions.len();
-        sample_actions(&self.mu, &self.sigma, self.bound, rng, &mut self.actions);
+        sample_actions(
+            &self.mu[i * d..(i + 1) * d],
+            &self.sigma[i * d..(i + 1) * d],
+            self.bound,
+            rng,
+            &mut self.actions,
+        );
         for (o, &a) in out.iter_mut().zip(&self.actions[first..]) {
             *o = a as f64;
         }
@@ -197,33 +216,99 @@ impl Learner {
         self.rows = 0;
     }
 
-    /// One A3C update from a batch: n-step returns, advantages, gradients of both losses,
-    /// RMSProp on the global agent, then the global weights copied back. `lr_scale` (the
-    /// learning-rate schedule's factor for this batch's episode) sets the shared optimisers'
-    /// rates under the lock; None leaves them as configured.
+    /// One A3C update from the batch acted on: n-step returns, advantages, gradients of both
+    /// losses, RMSProp on the global agent, then the global weights copied back.
+    ///
+    /// The batch holds `m` environments' steps, row `t·m + i` being step t of environment i
+    /// (`obs`, `rewards`); environment i's return is bootstrapped with V(`next_obs[i]`) when
+    /// `bootstrap[i]`, else from 0. `lr_scale` (the learning-rate schedule's factor for this
+    /// batch) sets the shared optimisers' rates under the lock; None leaves them as configured.
     fn update(
         &mut self,
-        obs: &[f32],
-        rewards: &[f32],
-        bootstrap: Option<&[f32]>,
+        batch: &Batch<'_>,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
         global: &Mutex<GlobalAgent>,
     ) -> Result<()> {
-        let n = rewards.len();
-        let gamma = cfg.gamma as f32;
-        let mut ret = match bootstrap {
-            Some(next) => self
-                .nets
-                .critic
-                .value(&self.local.critic, next, &mut self.bootstrap_ws),
-            None => 0.0,
+        self.learn(batch, None, cfg, lr_scale, global)
+    }
+
+    /// [`Learner::update`] from the environments `keep` of the batch only (the others' episodes
+    /// are not this agent's turn to learn): their rows are copied out and forwarded again.
+    fn update_some(
+        &mut self,
+        batch: &Batch<'_>,
+        keep: &[bool],
+        scratch: &mut Subset,
+        cfg: &TrainConfig,
+        lr_scale: Option<f64>,
+        global: &Mutex<GlobalAgent>,
+    ) -> Result<()> {
+        let (m, obs_dim) = (batch.m, batch.obs.len() / batch.rewards.len());
+        let d = self.nets.actor.action_dim;
+        scratch.clear();
+        let kept = keep.iter().filter(|&&k| k).count();
+        for (row, &r) in batch.rewards.iter().enumerate() {
+            if keep[row % m] {
+                scratch
+                    .obs
+                    .extend_from_slice(&batch.obs[row * obs_dim..(row + 1) * obs_dim]);
+                scratch.rewards.push(r);
+                scratch
+                    .actions
+                    .extend_from_slice(&self.actions[row * d..(row + 1) * d]);
+            }
+        }
+        for (i, &k) in keep.iter().enumerate() {
+            if k {
+                scratch
+                    .next_obs
+                    .extend_from_slice(&batch.next_obs[i * obs_dim..(i + 1) * obs_dim]);
+                scratch.bootstrap.push(batch.bootstrap[i]);
+            }
+        }
+        let sub = Batch {
+            obs: &scratch.obs,
+            rewards: &scratch.rewards,
+            next_obs: &scratch.next_obs,
+            bootstrap: &scratch.bootstrap,
+            m: kept,
         };
+        let actions = std::mem::take(&mut scratch.actions);
+        let r = self.learn(&sub, Some(&actions), cfg, lr_scale, global);
+        scratch.actions = actions;
+        r
+    }
+
+    /// The update on `batch`: with `actions` None from the rows cached while acting, else
+    /// from a fresh forward pass of `batch.obs` with those actions.
+    fn learn(
+        &mut self,
+        batch: &Batch<'_>,
+        actions: Option<&[f32]>,
+        cfg: &TrainConfig,
+        lr_scale: Option<f64>,
+        global: &Mutex<GlobalAgent>,
+    ) -> Result<()> {
+        let (obs, rewards, m) = (batch.obs, batch.rewards, batch.m);
+        let n = rewards.len();
+        let obs_dim = obs.len() / n;
+        let gamma = cfg.gamma as f32;
         self.returns.clear();
         self.returns.resize(n, 0.0);
-        for (r_out, &r) in self.returns.iter_mut().rev().zip(rewards.iter().rev()) {
-            ret = r + gamma * ret;
-            *r_out = ret;
+        for i in 0..m {
+            let mut ret = if batch.bootstrap[i] {
+                let next = &batch.next_obs[i * obs_dim..(i + 1) * obs_dim];
+                self.nets
+                    .critic
+                    .value(&self.local.critic, next, &mut self.bootstrap_ws)
+            } else {
+                0.0
+            };
+            for row in (i..n).step_by(m).rev() {
+                ret = rewards[row] + gamma * ret;
+                self.returns[row] = ret;
+            }
         }
         self.critic_grads.fill(0.0);
         self.values.clear();
@@ -241,19 +326,33 @@ impl Learner {
         self.advantages
             .extend(self.returns.iter().zip(&self.values).map(|(r, v)| r - v));
         self.actor_grads.fill(0.0);
-        if self.actor_ws.batch_size() != n {
-            // A short last batch: keep its rows, drop the unused ones.
-            self.actor_ws.set_batch(&self.nets.actor.mlp, n);
-        }
-        let stats = self.nets.actor.loss_and_grad_cached(
-            &self.local.actor,
-            &self.actions,
-            &self.advantages,
-            n,
-            cfg.entropy_beta as f32,
-            &mut self.actor_ws,
-            &mut self.actor_grads,
-        );
+        let stats = match actions {
+            None => {
+                if self.actor_ws.batch_size() != n {
+                    // A short last batch: keep its rows, drop the unused ones.
+                    self.actor_ws.set_batch(&self.nets.actor.mlp, n);
+                }
+                self.nets.actor.loss_and_grad_cached(
+                    &self.local.actor,
+                    &self.actions,
+                    &self.advantages,
+                    n,
+                    cfg.entropy_beta as f32,
+                    &mut self.actor_ws,
+                    &mut self.actor_grads,
+                )
+            }
+            Some(actions) => self.nets.actor.loss_and_grad(
+                &self.local.actor,
+                obs,
+                actions,
+                &self.advantages,
+                n,
+                cfg.entropy_beta as f32,
+                &mut self.actor_ws,
+                &mut self.actor_grads,
+            ),
+        };
         self.skip_batch();
         if !(critic_loss.is_finite() && stats.loss.is_finite()) {
             bail!(
@@ -485,16 +584,111 @@ impl std::fmt::Display for WorkerGaveUp {
 
 impl std::error::Error for WorkerGaveUp {}
 
+/// One batch of a worker's steps, as [`Learner::update`] reads it.
+struct Batch<'a> {
+    /// `[t·m + i][obs_dim]`: the observation acted on at step t in environment i.
+    obs: &'a [f32],
+    /// The learning rewards, in the same rows.
+    rewards: &'a [f32],
+    /// `[m][obs_dim]`: each environment's observation after the batch's last step.
+    next_obs: &'a [f32],
+    /// Whether environment i's return is bootstrapped with V(next_obs[i]).
+    bootstrap: &'a [bool],
+    /// Environments in the batch.
+    m: usize,
+}
+
+/// The rows of some of a batch's environments, copied out ([`Learner::update_some`]).
+#[derive(Default)]
+struct Subset {
+    obs: Vec<f32>,
+    rewards: Vec<f32>,
+    actions: Vec<f32>,
+    next_obs: Vec<f32>,
+    bootstrap: Vec<bool>,
+}
+
+impl Subset {
+    fn clear(&mut self) {
+        self.obs.clear();
+        self.rewards.clear();
+        self.actions.clear();
+        self.next_obs.clear();
+        self.bootstrap.clear();
+    }
+}
+
+/// One of a worker's `envs_per_worker` environments and the episode it plays: that episode's
+/// own random streams, difficulty and schedule, exactly as a worker with one environment has
+/// them.
+struct Slot<'e> {
+    env: Option<TrainingEnv<'e>>,
+    /// The episode claimed (its index and the ledger's D at the claim), None when idle.
+    episode: Option<(usize, f64)>,
+    /// Whether the episode has been reset and is being played (false: to start or replay).
+    playing: bool,
+    difficulty: f64,
+    member: usize,
+    p_learns: bool,
+    a_learns: bool,
+    lr_scale: Option<f64>,
+    adv_scale: f64,
+    ep_rng: ChaCha8Rng,
+    p_rng: ChaCha8Rng,
+    a_rng: ChaCha8Rng,
+    ret: f64,
+    steps: usize,
+    obs: Vec<f32>,
+    done: bool,
+    terminated: bool,
+}
+
+impl Slot<'_> {
+    fn idle(obs_dim: usize) -> Self {
+        let rng = || ChaCha8Rng::seed_from_u64(0);
+        Slot {
+            env: None,
+            episode: None,
+            playing: false,
+            difficulty: 0.0,
+            member: 0,
+            p_learns: false,
+            a_learns: false,
+            lr_scale: None,
+            adv_scale: 0.0,
+            ep_rng: rng(),
+            p_rng: rng(),
+            a_rng: rng(),
+            ret: 0.0,
+            steps: 0,
+            obs: Vec::with_capacity(obs_dim),
+            done: false,
+            terminated: false,
+        }
+    }
+}
+
 /// One worker: claims episodes until the run is done, acting and learning.
+///
+/// With `envs_per_worker = k` the worker plays k episodes at once, one per environment, each
+/// with its own claimed index, random streams, difficulty and schedule. Every step it acts on
+/// the k observations in one pass per agent ([`Learner::forward`]); every `t_max` steps, or
+/// when any of its episodes ends, it updates each agent once from all the environments' steps
+/// since the last update (up to k·t_max samples, each environment's n-step return
+/// bootstrapped on its own). The batch's learning-rate factor is that of its earliest
+/// episode; an agent learns from the environments whose episode is its turn to learn (all of
+/// them, or, at a turn of the alternating schedule, some: then their rows alone). An episode
+/// that ends is booked as one episode and its environment claims the next. With k = 1 this
+/// is the paper's worker, bit for bit.
 ///
 /// Fault tolerance: an episode whose environment loses its connection is discarded (the batch
 /// in progress is never learned from, the episode is never booked), and after a backoff the
-/// worker replays the same episode index from a fresh reset, which reconnects. Batches of that
-/// episode already applied before the failure stay applied: they were real transitions of the
-/// policy, and the global network has moved on with other workers' updates since.
+/// worker replays the same episode index from a fresh reset, which reconnects; with k
+/// environments, all k episodes in progress are replayed. Batches of those episodes already
+/// applied before the failure stay applied: they were real transitions of the policy, and the
+/// global network has moved on with other workers' updates since.
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Result<()> {
     let cfg = shared.cfg;
-    let mut envs: Option<TrainingEnv> = None;
     let global = &shared.global;
     let mut protagonist = Learner::new(
         global.protagonist_nets.clone(),
@@ -502,134 +696,172 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
         cfg,
     );
     // One adversary learner whatever the population: a population member's weights are
-    // pulled into it when the member is drawn.
+    // pulled into it when the member is drawn (one environment per worker only: validated).
     let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
         (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), &*lock(a)?, cfg)),
         _ => None,
     };
     let robust = cfg.action_robust;
     let adaptive = is_adaptive(cfg);
-    let obs_dim = spec.obs_dim;
-    let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * obs_dim);
-    let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max);
-    let mut obs: Vec<f32> = Vec::with_capacity(obs_dim);
-    let mut next_obs: Vec<f32> = Vec::with_capacity(obs_dim);
-    let mut a_p = vec![0.0f64; spec.action_dim];
+    let k = cfg.envs_per_worker;
+    let (obs_dim, p_dim) = (spec.obs_dim, spec.action_dim);
     let adv_dim = global
         .adversary_nets
         .as_ref()
         .map_or(spec.adversary_dim, |n| n.actor.action_dim);
-    let mut a_a = vec![0.0f64; adv_dim];
+    let mut slots: Vec<Slot> = (0..k).map(|_| Slot::idle(obs_dim)).collect();
+    // The environments in play this batch (indices into `slots`), and per batch row buffers.
+    let mut active: Vec<usize> = Vec::with_capacity(k);
+    let mut act_obs: Vec<f32> = Vec::with_capacity(k * obs_dim);
+    let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * k * obs_dim);
+    let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max * k);
+    let mut next_obs: Vec<f32> = Vec::with_capacity(k * obs_dim);
+    let mut bootstrap: Vec<bool> = Vec::with_capacity(k);
+    let mut keep: Vec<bool> = Vec::with_capacity(k);
+    let mut subset = Subset::default();
+    let mut a_p = vec![0.0f64; k * p_dim];
+    let mut a_a = vec![0.0f64; k * adv_dim];
     let mut a_env = vec![0.0f64; spec.adversary_dim];
     // The applied action under action-robust training.
-    let mut a_mix = vec![0.0f64; spec.action_dim];
-    // The episode being replayed after a failure, and this worker's failures in a row.
-    let mut retry: Option<(usize, f64)> = None;
+    let mut a_mix = vec![0.0f64; p_dim];
+    let mut claiming = true;
+    // This worker's failures in a row.
     let mut failures = 0usize;
 
-    while let Some((episode, ledger_d)) = retry.take().or_else(|| shared.claim_episode()) {
-        let difficulty = if adaptive && episode >= cfg.adversary_start {
-            ledger_d
-        } else {
-            difficulty_at(cfg, episode)
-        };
-        let mut ep_rng = episode_rng(cfg.seed, episode as u64, EPISODE_STREAM);
-        let member = draw_adversary(cfg, &mut ep_rng);
-        let adv_global = global.adversaries.get(member);
-        if let (Some(adv), Some(g), true) = (adversary.as_mut(), adv_global, population(cfg) > 1) {
-            adv.pull(g)?;
-        }
-        let (p_learns, a_learns) = learners_at(cfg, episode);
-        let (mut ret, mut steps) = (0.0f64, 0usize);
-        let played: Result<(), String> = 'episode: {
-            let envs = match envs.as_mut() {
-                Some(e) => e,
-                None => envs.insert(env_call!('episode, TrainingEnv::new(cfg, make))),
-            };
-            let env = env_call!('episode, envs.for_episode(cfg, &mut ep_rng));
-            env_call!('episode, env.set_difficulty(difficulty));
-            let adv_scale = env.spec().adversary_bound;
-            let lr_scale = lr_scale_at(cfg, episode);
-            let mut reset_rng = episode_rng(cfg.seed, episode as u64, 0);
-            let mut p_rng = episode_rng(cfg.seed, episode as u64, 1);
-            let mut a_rng = episode_rng(cfg.seed, episode as u64, 2);
-            obs.clear();
-            f32_into(
-                env_call!('episode, env.reset(Some(reset_rng.random()))),
-                &mut obs,
-            );
+    loop {
+        // The environment whose call failed, for the failure's report.
+        let mut at = 0usize;
+        let played: Result<(), String> = 'batch: {
+            // Every idle environment claims an episode; every episode not yet played starts.
+            for (i, slot) in slots.iter_mut().enumerate() {
+                if slot.episode.is_none() && claiming {
+                    slot.episode = shared.claim_episode();
+                    claiming = slot.episode.is_some();
+                    slot.playing = false;
+                }
+                let Some((episode, ledger_d)) = slot.episode else {
+                    continue;
+                };
+                if slot.playing {
+                    continue;
+                }
+                at = i;
+                slot.difficulty = if adaptive && episode >= cfg.adversary_start {
+                    ledger_d
+                } else {
+                    difficulty_at(cfg, episode)
+                };
+                slot.ep_rng = episode_rng(cfg.seed, episode as u64, EPISODE_STREAM);
+                slot.member = draw_adversary(cfg, &mut slot.ep_rng);
+                let adv_global = global.adversaries.get(slot.member);
+                if let (Some(adv), Some(g), true) =
+                    (adversary.as_mut(), adv_global, population(cfg) > 1)
+                {
+                    adv.pull(g)?;
+                }
+                (slot.p_learns, slot.a_learns) = learners_at(cfg, episode);
+                (slot.ret, slot.steps) = (0.0, 0);
+                (slot.done, slot.terminated) = (false, false);
+                let envs = match slot.env.as_mut() {
+                    Some(e) => e,
+                    None => slot
+                        .env
+                        .insert(env_call!('batch, TrainingEnv::new(cfg, make))),
+                };
+                let env = env_call!('batch, envs.for_episode(cfg, &mut slot.ep_rng));
+                env_call!('batch, env.set_difficulty(slot.difficulty));
+                slot.adv_scale = env.spec().adversary_bound;
+                slot.lr_scale = lr_scale_at(cfg, episode);
+                let mut reset_rng = episode_rng(cfg.seed, episode as u64, 0);
+                slot.p_rng = episode_rng(cfg.seed, episode as u64, 1);
+                slot.a_rng = episode_rng(cfg.seed, episode as u64, 2);
+                slot.obs.clear();
+                f32_into(
+                    env_call!('batch, env.reset(Some(reset_rng.random()))),
+                    &mut slot.obs,
+                );
+                slot.playing = true;
+            }
+            active.clear();
+            active.extend((0..k).filter(|&i| slots[i].playing));
+            if active.is_empty() {
+                break 'batch Ok(());
+            }
+            let m = active.len();
+            // Step every environment until an update is due.
+            let mut ticks = 0;
             loop {
-                let p_rng = (!cfg.freeze_protagonist).then_some(&mut p_rng);
-                protagonist.act(&obs, p_rng, &mut a_p);
-                let (applied, adv_action): (&[f64], &[f64]) = match adversary.as_mut() {
-                    Some(adv) => {
-                        adv.act(&obs, Some(&mut a_rng), &mut a_a);
-                        if robust == ActionRobust::None {
-                            for (e, &a) in a_env.iter_mut().zip(&a_a) {
-                                *e = a * adv_scale;
+                act_obs.clear();
+                for &i in &active {
+                    act_obs.extend_from_slice(&slots[i].obs);
+                }
+                protagonist.forward(&act_obs, m);
+                for (j, &i) in active.iter().enumerate() {
+                    let rng = (!cfg.freeze_protagonist).then_some(&mut slots[i].p_rng);
+                    protagonist.sample(j, rng, &mut a_p[j * p_dim..(j + 1) * p_dim]);
+                }
+                if let Some(adv) = adversary.as_mut() {
+                    adv.forward(&act_obs, m);
+                    for (j, &i) in active.iter().enumerate() {
+                        let out = &mut a_a[j * adv_dim..(j + 1) * adv_dim];
+                        adv.sample(j, Some(&mut slots[i].a_rng), out);
+                    }
+                }
+                next_obs.clear();
+                for (j, &i) in active.iter().enumerate() {
+                    at = i;
+                    let slot = &mut slots[i];
+                    let a_p = &a_p[j * p_dim..(j + 1) * p_dim];
+                    let a_a = &a_a[j * adv_dim..(j + 1) * adv_dim];
+                    let (applied, adv_action): (&[f64], &[f64]) = match adversary {
+                        Some(_) if robust == ActionRobust::None => {
+                            for (e, &a) in a_env.iter_mut().zip(a_a) {
+                                *e = a * slot.adv_scale;
                             }
-                            (&a_p, &a_env)
-                        } else {
-                            robust_action(robust, cfg.alpha, &a_p, &a_a, &mut ep_rng, &mut a_mix);
+                            (a_p, &a_env)
+                        }
+                        Some(_) => {
+                            let (alpha, rng) = (cfg.alpha, &mut slot.ep_rng);
+                            robust_action(robust, alpha, a_p, a_a, rng, &mut a_mix);
                             (&a_mix, &[])
                         }
-                    }
-                    None => (&a_p, &[]),
-                };
-                let step = env_call!('episode, env.step(applied, adv_action));
-                let (done, terminated) = (step.terminated || step.truncated, step.terminated);
-                ret += step.reward;
-                steps += 1;
-                batch_obs.extend_from_slice(&obs);
-                rewards.push(cfg.scale_reward(step.reward) as f32);
-                next_obs.clear();
-                f32_into(step.obs, &mut next_obs);
-                if rewards.len() >= cfg.t_max || done {
-                    let bootstrap =
-                        if terminated || (done && cfg.truncation == Truncation::Terminal) {
-                            None
-                        } else {
-                            Some(next_obs.as_slice())
-                        };
-                    if p_learns {
-                        protagonist.update(
-                            &batch_obs,
-                            &rewards,
-                            bootstrap,
-                            cfg,
-                            lr_scale,
-                            &shared.global.protagonist,
-                        )?;
-                    } else {
-                        protagonist.skip_batch();
-                    }
-                    if let (Some(adv), Some(global)) = (adversary.as_mut(), adv_global) {
-                        if a_learns {
-                            for r in &mut rewards {
-                                *r = -*r;
-                            }
-                            adv.update(&batch_obs, &rewards, bootstrap, cfg, lr_scale, global)?;
-                        } else {
-                            adv.skip_batch();
-                        }
-                    }
-                    batch_obs.clear();
-                    rewards.clear();
+                        None => (a_p, &[]),
+                    };
+                    let env = slot
+                        .env
+                        .as_mut()
+                        .expect("a playing slot has its environment");
+                    let step = env_call!('batch, env.current().step(applied, adv_action));
+                    slot.done = step.terminated || step.truncated;
+                    slot.terminated = step.terminated;
+                    slot.ret += step.reward;
+                    slot.steps += 1;
+                    rewards.push(cfg.scale_reward(step.reward) as f32);
+                    f32_into(step.obs, &mut next_obs);
                 }
-                std::mem::swap(&mut obs, &mut next_obs);
-                if done {
-                    break 'episode Ok(());
+                batch_obs.extend_from_slice(&act_obs);
+                ticks += 1;
+                if ticks >= cfg.t_max || active.iter().any(|&i| slots[i].done) {
+                    break;
+                }
+                for (j, &i) in active.iter().enumerate() {
+                    let o = &mut slots[i].obs;
+                    o.clear();
+                    o.extend_from_slice(&next_obs[j * obs_dim..(j + 1) * obs_dim]);
                 }
             }
+            Ok(())
         };
         if let Err(error) = played {
-            // Discard the episode: the batch in progress is never learned from, and the local
-            // copies restart from the global network.
+            // Discard the episodes in play: the batch in progress is never learned from, and
+            // the local copies restart from the global network.
             protagonist.skip_batch();
             batch_obs.clear();
             rewards.clear();
             protagonist.pull(&shared.global.protagonist)?;
-            if let (Some(adv), Some(global)) = (adversary.as_mut(), adv_global) {
+            if let (Some(adv), Some(global)) =
+                (adversary.as_mut(), global.adversaries.get(slots[at].member))
+            {
                 adv.skip_batch();
                 adv.pull(global)?;
             }
@@ -645,42 +877,131 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
             let backoff = env_backoff(failures);
             let _ = shared.events.send(Event::EnvFailure(EnvFailure {
                 worker: id,
-                episode,
-                steps_discarded: steps,
+                episode: slots[at].episode.map_or(0, |e| e.0),
+                steps_discarded: slots[at].steps,
                 consecutive: failures,
                 max: cfg.max_env_failures,
                 backoff,
                 error,
             }));
             if !shared.wait(backoff) {
-                // Asked to stop (or another worker failed) while waiting: the episode stays
-                // unfinished, so the watermark, and any checkpoint, stays below it.
+                // Asked to stop (or another worker failed) while waiting: the episodes stay
+                // unfinished, so the watermark, and any checkpoint, stays below them.
                 break;
             }
-            retry = Some((episode, ledger_d));
+            for slot in &mut slots {
+                slot.playing = false;
+            }
             continue;
         }
-        failures = 0;
-        // The agent that did not learn in this episode may have been updated by other workers.
-        if !p_learns {
-            protagonist.pull(&shared.global.protagonist)?;
+        if active.is_empty() {
+            break;
         }
-        if let (Some(adv), Some(global), false) = (adversary.as_mut(), adv_global, a_learns) {
-            adv.pull(global)?;
+        // The update: each agent once, from the environments whose episode lets it learn.
+        let m = active.len();
+        bootstrap.clear();
+        bootstrap.extend(active.iter().map(|&i| {
+            let s = &slots[i];
+            !(s.terminated || (s.done && cfg.truncation == Truncation::Terminal))
+        }));
+        let first_episode = |learns: &dyn Fn(&Slot) -> bool| {
+            active
+                .iter()
+                .filter(|&&i| learns(&slots[i]))
+                .min_by_key(|&&i| slots[i].episode.map(|e| e.0))
+                .copied()
+        };
+        keep.clear();
+        keep.extend(active.iter().map(|&i| slots[i].p_learns));
+        if let Some(f) = first_episode(&|s| s.p_learns) {
+            let batch = Batch {
+                obs: &batch_obs,
+                rewards: &rewards,
+                next_obs: &next_obs,
+                bootstrap: &bootstrap,
+                m,
+            };
+            let (lr, g) = (slots[f].lr_scale, &shared.global.protagonist);
+            if keep.iter().all(|&k| k) {
+                protagonist.update(&batch, cfg, lr, g)?;
+            } else {
+                protagonist.update_some(&batch, &keep, &mut subset, cfg, lr, g)?;
+            }
+        } else {
+            protagonist.skip_batch();
         }
-        shared.finish_episode(EpisodeRecord {
-            episode,
-            global_steps: 0,
-            wall_seconds: 0.0,
-            worker: id,
-            steps,
-            protagonist_return: ret,
-            adversary_return: adversary.as_ref().map(|_| -ret),
-            moving_average: 0.0,
-            difficulty,
-            protagonist_learning: protagonist.take_stats(),
-            adversary_learning: adversary.as_mut().and_then(Learner::take_stats),
-        })?;
+        let adv_global = global.adversaries.get(slots[active[0]].member);
+        if let (Some(adv), Some(g)) = (adversary.as_mut(), adv_global) {
+            keep.clear();
+            keep.extend(active.iter().map(|&i| slots[i].a_learns));
+            if let Some(f) = first_episode(&|s| s.a_learns) {
+                for r in &mut rewards {
+                    *r = -*r;
+                }
+                let batch = Batch {
+                    obs: &batch_obs,
+                    rewards: &rewards,
+                    next_obs: &next_obs,
+                    bootstrap: &bootstrap,
+                    m,
+                };
+                let lr = slots[f].lr_scale;
+                if keep.iter().all(|&k| k) {
+                    adv.update(&batch, cfg, lr, g)?;
+                } else {
+                    adv.update_some(&batch, &keep, &mut subset, cfg, lr, g)?;
+                }
+            } else {
+                adv.skip_batch();
+            }
+        }
+        batch_obs.clear();
+        rewards.clear();
+        // Book the episodes that ended; the others go on from their next observation.
+        let mut stats: Option<(Option<LearnStats>, Option<LearnStats>)> = None;
+        for (j, &i) in active.iter().enumerate() {
+            let slot = &mut slots[i];
+            if !slot.done {
+                slot.obs.clear();
+                slot.obs
+                    .extend_from_slice(&next_obs[j * obs_dim..(j + 1) * obs_dim]);
+                continue;
+            }
+            failures = 0;
+            let (episode, _) = slot.episode.take().expect("a playing slot has an episode");
+            slot.playing = false;
+            // The agent that did not learn in this episode may have been updated by other
+            // workers.
+            if !slot.p_learns {
+                protagonist.pull(&shared.global.protagonist)?;
+            }
+            let adv_global = global.adversaries.get(slot.member);
+            if let (Some(adv), Some(global), false) =
+                (adversary.as_mut(), adv_global, slot.a_learns)
+            {
+                adv.pull(global)?;
+            }
+            // Episodes that end together share the updates since the last one ended.
+            let (p_stats, a_stats) = *stats.get_or_insert_with(|| {
+                (
+                    protagonist.take_stats(),
+                    adversary.as_mut().and_then(Learner::take_stats),
+                )
+            });
+            shared.finish_episode(EpisodeRecord {
+                episode,
+                global_steps: 0,
+                wall_seconds: 0.0,
+                worker: id,
+                steps: slot.steps,
+                protagonist_return: slot.ret,
+                adversary_return: adversary.as_ref().map(|_| -slot.ret),
+                moving_average: 0.0,
+                difficulty: slot.difficulty,
+                protagonist_learning: p_stats,
+                adversary_learning: a_stats,
+            })?;
+        }
     }
     Ok(())
 }
@@ -952,6 +1273,94 @@ mod tests {
             r.wall_seconds = 0.0;
         }
         records
+    }
+
+    /// At a turn of the alternating schedule an agent learns from some of a batch's
+    /// environments only: that update equals, bit for bit, one from a batch of those
+    /// environments alone.
+    #[test]
+    fn an_update_from_some_environments_equals_one_from_them_alone() {
+        let cfg = TrainConfig {
+            envs_per_worker: 3,
+            t_max: 4,
+            ..TrainConfig::default()
+        };
+        let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+        let nets = AgentNets::protagonist(&cfg, &spec);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let global = GlobalAgent::new(&nets, &cfg, &mut rng);
+        let (ticks, od) = (4, spec.obs_dim);
+        let obs: Vec<f32> = (0..ticks * 3 * od)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let rewards: Vec<f32> = (0..ticks * 3)
+            .map(|_| rng.random_range(-1.0..0.0))
+            .collect();
+        let next: Vec<f32> = (0..3 * od).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let bootstrap = [true, false, true];
+        // Acting on every row (stochastic, so that the actions are not μ).
+        let act = |learner: &mut Learner, envs: &[usize], rng: &mut ChaCha8Rng| {
+            let mut out = vec![0.0; 1];
+            for t in 0..ticks {
+                let rows: Vec<f32> = envs
+                    .iter()
+                    .flat_map(|&i| obs[(t * 3 + i) * od..(t * 3 + i + 1) * od].to_vec())
+                    .collect();
+                learner.forward(&rows, envs.len());
+                for j in 0..envs.len() {
+                    learner.sample(j, Some(rng), &mut out);
+                }
+            }
+        };
+        // All three environments, learning from 0 and 2.
+        let some = Mutex::new(global.clone());
+        let mut learner = Learner::new(nets.clone(), &global, &cfg);
+        // The actions of environment 1 come from a stream of their own, as in a worker.
+        let mut rng_a = ChaCha8Rng::seed_from_u64(8);
+        act(&mut learner, &[0, 1, 2], &mut rng_a);
+        let kept_actions: Vec<f32> = learner
+            .actions
+            .iter()
+            .enumerate()
+            .filter(|(row, _)| row % 3 != 1)
+            .map(|(_, &a)| a)
+            .collect();
+        let batch = Batch {
+            obs: &obs,
+            rewards: &rewards,
+            next_obs: &next,
+            bootstrap: &bootstrap,
+            m: 3,
+        };
+        let mut subset = Subset::default();
+        learner
+            .update_some(&batch, &[true, false, true], &mut subset, &cfg, None, &some)
+            .unwrap();
+        // Environments 0 and 2 alone, with the same actions.
+        let alone = Mutex::new(global.clone());
+        let mut learner = Learner::new(nets, &global, &cfg);
+        act(&mut learner, &[0, 2], &mut ChaCha8Rng::seed_from_u64(1));
+        learner.actions = kept_actions;
+        let pick = |v: &[f32], w: usize| -> Vec<f32> {
+            v.chunks(w)
+                .enumerate()
+                .filter(|(row, _)| row % 3 != 1)
+                .flat_map(|(_, c)| c.to_vec())
+                .collect()
+        };
+        let (obs2, rewards2) = (pick(&obs, od), pick(&rewards, 1));
+        let next2: Vec<f32> = [&next[..od], &next[2 * od..]].concat();
+        let batch = Batch {
+            obs: &obs2,
+            rewards: &rewards2,
+            next_obs: &next2,
+            bootstrap: &[true, true],
+            m: 2,
+        };
+        learner.update(&batch, &cfg, None, &alone).unwrap();
+        let (a, b) = (some.into_inner().unwrap(), alone.into_inner().unwrap());
+        assert_eq!(a, b);
+        assert_ne!(a, global, "the update changed the weights");
     }
 
     #[test]

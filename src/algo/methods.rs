@@ -141,6 +141,11 @@ impl<'a> TrainingEnv<'a> {
         }
         Ok(self.env.as_mut())
     }
+
+    /// The environment of the episode in progress (the last [`TrainingEnv::for_episode`]).
+    pub fn current(&mut self) -> &mut dyn Env {
+        self.env.as_mut()
+    }
 }
 
 /// The action applied under action-robust training, written to `out`: PR — the adversary's

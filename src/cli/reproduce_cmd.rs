@@ -2,14 +2,13 @@
 
 use super::options::at_least_one;
 use anyhow::{anyhow, bail, Context, Result};
-use ara3c::algo::{self, agents::PROTAGONIST};
-use ara3c::env::registry;
-use ara3c::experiments::eval::{self, EvalSettings, Opponent};
+use ara3c::experiments::bench::{
+    bench_config, bench_once, median_rate, summary, BenchCase, BenchRun, BenchSettings,
+    SOLVED_RETURN, SOLVE_EPISODES,
+};
 use ara3c::experiments::reproduce::{self, ReproduceSettings, StudySettings};
 use ara3c::nn;
-use ara3c::run::config::{Algo, TrainConfig};
-use ara3c::run::human_rate;
-use ara3c::run::policy::{Actor, StoredAgent};
+use ara3c::run::config::TrainConfig;
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -137,12 +136,16 @@ fn run_study(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
 
 #[derive(Args)]
 pub struct BenchCmd {
-    /// ar-a3c (both agents learning) or a3c [default: both].
-    #[arg(long)]
-    algo: Option<Algo>,
+    /// a3c, ar-a3c (both agents learning, constant D) or robust (the default preset of `ara3c
+    /// train`: AR-A3C with adaptive difficulty) [default: all three].
+    #[arg(long, value_name = "CASE")]
+    algo: Option<BenchCase>,
     /// Worker threads of each run.
     #[arg(long, default_value_t = 2, value_parser = at_least_one)]
     workers: usize,
+    /// Environments each worker steps at once (the config's envs_per_worker).
+    #[arg(long, default_value_t = 1, value_parser = at_least_one)]
+    envs_per_worker: usize,
     /// Episodes per run: the default config's 10 000, which reach −200 reliably.
     #[arg(long, default_value_t = 10_000, value_parser = at_least_one)]
     episodes: usize,
@@ -158,144 +161,30 @@ pub struct BenchCmd {
     compare: Option<PathBuf>,
 }
 
-/// Evaluation episodes of a snapshot, and the mean return that counts as solved.
-const SOLVE_EPISODES: usize = 10;
-const SOLVED_RETURN: f64 = -200.0;
-
-/// One measured run.
-#[derive(Clone, Copy, Debug)]
-struct BenchRun {
-    steps: u64,
-    secs: f64,
-    /// Training seconds (and episodes) at the first snapshot that evaluates ≥ −200.
-    solved: Option<(f64, usize)>,
-}
-
-impl BenchRun {
-    fn rate(&self) -> f64 {
-        self.steps as f64 / self.secs
-    }
-
-    /// The one line a run prints; `parse` reads it back (also from another build's output).
-    fn line(&self, i: usize) -> String {
-        let solved = match self.solved {
-            Some((t, ep)) => format!(", solved at {t:.3} s (episode {ep})"),
-            None => ", not solved".to_string(),
-        };
-        format!(
-            "run {i}: {} steps in {:.3} s = {}{solved}",
-            self.steps,
-            self.secs,
-            human_rate(self.rate())
-        )
-    }
-
-    /// Reads a `run …:` line, as this build and older builds print it (older ones have no
-    /// time-to-solve: `solved` is then None and `knows_solve` false).
-    fn parse(line: &str) -> Option<(BenchRun, bool)> {
-        // "run 1: …" (older builds) or "a3c run 1: …" (this one).
-        let rest = &line[line.find("run ")? + 4..];
-        let (_, rest) = rest.split_once(": ")?;
-        let (steps, rest) = rest.split_once(" steps in ")?;
-        let (secs, rest) = rest.split_once(" s")?;
-        let solved = rest.split_once("solved at ").and_then(|(_, r)| {
-            let (t, r) = r.split_once(" s (episode ")?;
-            let ep = r.trim_end_matches(')');
-            Some((t.parse().ok()?, ep.parse().ok()?))
-        });
-        let knows = rest.contains("solved");
-        Some((
-            BenchRun {
-                steps: steps.parse().ok()?,
-                secs: secs.parse().ok()?,
-                solved,
-            },
-            knows,
-        ))
-    }
-}
-
-fn bench_config(algo: Algo, cmd: &BenchCmd) -> TrainConfig {
-    TrainConfig {
-        algo,
-        workers: cmd.workers,
-        episodes: cmd.episodes,
-        checkpoint_every: cmd.snapshot_every,
-        ..TrainConfig::default()
-    }
-}
-
-/// One training run without the run directory's I/O. The workers send a snapshot of the global
-/// networks every `checkpoint_every` episodes (as for a checkpoint, stamped with its training
-/// seconds); they are evaluated after the run, so evaluation takes none of the measured time.
-/// Time-to-solve is the training time of the first snapshot whose deterministic evaluation (μ
-/// actions, [`SOLVE_EPISODES`] episodes of the clean environment, seed 0) averages ≥ −200: it
-/// is as fine as the snapshot spacing.
-fn bench_once(cfg: &TrainConfig) -> Result<BenchRun> {
-    cfg.validate()?;
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
-    let (tx, rx) = std::sync::mpsc::channel();
-    let collect = std::thread::spawn(move || {
-        rx.into_iter()
-            .filter_map(|e| match e {
-                algo::Event::Checkpoint(s) => Some(s),
-                _ => None,
-            })
-            .collect::<Vec<_>>()
-    });
-    let start = Instant::now();
-    // Ctrl-C / SIGTERM stop the measurement (a partial run measures nothing).
-    let state = algo::train(
-        cfg,
-        algo::initial_state(cfg, &spec),
-        ara3c::interrupt::flag(),
-        tx,
-    )?;
-    ara3c::interrupt::check(|| "the benchmark stopped before its run finished".to_string())?;
-    let secs = start.elapsed().as_secs_f64();
-    let mut snapshots = collect
-        .join()
-        .map_err(|_| anyhow!("the snapshot collector panicked"))?;
-    snapshots.push(Box::new(state.clone()));
-    let settings = EvalSettings {
-        env: cfg.env.clone(),
-        physics: cfg.physics.clone(),
-        perturb: Default::default(),
-        difficulty: 0.0,
-        episodes: SOLVE_EPISODES,
-        seed: 0,
-        stochastic: false,
-    };
-    let mut solved = None;
-    for snap in &snapshots {
-        let Some(agent) = snap.agent(PROTAGONIST) else {
-            continue;
-        };
-        let mut actor = Actor::new(StoredAgent {
-            nets: agent.nets.clone(),
-            params: agent.global.params.clone(),
-            obs_history: cfg.obs_history,
-        });
-        let report = eval::evaluate(&mut actor, &mut Opponent::None, &settings)?;
-        if report.stats.mean >= SOLVED_RETURN {
-            solved = Some((snap.wall_seconds, snap.next_episode));
-            break;
+impl BenchCmd {
+    fn settings(&self) -> BenchSettings {
+        BenchSettings {
+            workers: self.workers,
+            envs_per_worker: self.envs_per_worker,
+            episodes: self.episodes,
+            snapshot_every: self.snapshot_every,
         }
     }
-    Ok(BenchRun {
-        steps: state.global_steps,
-        secs,
-        solved,
-    })
 }
 
-/// One run of another build (`bench --repeat 1` of it), read from its output.
-fn bench_other(bin: &Path, algo: Algo, cmd: &BenchCmd) -> Result<(BenchRun, bool)> {
-    let out = std::process::Command::new(bin)
-        .args(["bench", "--algo", &algo.to_string()])
+/// One run of another build (`bench --repeat 1` of it), read from its output. Flags an older
+/// build may not know are passed only when they are not the default.
+fn bench_other(bin: &Path, case: BenchCase, cmd: &BenchCmd) -> Result<(BenchRun, bool)> {
+    let mut c = std::process::Command::new(bin);
+    c.args(["bench", "--algo", case.name()])
         .args(["--workers", &cmd.workers.to_string()])
         .args(["--episodes", &cmd.episodes.to_string()])
-        .args(["--repeat", "1"])
+        .args(["--snapshot-every", &cmd.snapshot_every.to_string()])
+        .args(["--repeat", "1"]);
+    if cmd.envs_per_worker != 1 {
+        c.args(["--envs-per-worker", &cmd.envs_per_worker.to_string()]);
+    }
+    let out = c
         .output()
         .with_context(|| format!("cannot run {}", bin.display()))?;
     let text = String::from_utf8_lossy(&out.stdout);
@@ -311,60 +200,40 @@ fn bench_other(bin: &Path, algo: Algo, cmd: &BenchCmd) -> Result<(BenchRun, bool
         .ok_or_else(|| anyhow!("{} bench printed no `run 1: …` line", bin.display()))
 }
 
-/// "best X, median Y" of steps/s, and of time-to-solve over the runs that solved.
-fn summary(runs: &[BenchRun], knows_solve: bool) -> (String, String) {
-    let mut rates: Vec<f64> = runs.iter().map(BenchRun::rate).collect();
-    rates.sort_by(f64::total_cmp);
-    let rate = format!(
-        "best {}, median {}",
-        human_rate(rates[rates.len() - 1]),
-        human_rate(rates[rates.len() / 2])
-    );
-    let mut solve: Vec<f64> = runs.iter().filter_map(|r| r.solved.map(|s| s.0)).collect();
-    solve.sort_by(f64::total_cmp);
-    let solve = if !knows_solve {
-        "not reported by that build".to_string()
-    } else if solve.is_empty() {
-        format!("not solved in {} runs", runs.len())
-    } else {
-        format!(
-            "best {:.2} s, median {:.2} s ({} of {} solved)",
-            solve[0],
-            solve[solve.len() / 2],
-            solve.len(),
-            runs.len()
-        )
-    };
-    (rate, solve)
-}
-
-/// Training throughput (environment steps per second, without the run directory's I/O) and
-/// time-to-solve, best and median of `--repeat` runs, for A3C and AR-A3C; with `--compare`, the
-/// same for another build, alternating runs so that both see the same machine load.
+/// Training throughput and time-to-solve, best and median of `--repeat` runs, for A3C, AR-A3C
+/// and the robust default ([`ara3c::experiments::bench`]); with `--compare`, the same for
+/// another build, alternating runs so that both see the same machine load.
 pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
     let kernels = nn::check_kernels_env().map_err(|e| anyhow!(e))?;
-    let algos = match cmd.algo {
+    let cases = match cmd.algo {
         Some(a) => vec![a],
-        None => vec![Algo::A3c, Algo::ArA3c],
+        None => BenchCase::ALL.to_vec(),
     };
     let repeat = cmd.repeat;
-    let cfg0 = bench_config(algos[0], &cmd);
+    let settings = cmd.settings();
+    let cfg0 = bench_config(cases[0], &settings)?;
     println!(
-        "{} episodes of {} with {} workers, {} kernels; solved = deterministic eval ({} episodes) \
-         ≥ {} at a snapshot (every {} episodes)",
+        "{} episodes of {} with {} workers × {} environments, {} kernels; solved = deterministic \
+         eval ({} episodes) ≥ {} at a snapshot (every {} episodes)",
         cmd.episodes,
         cfg0.env,
         cmd.workers,
+        cmd.envs_per_worker,
         kernels,
         SOLVE_EPISODES,
         SOLVED_RETURN,
         cfg0.checkpoint_every
     );
+    // The older build of `--compare` may not bench every case: then it is left out.
+    if cmd.compare.is_some() && cases.len() > 1 {
+        println!("(a case the other build does not know is measured for this build only)");
+    }
     let this = std::env::current_exe().context("cannot find this binary")?;
-    for &a in &algos {
-        let cfg = bench_config(a, &cmd);
+    for &a in &cases {
+        let cfg = bench_config(a, &settings)?;
         let (mut mine, mut other) = (vec![], vec![]);
         let mut other_knows = true;
+        let mut other_ok = cmd.compare.is_some();
         for i in 1..=repeat {
             let run = match &cmd.compare {
                 // Both builds as child processes, alternating: the same conditions for each.
@@ -373,61 +242,34 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
             };
             println!("{a} {}", run.line(i));
             mine.push(run);
-            if let Some(bin) = &cmd.compare {
-                let (run, knows) = bench_other(bin, a, &cmd)?;
-                other_knows &= knows;
-                println!("{a} {} [{}]", run.line(i), bin.display());
-                other.push(run);
+            if let (Some(bin), true) = (&cmd.compare, other_ok) {
+                match bench_other(bin, a, &cmd) {
+                    Ok((run, knows)) => {
+                        other_knows &= knows;
+                        println!("{a} {} [{}]", run.line(i), bin.display());
+                        other.push(run);
+                    }
+                    Err(e) if a == BenchCase::Robust => {
+                        println!("{a} [{}]: not measured ({e:#})", bin.display());
+                        other_ok = false;
+                    }
+                    Err(e) => return Err(e),
+                }
             }
         }
         let (rate, solve) = summary(&mine, true);
         println!("{a}: steps/s {rate}; time-to-solve {solve}");
-        if let Some(bin) = &cmd.compare {
+        if let (Some(bin), false) = (&cmd.compare, other.is_empty()) {
             let (rate, solve) = summary(&other, other_knows);
             println!(
                 "{a} [{}]: steps/s {rate}; time-to-solve {solve}",
                 bin.display()
             );
-            let med = |v: &[BenchRun]| {
-                let mut r: Vec<f64> = v.iter().map(BenchRun::rate).collect();
-                r.sort_by(f64::total_cmp);
-                r[r.len() / 2]
-            };
             println!(
                 "{a}: this build / other = {:.2}× (median steps/s)",
-                med(&mine) / med(&other)
+                median_rate(&mine) / median_rate(&other)
             );
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::BenchRun;
-
-    #[test]
-    fn run_lines_read_back_from_this_and_older_builds() {
-        let r = BenchRun {
-            steps: 2_000_000,
-            secs: 1.5,
-            solved: Some((0.75, 4300)),
-        };
-        let (back, knows) = BenchRun::parse(&r.line(1)).unwrap();
-        assert!(knows);
-        assert_eq!(
-            (back.steps, back.secs, back.solved),
-            (2_000_000, 1.5, Some((0.75, 4300)))
-        );
-        let (old, knows) =
-            BenchRun::parse("run 1: 1000000 steps in 0.812 s = 1.23M steps/s").unwrap();
-        assert!(!knows);
-        assert_eq!((old.steps, old.secs, old.solved), (1_000_000, 0.812, None));
-        let (ns, knows) =
-            BenchRun::parse("run 2: 10 steps in 1.000 s = 10 steps/s, not solved").unwrap();
-        assert!(knows && ns.solved.is_none());
-        assert!(BenchRun::parse("ar-a3c: steps/s best 1M").is_none());
-        let (tagged, _) = BenchRun::parse("a3c run 3: 5 steps in 2.000 s = 2 steps/s").unwrap();
-        assert_eq!(tagged.steps, 5);
-    }
 }

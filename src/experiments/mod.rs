@@ -2,6 +2,7 @@
 //! statistics behind every claim, and the paper's reproduction.
 
 pub mod attack;
+pub mod bench;
 pub mod eval;
 pub mod figures;
 pub mod oracle;

@@ -110,6 +110,33 @@ impl GaussianActor {
         self.mu_sigma_from_ws(ws, row, mu, sigma);
     }
 
+    /// [`GaussianActor::act_row`] for `m` observations at once (row-major `[m][obs_dim]`),
+    /// into rows `first..first + m`; writes `mu` and `sigma` (each `[m][action_dim]`). One
+    /// small matrix product per layer ([`Mlp::forward_rows`]); row for row the same numbers as
+    /// `act_row`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn act_rows<T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        first: usize,
+        m: usize,
+        ws: &mut Workspace<T>,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
+        self.mlp.forward_rows(params, obs, first, m, ws);
+        let a = self.action_dim;
+        for (i, (mu, sigma)) in mu
+            .chunks_exact_mut(a)
+            .zip(sigma.chunks_exact_mut(a))
+            .take(m)
+            .enumerate()
+        {
+            self.mu_sigma_from_ws(ws, first + i, mu, sigma);
+        }
+    }
+
     /// [`GaussianActor::loss_and_grad`] on the `n` rows already forwarded into `ws` (by
     /// `act_row` with the same `params`, or a batch forward).
     #[allow(clippy::too_many_arguments)]

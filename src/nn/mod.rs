@@ -706,6 +706,16 @@ impl Mlp {
             (&self, params: &[T], input: &[T], row: usize, ws: &mut Workspace<T>)
     }
 
+    kernel_dispatch! {
+        /// Forwards `m` inputs (row-major `[m][input]`) into rows `first..first + m` of a
+        /// workspace sized by [`Workspace::set_batch`]; the other rows are left as they are.
+        /// The acting pass of a worker with several environments: one small matrix product per
+        /// layer instead of `m` vector products. Row for row the same numbers as
+        /// [`Mlp::forward`] and [`Mlp::forward_row`] (each output's terms in the same order).
+        pub fn forward_rows / forward_rows_avx2 / forward_rows_fma / forward_rows_impl <T: Scalar>
+            (&self, params: &[T], inputs: &[T], first: usize, m: usize, ws: &mut Workspace<T>)
+    }
+
     #[inline(always)]
     fn forward_row_impl<T: Scalar, const F: bool>(
         &self,
@@ -714,12 +724,34 @@ impl Mlp {
         row: usize,
         ws: &mut Workspace<T>,
     ) {
+        self.forward_rows_impl::<T, F>(params, input, row, 1, ws);
+    }
+
+    #[inline(always)]
+    fn forward_rows_impl<T: Scalar, const F: bool>(
+        &self,
+        params: &[T],
+        inputs: &[T],
+        first: usize,
+        m: usize,
+        ws: &mut Workspace<T>,
+    ) {
         assert_eq!(params.len(), self.param_count, "parameter count");
-        assert_eq!(input.len(), self.input, "input must be [input_dim]");
+        assert_eq!(
+            inputs.len(),
+            m * self.input,
+            "inputs must be [m][input_dim]"
+        );
         ws.check(self);
-        assert!(row < ws.n, "row {row} of a workspace of {} rows", ws.n);
+        assert!(
+            first + m <= ws.n,
+            "rows {first}..{} of a workspace of {} rows",
+            first + m,
+            ws.n
+        );
+        let rows = |d: usize| first * d..(first + m) * d;
         let ni = self.input;
-        ws.input[row * ni..(row + 1) * ni].copy_from_slice(input);
+        ws.input[rows(ni)].copy_from_slice(inputs);
         let nh = self.hidden.len();
         let Workspace {
             input: inp,
@@ -732,11 +764,11 @@ impl Mlp {
             let li = &self.layers[l];
             let (prev, rest) = a.split_at_mut(l);
             let x: &[T] = if l == 0 {
-                &inp[row * ni..(row + 1) * ni]
+                &inp[rows(ni)]
             } else {
-                &prev[l - 1][row * li.in_dim..(row + 1) * li.in_dim]
+                &prev[l - 1][rows(li.in_dim)]
             };
-            let zr = &mut z[l][row * li.out_dim..(row + 1) * li.out_dim];
+            let zr = &mut z[l][rows(li.out_dim)];
             linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
@@ -746,22 +778,20 @@ impl Mlp {
                 li.out_dim,
             );
             self.activation
-                .apply_slice::<T, F>(zr, &mut rest[0][row * li.out_dim..(row + 1) * li.out_dim]);
+                .apply_slice::<T, F>(zr, &mut rest[0][rows(li.out_dim)]);
         }
         let x: &[T] = if nh == 0 {
-            &inp[row * ni..(row + 1) * ni]
+            &inp[rows(ni)]
         } else {
-            let h = self.hidden[nh - 1];
-            &a[nh - 1][row * h..(row + 1) * h]
+            &a[nh - 1][rows(self.hidden[nh - 1])]
         };
         for (k, y) in out.iter_mut().enumerate() {
             let li = &self.layers[nh + k];
-            let yr = &mut y[row * li.out_dim..(row + 1) * li.out_dim];
             linear_forward::<T, F>(
                 li.weight(params),
                 li.bias(params),
                 x,
-                yr,
+                &mut y[rows(li.out_dim)],
                 li.in_dim,
                 li.out_dim,
             );

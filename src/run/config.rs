@@ -240,6 +240,14 @@ config_struct! {
         ///
         /// Two, to match the rig's two pendulums [paper §4.1, code].
         workers: usize = 2, Int;
+        /// Environments each worker steps at once (k).
+        ///
+        /// A worker plays k episodes side by side, acts on their k observations in one pass
+        /// (a small matrix product instead of k vector products) and updates from the k·t_max
+        /// steps of a batch at once: fewer, larger updates, and fewer visits to the global
+        /// network's locks. 1 is the paper's worker, bit for bit [not in the paper; cf. the
+        /// vectorised environments of A2C/PAAC, Clemente et al. 2017].
+        envs_per_worker: usize = 1, Int;
         /// Steps between updates of the global network (n of the n-step return).
         ///
         /// [code: 10]
@@ -508,6 +516,7 @@ impl TrainConfig {
         let positive_int = [
             ("episodes", self.episodes),
             ("workers", self.workers),
+            ("envs_per_worker", self.envs_per_worker),
             ("t_max", self.t_max),
             ("alternate_every", self.alternate_every),
             ("difficulty_levels", self.difficulty_levels),
@@ -547,6 +556,12 @@ impl TrainConfig {
         }
         if self.workers > 256 {
             return Err(field_error("workers", "at most 256 threads"));
+        }
+        if self.envs_per_worker > 1024 {
+            return Err(field_error(
+                "envs_per_worker",
+                format!("at most 1024, got {}", self.envs_per_worker),
+            ));
         }
         self.validate_methods()?;
         let positive = [
@@ -615,6 +630,15 @@ impl TrainConfig {
             return Err(field_error(
                 "adversaries",
                 format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
+            ));
+        }
+        if self.adversaries > 1 && self.has_adversary() && self.envs_per_worker > 1 {
+            return Err(field_error(
+                "envs_per_worker",
+                format!(
+                    "{} environments per worker act with one adversary's weights, but a population of {} adversaries draws one per episode (use envs_per_worker = 1 with adversaries > 1)",
+                    self.envs_per_worker, self.adversaries
+                ),
             ));
         }
         if self.adversaries > 1 && !self.has_adversary() {
@@ -884,6 +908,8 @@ mod tests {
         assert!(err.contains("noise"), "{err}");
         for (toml, field) in [
             ("workers = 0", "workers"),
+            ("envs_per_worker = 0", "envs_per_worker"),
+            ("envs_per_worker = 4\nadversaries = 3", "envs_per_worker"),
             ("actor_lr = -1e-4", "actor_lr"),
             ("gamma = 1.5", "gamma"),
             ("critic_lr = nan", "critic_lr"),
