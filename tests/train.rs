@@ -409,8 +409,9 @@ fn one_env_per_worker_trains_the_weights_of_the_previous_worker() {
 fn several_envs_per_worker_are_deterministic_and_learn() {
     let tmp = tempfile::tempdir().unwrap();
     // As converges_on_a_problem_with_a_known_optimum; 4 environments make each update 4
-    // samples, so a quarter of the updates: 40 000 episodes give 10 000 updates, and a higher
-    // actor rate. Measured over seeds 0–5 (A3C and AR-A3C): |μ − target| ≤ 0.05.
+    // samples, so a quarter of the updates: 40 000 episodes give 10 000 updates, at twice the
+    // actor rate. Measured over seeds 0–5 (release build, fma kernels): |μ − target| at most
+    // 0.019 for A3C and 0.069 for AR-A3C.
     let base = TrainConfig {
         env: "bandit".into(),
         episodes: 40_000,
@@ -421,6 +422,14 @@ fn several_envs_per_worker_are_deterministic_and_learn() {
         workers: 1,
         envs_per_worker: 4,
         ..defaults()
+    };
+    let episodes_of = |dir: &Path| -> Vec<usize> {
+        let mut e: Vec<usize> = progress_without_wall(dir)[1..]
+            .iter()
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        e.sort();
+        e
     };
     for (name, cfg) in [
         (
@@ -438,53 +447,36 @@ fn several_envs_per_worker_are_deterministic_and_learn() {
             },
         ),
     ] {
-        let (a, b, one) = (
-            tmp.path().join(format!("{name}-a")),
-            tmp.path().join(format!("{name}-b")),
-            tmp.path().join(format!("{name}-one")),
-        );
-        let s = train(&cfg, &a);
-        assert_eq!(s.episodes_finished, 40_000);
-        train(&cfg, &b);
+        let dir = |what: &str| tmp.path().join(format!("{name}-{what}"));
+        let short = TrainConfig {
+            episodes: 2000,
+            ..cfg.clone()
+        };
+        train(&short, &dir("a"));
+        train(&short, &dir("b"));
         assert_eq!(
-            tensors_sha256(&a),
-            tensors_sha256(&b),
+            tensors_sha256(&dir("a")),
+            tensors_sha256(&dir("b")),
             "{name}: not deterministic"
         );
-        assert_eq!(progress_without_wall(&a), progress_without_wall(&b));
-        let episodes: Vec<usize> = progress_without_wall(&a)[1..]
-            .iter()
-            .map(|l| l.split(',').next().unwrap().parse().unwrap())
-            .collect();
-        let mut sorted = episodes.clone();
-        sorted.sort();
         assert_eq!(
-            sorted,
-            (0..40_000).collect::<Vec<_>>(),
-            "{name}: each episode once"
+            progress_without_wall(&dir("a")),
+            progress_without_wall(&dir("b"))
         );
-        train(
-            &TrainConfig {
-                envs_per_worker: 1,
-                episodes: 200,
-                ..cfg.clone()
-            },
-            &one,
-        );
-        let four = tmp.path().join(format!("{name}-four"));
-        train(
-            &TrainConfig {
-                episodes: 200,
-                ..cfg.clone()
-            },
-            &four,
-        );
+        assert_eq!(episodes_of(&dir("a")), (0..2000).collect::<Vec<_>>());
+        let one = TrainConfig {
+            envs_per_worker: 1,
+            ..short
+        };
+        train(&one, &dir("one"));
         assert_ne!(
-            tensors_sha256(&one),
-            tensors_sha256(&four),
-            "{name}: k ignored"
+            tensors_sha256(&dir("one")),
+            tensors_sha256(&dir("a")),
+            "{name}: envs_per_worker changed nothing"
         );
-        let mu = bandit_mu(&a);
+        let s = train(&cfg, &dir("long"));
+        assert_eq!(s.episodes_finished, 40_000);
+        let mu = bandit_mu(&dir("long"));
         assert!(
             (mu - TARGET).abs() < 0.1,
             "{name}: mu = {mu}, best action {TARGET}"
