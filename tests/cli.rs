@@ -958,6 +958,10 @@ fn meaningless_zero_counts_are_refused_before_any_work() {
             "--workers",
         ),
         (
+            &["bench", "--envs-per-worker", "0", "--episodes", "1"][..],
+            "--envs-per-worker",
+        ),
+        (
             &["eval", "--policy", &run, "--episodes", "0"][..],
             "--episodes",
         ),
