@@ -13,6 +13,8 @@
 //!   from −r.
 //! - No lock is held while a worker computes: a global agent is locked only to apply a finished
 //!   gradient and copy the weights back (a few microseconds).
+//! - With `envs_per_worker = k` a worker plays k episodes side by side and updates from all of
+//!   their steps at once (see `worker`); k = 1, the default, is the paper's worker.
 //!
 //! Reproducibility: every random stream of an episode (the reset, both agents' sampling noise) is
 //! derived from (seed, episode index), and weights from the seed. So one worker with one seed is
