@@ -111,10 +111,11 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             };
             format!("{d}{from}{frozen}")
         };
-        let workers = if cfg.workers == 1 {
-            "worker"
-        } else {
-            "workers"
+        let workers = match (cfg.workers, cfg.envs_per_worker) {
+            (1, 1) => "worker".to_string(),
+            (_, 1) => "workers".to_string(),
+            (1, k) => format!("worker × {k} environments"),
+            (_, k) => format!("workers × {k} environments"),
         };
         if !cfg.init_from.is_empty() && !opts.resume {
             eprintln!("fine-tuning the agents of {}", cfg.init_from);
