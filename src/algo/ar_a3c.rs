@@ -1433,6 +1433,25 @@ mod tests {
     }
 
     #[test]
+    fn with_several_envs_per_worker_a_failure_replays_the_episodes_in_play() {
+        // Each of the 2 environments has its own flaky copy: a step failing inside episode
+        // play and a failing reset. Every episode is still booked once and complete.
+        for workers in [1, 2] {
+            let cfg = TrainConfig {
+                envs_per_worker: 2,
+                ..config(workers, 3)
+            };
+            let (state, records, failures) = run(&cfg, &[(3, 17), (5, 0)], None);
+            let state = state.unwrap();
+            assert!(!failures.is_empty());
+            let episodes: Vec<usize> = records.iter().map(|r| r.episode).collect();
+            assert_eq!(episodes, (0..12).collect::<Vec<_>>());
+            assert!(records.iter().all(|r| r.steps == 20));
+            assert_eq!((state.next_episode, state.global_steps), (12, 12 * 20));
+        }
+    }
+
+    #[test]
     fn too_many_failures_in_a_row_stop_with_the_state_to_save() {
         let cfg = config(1, 3);
         let (result, records, failures) = run(&cfg, &[], Some(5));
