@@ -208,7 +208,23 @@ impl RunLock {
             .truncate(false)
             .open(&path)
             .with_context(|| format!("cannot open {}", path.display()))?;
-        match file.try_lock() {
+        // A lock just released can still be held for a moment by a child process that another
+        // thread of this process is starting: the child inherits every descriptor until its
+        // `exec` closes it (close-on-exec), and an OS file lock lasts while any descriptor of it
+        // is open. Seen in the test suite (a run resumed right after the run before it, while a
+        // parallel test spawned `ara3c`). So a busy lock is retried for up to half a second
+        // before it counts as another ara3c's.
+        let mut tries = 0;
+        let locked = loop {
+            match file.try_lock() {
+                Err(std::fs::TryLockError::WouldBlock) if tries < 25 => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                r => break r,
+            }
+        };
+        match locked {
             Ok(()) => {}
             Err(std::fs::TryLockError::WouldBlock) => {
                 let mut holder = String::new();
