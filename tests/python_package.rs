@@ -4,7 +4,10 @@
 //! `env_checker` and its own `Pendulum-v1` step for step, PettingZoo's `parallel_api_test`, the
 //! `ara3c` command line (evaluate, attack, robustness and error messages must be the CLI's),
 //! and a numpy forward pass written from docs/policy-format.md; plus training with a callback,
-//! a clean stop by callback, exception and real SIGINT (checkpoint written, resumable).
+//! a clean stop by callback, exception and real SIGINT (checkpoint written, resumable); and
+//! training on Gymnasium's own `Pendulum-v1` stepped in Python (`ara3c.train(env=...)`):
+//! deterministic with one worker, its exceptions raised as themselves, Ctrl-C clean. Then
+//! `tests/python/ray_test.py` runs `ara3c.ray` on a local 2-CPU Ray cluster against local runs.
 //!
 //! The wheel is built with the `py-test` profile into `target/py-test/` (the first build
 //! compiles the library's dependencies once more; later ones are incremental).
@@ -77,6 +80,31 @@ fn python_package_builds_and_passes_its_checks() {
     assert!(out.status.success(), "the package checks failed:\n{text}");
     // Every check ran (a check skipped by mistake must not pass silently).
     let passed = text.lines().filter(|l| l.starts_with("ok check_")).count();
-    assert_eq!(passed, 9, "{text}");
+    assert_eq!(passed, 11, "{text}");
     eprintln!("{text}");
+
+    // ara3c.ray on a local `ray.init(num_cpus=2)` cluster (tests/python/ray_test.py).
+    let work = tmp.join("python-ray");
+    let _ = std::fs::remove_dir_all(&work);
+    std::fs::create_dir_all(&work).unwrap();
+    let started = std::time::Instant::now();
+    let out = Command::new(&python)
+        .arg(root.join("tests/python/ray_test.py"))
+        .arg(&work)
+        // A cluster of its own: never one that RAY_ADDRESS names.
+        .env_remove("RAY_ADDRESS")
+        .output()
+        .expect("run the Ray checks");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "the Ray checks failed:\n{text}");
+    let passed = text.lines().filter(|l| l.starts_with("ok check_")).count();
+    assert_eq!(passed, 3, "{text}");
+    eprintln!(
+        "{text}Ray checks in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
 }

@@ -220,6 +220,7 @@ def train(
     resume: Optional[PathLike] = None,
     callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = None,
     quiet: bool = False,
+    env_name: Optional[str] = None,
     **fields: Any,
 ) -> Run:
     """Trains AR-A3C (or A3C) in Rust into a run directory, as ``ara3c train`` does.
@@ -238,8 +239,33 @@ def train(
 
     Ctrl-C (KeyboardInterrupt) stops at the next safe point with the checkpoint written, then
     raises KeyboardInterrupt; continue with ``ara3c.train(resume=DIR)``.
+
+    ``env`` is a registered environment's name or a callable returning a Gymnasium
+    environment (``env=lambda: gymnasium.make("Pendulum-v1")``): the Rust learners then train
+    on it, each worker stepping its own instance and taking the GIL only for ``reset`` and
+    ``step``. It needs 1-D ``Box`` spaces and an action space symmetric about 0 (:class:`Error`
+    says what is wrong otherwise), and its episodes must end (``gymnasium.make``'s time
+    limit); training is protagonist-only (``algo`` defaults to ``"a3c"``) and the run records the environment as ``py:<its id>`` (or
+    ``env_name``). An exception the environment raises stops training and is raised here, with
+    its own type and message. To resume such a run, pass the same ``env`` again.
     """
+    external = None
+    make_env = fields.get("env")
+    if make_env is not None and not isinstance(make_env, (str, os.PathLike)):
+        from . import _external
+
+        description, maker = _external.prepare(make_env)
+        name = _external.external_name(description, env_name)
+        fields["env"] = name
+        if resume is None and preset is None and config is None:
+            fields.setdefault("algo", "a3c")
+        external = (name, description, maker)
+    elif env_name is not None:
+        raise TypeError("env_name names an environment given as a callable (env=make_env)")
     overrides, path = _fields(config, fields)
+    if resume is not None and external is not None:
+        # The run's config names the environment; only the callable is given again.
+        overrides.pop("env", None)
     directory, _summary = _ara3c.train(
         overrides,
         preset=preset,
@@ -248,6 +274,7 @@ def train(
         out=None if out is None else os.fspath(out),
         quiet=quiet,
         callback=callback,
+        external=external,
     )
     return Run(directory)
 

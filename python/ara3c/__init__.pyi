@@ -56,6 +56,8 @@ def train(
     resume: Optional[PathLike] = ...,
     callback: Optional[Callable[[Dict[str, Any]], Optional[bool]]] = ...,
     quiet: bool = ...,
+    env_name: Optional[str] = ...,
+    env: Union[str, Callable[[], Any], None] = ...,
     **fields: Any,
 ) -> Run: ...
 def resolve_config(

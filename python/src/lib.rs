@@ -19,6 +19,7 @@ use ara3c::env::perturb::Perturbations;
 use ara3c::env::{params::EnvParams, registry, Env, EnvSpec};
 use ara3c::experiments::attack::{self as attack_lib, AttackSettings};
 use ara3c::experiments::eval::{self, EvalRequest};
+use ara3c::experiments::reproduce::study::{self as study_lib, StudySettings};
 use ara3c::experiments::robustness::{self as card_lib, CardSettings, PolicySpec};
 use ara3c::interrupt;
 use ara3c::run::observer::RunObserver;
@@ -36,6 +37,8 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+
+mod gym_env;
 
 create_exception!(
     ara3c,
@@ -253,7 +256,11 @@ impl RunObserver for EpisodeCallback {
 
 /// Trains a run; returns `(run directory, summary as a dict)`. See `ara3c.train`.
 #[pyfunction]
-#[pyo3(signature = (overrides, *, preset=None, config=None, resume=None, out=None, quiet=false, callback=None))]
+///
+/// `external = (name, description, maker)` trains on a user's Gymnasium environment
+/// (`python/ara3c/_external.py` made the description and the maker): it is registered under
+/// `name` for the length of this call, and an exception it raises is raised here.
+#[pyo3(signature = (overrides, *, preset=None, config=None, resume=None, out=None, quiet=false, callback=None, external=None))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -264,8 +271,18 @@ fn train<'py>(
     out: Option<PathBuf>,
     quiet: bool,
     callback: Option<Py<PyAny>>,
+    external: Option<(String, Bound<'py, PyDict>, Py<PyAny>)>,
 ) -> PyResult<(String, Bound<'py, PyAny>)> {
     let overrides = dict_to_toml(overrides)?;
+    let raised: gym_env::Raised = Arc::new(Mutex::new(None));
+    // Unregistered when this call returns, however it returns.
+    let _registration = match external {
+        Some((name, description, maker)) => {
+            let desc = gym_env::Description::from_dict(name, &description)?;
+            Some(gym_env::register(&desc, maker, raised.clone())?)
+        }
+        None => None,
+    };
     let source = presets::ConfigSource {
         preset: preset.as_deref(),
         config: config.as_deref(),
@@ -274,10 +291,14 @@ fn train<'py>(
     let cfg = presets::train_config(source, overrides)
         .and_then(|c| c.validate().map(|()| c))
         .map_err(py_err)?;
-    let dir = resume
-        .clone()
-        .or(out)
-        .unwrap_or_else(|| run::default_out(&cfg));
+    // An external environment's name (`py:Pendulum-v1`) is no file name on every system.
+    let dir = resume.clone().or(out).unwrap_or_else(|| {
+        let d = run::default_out(&cfg);
+        match _registration {
+            Some(_) => PathBuf::from(d.to_string_lossy().replace(':', "-")),
+            None => d,
+        }
+    });
     let opts = RunOptions {
         out: dir.clone(),
         resume: resume.is_some(),
@@ -298,6 +319,10 @@ fn train<'py>(
         };
         run::train_run_with(cfg, &opts, interrupt::flag(), None, extra)
     })?;
+    // The user's environment's own exception first: it is the cause of whatever followed.
+    if let Some(e) = raised.lock().unwrap_or_else(|p| p.into_inner()).take() {
+        return Err(e);
+    }
     let summary: Summary = result.map_err(py_err)?;
     if let Some(e) = error.lock().unwrap_or_else(|p| p.into_inner()).take() {
         return Err(e);
@@ -621,6 +646,84 @@ fn robustness<'py>(
 }
 
 // ---------------------------------------------------------------------------------------------
+// The robustness study, job by job (for ara3c.ray)
+
+#[allow(clippy::too_many_arguments)]
+fn study_settings(
+    out: PathBuf,
+    seeds: usize,
+    quick: bool,
+    episodes: Option<usize>,
+    config: Option<PathBuf>,
+    quiet: bool,
+) -> PyResult<StudySettings> {
+    study_lib::settings(out, seeds, quick, episodes, config.as_deref(), quiet).map_err(py_err)
+}
+
+/// The study's jobs `(method, seed)`, in the order `ara3c reproduce --study robustness` runs
+/// them.
+#[pyfunction]
+#[pyo3(signature = (out, *, seeds=8, quick=false, episodes=None, config=None, quiet=true))]
+fn study_jobs(
+    out: PathBuf,
+    seeds: usize,
+    quick: bool,
+    episodes: Option<usize>,
+    config: Option<PathBuf>,
+    quiet: bool,
+) -> PyResult<Vec<(String, usize)>> {
+    let s = study_settings(out, seeds, quick, episodes, config, quiet)?;
+    Ok(study_lib::jobs(&s)
+        .into_iter()
+        .map(|(m, k)| (m.to_string(), k))
+        .collect())
+}
+
+/// What one study step does: `prepare` (the folder and the oracle, once), `train` (one run,
+/// reused when finished), `card` (its card, cached) or `report` (assembles everything into
+/// REPORT.md, the card and the figures; returns the report's path).
+#[pyfunction]
+#[pyo3(signature = (step, out, *, seeds=8, quick=false, episodes=None, config=None, quiet=true, method=None, seed=0))]
+#[allow(clippy::too_many_arguments)]
+fn study_step(
+    py: Python<'_>,
+    step: &str,
+    out: PathBuf,
+    seeds: usize,
+    quick: bool,
+    episodes: Option<usize>,
+    config: Option<PathBuf>,
+    quiet: bool,
+    method: Option<String>,
+    seed: usize,
+) -> PyResult<String> {
+    let s = study_settings(out, seeds, quick, episodes, config, quiet)?;
+    let method = || {
+        method
+            .clone()
+            .ok_or_else(|| PyValueError::new_err(format!("study step `{step}` needs a method")))
+    };
+    match step {
+        "prepare" => run_blocking(py, || study_lib::prepare(&s)).map(|()| String::new()),
+        "train" => {
+            let m = method()?;
+            run_blocking(py, || study_lib::train_job(&s, &m, seed, interrupt::flag()))
+                .map(|d| d.display().to_string())
+        }
+        "card" => {
+            let m = method()?;
+            run_blocking(py, || study_lib::card_job(&s, &m, seed, interrupt::flag()))
+                .map(|()| String::new())
+        }
+        "report" => run_blocking(py, || study_lib::study(&s, interrupt::flag()))
+            .map(|p| p.display().to_string()),
+        other => Err(PyValueError::new_err(format!(
+            "unknown study step `{other}` (prepare, train, card, report)"
+        ))),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // Environments
 
 /// A registered environment (`ara3c env list`) with its perturbation wrappers, stepped from
@@ -846,6 +949,8 @@ fn _ara3c(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(env_names, m)?)?;
     m.add_function(wrap_pyfunction!(env_parameters, m)?)?;
     m.add_function(wrap_pyfunction!(run_dir_of, m)?)?;
+    m.add_function(wrap_pyfunction!(study_jobs, m)?)?;
+    m.add_function(wrap_pyfunction!(study_step, m)?)?;
     m.add_class::<Agent>()?;
     m.add_class::<RustEnv>()?;
     Ok(())

@@ -5,7 +5,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use ara3c::algo::{self, agents::PROTAGONIST};
 use ara3c::env::registry;
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
-use ara3c::experiments::reproduce::{self, ReproduceSettings, StudySettings};
+use ara3c::experiments::reproduce::{self, ReproduceSettings};
 use ara3c::nn;
 use ara3c::run::config::{Algo, TrainConfig};
 use ara3c::run::human_rate;
@@ -53,9 +53,21 @@ pub struct ReproduceCmd {
     /// No progress output.
     #[arg(long)]
     quiet: bool,
+    /// Run every training and card of the robustness study as a Ray task on the cluster at
+    /// ADDRESS (`auto`, `ray://head:10001`, or `local` for a cluster on this machine) through
+    /// the Python package (`python -m ara3c.ray`; the Python is $ARA3C_PYTHON or python3, with
+    /// `ara3c` and `ray` installed). The results land in --out as a local run's do.
+    #[arg(long, value_name = "ADDRESS")]
+    ray: Option<String>,
 }
 
 pub fn run_reproduce(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    if let Some(address) = &cmd.ray {
+        if cmd.study != Study::Robustness {
+            bail!("--ray runs the robustness study (--study robustness); the paper's reproduction runs locally");
+        }
+        return run_on_ray(&cmd, address);
+    }
     if cmd.study == Study::Robustness {
         return run_study(cmd, stop);
     }
@@ -105,26 +117,61 @@ fn refuse_per_run_fields(path: &Path, fields: &[&str]) -> Result<()> {
     Ok(())
 }
 
+/// `reproduce --study robustness --ray ADDRESS`: the Python package's Ray driver
+/// (`python/ara3c/ray.py`) runs the study. Why through Python: Ray's scheduler, object store
+/// and fault tolerance are Python's (Ray has no Rust client); each task calls the library
+/// in-process through the package, so the work is the same as here.
+fn run_on_ray(cmd: &ReproduceCmd, address: &str) -> Result<ExitCode> {
+    let python = std::env::var("ARA3C_PYTHON").unwrap_or_else(|_| "python3".into());
+    let out = cmd
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("robustness"));
+    let mut c = std::process::Command::new(&python);
+    c.args(["-m", "ara3c.ray", "study", "--address", address, "--out"])
+        .arg(&out)
+        .arg("--seeds")
+        .arg(cmd.seeds.unwrap_or(8).to_string());
+    if cmd.quick {
+        c.arg("--quick");
+    }
+    if let Some(e) = cmd.episodes {
+        c.arg("--episodes").arg(e.to_string());
+    }
+    if let Some(path) = &cmd.config {
+        refuse_per_run_fields(path, &["seed", "episodes"])?;
+        c.arg("--config").arg(path);
+    }
+    if cmd.quiet {
+        c.arg("--quiet");
+    }
+    let status = c.status().with_context(|| {
+        format!("--ray runs `{python} -m ara3c.ray`, which did not start (set ARA3C_PYTHON to a Python with the ara3c package and ray installed)")
+    })?;
+    Ok(if status.success() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(status.code().unwrap_or(1).clamp(1, 255) as u8)
+    })
+}
+
 fn run_study(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
     let out = cmd
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("robustness"));
     let seeds = cmd.seeds.unwrap_or(8);
-    let mut s = if cmd.quick {
-        StudySettings::quick(out, seeds)
-    } else {
-        StudySettings::full(out, seeds)
-    };
-    if let Some(e) = cmd.episodes {
-        s.episodes = e;
-    }
     if let Some(path) = &cmd.config {
         refuse_per_run_fields(path, &["seed", "episodes"])?;
-        s.base = TrainConfig::from_toml_file_over(&s.base, path)?;
-        s.base.validate()?;
     }
-    s.quiet = cmd.quiet;
+    let s = reproduce::study::settings(
+        out,
+        seeds,
+        cmd.quick,
+        cmd.episodes,
+        cmd.config.as_deref(),
+        cmd.quiet,
+    )?;
     let started = Instant::now();
     let path = reproduce::study(&s, stop)?;
     println!(

@@ -14,10 +14,13 @@
 //! A new environment is one new file implementing [`Env`] and exporting its
 //! [`registry::EnvEntry`] (name, parameter table, spec, constructor), plus its `mod` line here
 //! and one line in [`registry::ENVIRONMENTS`]. Perturbations (noise, delays, impacts) are
-//! wrappers ([`wrappers`]) that every environment gets for free.
+//! wrappers ([`wrappers`]) that every environment gets for free. An environment made outside
+//! the library (a user's Python Gymnasium environment) joins the registry at run time through
+//! [`external`].
 
 pub mod bandit;
 pub mod calibrate;
+pub mod external;
 pub mod golden;
 pub mod params;
 pub mod pendulum;
@@ -63,6 +66,10 @@ pub enum EnvError {
     /// mismatch): unlike a lost connection, trying again cannot help.
     #[error("environment refused the request: {0}")]
     Refused(String),
+    /// An environment implemented outside the library (a user's Python environment) raised
+    /// an error of its own; the text is its message. Training stops: retrying cannot help.
+    #[error("the environment raised {0}")]
+    Raised(String),
     #[error("{0} takes no external force, so it cannot apply an impact")]
     NoExternalForce(String),
 }

@@ -53,6 +53,9 @@ pub fn check_name(name: &str) -> Result<(), EnvError> {
     if crate::rig::is_rig(name) {
         return crate::rig::RigUrl::parse(name).map(|_| ());
     }
+    if super::external::is_external(name) {
+        return Ok(());
+    }
     entry(name).map(|_| ())
 }
 
@@ -65,6 +68,9 @@ pub fn spec(name: &str, params: &EnvParams) -> Result<EnvSpec, EnvError> {
     if crate::rig::is_rig(name) {
         return crate::rig::rig_spec(name, params);
     }
+    if let Some(spec) = super::external::spec(name, params) {
+        return spec;
+    }
     (entry(name)?.spec)(params)
 }
 
@@ -74,6 +80,9 @@ pub fn spec(name: &str, params: &EnvParams) -> Result<EnvSpec, EnvError> {
 pub fn resolve(name: &str, params: &EnvParams) -> Result<EnvParams, EnvError> {
     if crate::remote::is_remote(name) || crate::rig::is_rig(name) {
         return Ok(params.clone());
+    }
+    if let Some(spec) = super::external::spec(name, params) {
+        return spec.map(|_| params.clone());
     }
     (entry(name)?.resolve)(params)
 }
@@ -88,13 +97,17 @@ pub fn parameters(name: &str) -> Result<Vec<Field>, EnvError> {
         // The trainer-side model's: its physics flags shape observations and rewards.
         return crate::rig::rig_parameters(name);
     }
+    if super::external::is_external(name) {
+        return Ok(vec![]);
+    }
     Ok((entry(name)?.parameters)())
 }
 
 /// Builds environment `name` with `params`, wrapped in the active `perturb`ations (none: not
 /// wrapped at all), its adversary bounded by `difficulty`. A `dm-env-rpc://` name connects to
 /// that server (src/remote/): the world's physics come from the URL's settings. A `rig://`
-/// name connects to a rig through rosbridge (src/rig/), one connection per call.
+/// name connects to a rig through rosbridge (src/rig/), one connection per call. An external
+/// environment ([`super::external`]) is built by its registered factory.
 pub fn make(
     name: &str,
     params: &EnvParams,
@@ -105,6 +118,8 @@ pub fn make(
         crate::remote::make_remote(name, 0.0)?
     } else if crate::rig::is_rig(name) {
         crate::rig::make_rig(name, params)?
+    } else if let Some(env) = super::external::make(name, params) {
+        env?
     } else {
         (entry(name)?.make)(params)?
     };

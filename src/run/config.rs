@@ -501,7 +501,17 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.check_seed()?;
         registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
-        registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        let spec =
+            registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        if self.has_adversary()
+            && self.action_robust == ActionRobust::None
+            && spec.adversary_dim == 0
+        {
+            return Err(field_error(
+                "algo",
+                format!("{} trains an adversary, but {} has no adversary input (an external environment is protagonist-only): use algo = a3c", self.algo, self.env),
+            ));
+        }
         self.perturb
             .validate()
             .map_err(|e| field_error("perturb", e))?;

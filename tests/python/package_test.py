@@ -264,6 +264,104 @@ def check_pettingzoo_env():
     assert abs(infos["adversary"]["applied"][0] - 0.4) < 1e-6, infos  # clipped to D × 2 N m (as float32)
 
 
+def check_train_on_a_gymnasium_env():
+    # The Rust learners on Gymnasium's own Pendulum-v1 (Python code stepping it): a run like any
+    # other, and with one worker and a seed the same policy bit for bit.
+    import gymnasium
+
+    small = dict(episodes=6, workers=1, seed=3, quiet=True, eval_every=3, eval_episodes=2)
+    make = lambda: gymnasium.make("Pendulum-v1")
+    run = ara3c.train(env=make, out=WORK / "gym-a", **small)
+    s = run.summary
+    assert s["episodes_finished"] == 6 and s["global_steps"] == 6 * 200, s
+    assert s["env"] == "py:Pendulum-v1" and s["algo"] == "a3c", s
+    assert len(run.evals) == 2, run.evals
+    assert run.policy.obs_dim == 3 and run.policy.action_bound == 2.0
+    again = ara3c.train(env=make, out=WORK / "gym-b", **small)
+    policy = lambda r: (r.directory / "policy.safetensors").read_bytes()
+    assert policy(run) == policy(again)
+    other = ara3c.train(env=make, out=WORK / "gym-c", **{**small, "seed": 4})
+    assert policy(other) != policy(run)
+    # The returns are Gymnasium's: each episode's return is what Gymnasium's env paid out, and
+    # the evaluation ran on it too (Pendulum returns lie in [-16.3 * 200, 0]).
+    for p in run.progress:
+        assert -16.3 * 200 <= p["protagonist_return"] <= 0, p
+    # Several workers, each with its own instance, also train.
+    two = ara3c.train(env=make, out=WORK / "gym-2w", episodes=8, workers=2, seed=0, quiet=True)
+    assert two.summary["episodes_finished"] == 8
+    # No name is left registered: the same name trains again, and a name trains once at a time.
+    ara3c.train(env=make, out=WORK / "gym-d", episodes=1, workers=1, quiet=True)
+
+
+class _Raising:
+    """Gymnasium's Pendulum that raises on its 7th step."""
+
+    def __init__(self):
+        import gymnasium
+
+        self.inner = gymnasium.make("Pendulum-v1")
+        self.observation_space = self.inner.observation_space
+        self.action_space = self.inner.action_space
+        self.spec = self.inner.spec
+        self.steps = 0
+
+    def reset(self, seed=None, options=None):
+        return self.inner.reset(seed=seed)
+
+    def step(self, action):
+        self.steps += 1
+        if self.steps == 7:
+            raise ValueError("the simulator diverged at step 7")
+        return self.inner.step(action)
+
+    def close(self):
+        self.inner.close()
+
+
+def check_gymnasium_env_errors_and_ctrl_c():
+    import gymnasium
+
+    # The environment's own exception reaches the caller, type and message.
+    try:
+        ara3c.train(env=_Raising, out=WORK / "gym-raises", episodes=3, workers=1, quiet=True)
+        raise AssertionError("the environment's exception was lost")
+    except ValueError as e:
+        assert "diverged at step 7" in str(e), e
+    # Spaces the learners cannot train on, and AR-A3C (there is no adversary input): clear errors.
+    for make, words in [
+        (lambda: gymnasium.make("CartPole-v1"), "1-D Box action space"),
+        (lambda: gymnasium.wrappers.RescaleAction(gymnasium.make("Pendulum-v1"), 0.0, 1.0), "symmetric about 0"),
+        (lambda: 42, "not a Gymnasium environment"),
+    ]:
+        try:
+            ara3c.train(env=make, out=WORK / "gym-bad", episodes=1, quiet=True)
+            raise AssertionError(f"accepted: {words}")
+        except ara3c.Error as e:
+            assert words in str(e), e
+    try:
+        ara3c.train(env=lambda: gymnasium.make("Pendulum-v1"), algo="ar-a3c", out=WORK / "gym-bad", episodes=1, quiet=True)
+        raise AssertionError("AR-A3C accepted on an environment without adversary input")
+    except ara3c.Error as e:
+        assert "use algo = a3c" in str(e), e
+    # Ctrl-C while the workers step Python code: stops, checkpoint written, resumable.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    make = lambda: gymnasium.make("Pendulum-v1")
+    started = time.monotonic()
+    try:
+        ara3c.train(env=make, out=WORK / "gym-ctrl-c", episodes=1_000_000, workers=2, quiet=True)
+        raise AssertionError("Ctrl-C did not stop training")
+    except KeyboardInterrupt as e:
+        assert "checkpoint saved" in str(e), e
+    assert time.monotonic() - started < 30
+    summary = json.loads((WORK / "gym-ctrl-c" / "summary.json").read_text())
+    assert summary["interrupted"] and summary["episodes_finished"] > 0, summary
+    # Resumed with the same environment (only `episodes` may change): it finishes.
+    done = summary["episodes_finished"] + 2
+    resumed = ara3c.train(env=make, resume=WORK / "gym-ctrl-c", episodes=done, quiet=True)
+    assert resumed.summary["episodes_finished"] == done, resumed.summary
+
+
 CHECKS = [
     check_train_run_and_callback,
     check_policy,
@@ -274,6 +372,8 @@ CHECKS = [
     check_attack_and_robustness_match_cli,
     check_gymnasium_env,
     check_pettingzoo_env,
+    check_train_on_a_gymnasium_env,
+    check_gymnasium_env_errors_and_ctrl_c,
 ]
 
 if __name__ == "__main__":

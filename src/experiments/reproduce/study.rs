@@ -153,6 +153,33 @@ impl StudySettings {
     }
 }
 
+/// The study `ara3c reproduce --study robustness` runs: `quick` or full, `episodes` over its
+/// default, a TOML `config` over the training defaults (its `seed` and `episodes` are set per
+/// run). The command line and ara3c.ray build it here, so both run the same study.
+pub fn settings(
+    out: PathBuf,
+    seeds: usize,
+    quick: bool,
+    episodes: Option<usize>,
+    config: Option<&Path>,
+    quiet: bool,
+) -> Result<StudySettings> {
+    let mut s = if quick {
+        StudySettings::quick(out, seeds)
+    } else {
+        StudySettings::full(out, seeds)
+    };
+    if let Some(e) = episodes {
+        s.episodes = e;
+    }
+    if let Some(path) = config {
+        s.base = TrainConfig::from_toml_file_over(&s.base, path)?;
+        s.base.validate()?;
+    }
+    s.quiet = quiet;
+    Ok(s)
+}
+
 /// The training config of `method` for `seed`. The study was measured with constant learning
 /// rates (the defaults then); the methods keep them, so the study stays comparable.
 pub fn method_config(s: &StudySettings, m: &Method, seed: usize) -> Result<TrainConfig> {
@@ -171,6 +198,63 @@ pub fn method_config(s: &StudySettings, m: &Method, seed: usize) -> Result<Train
 
 fn study_run_dir(s: &StudySettings, m: &Method, seed: usize) -> PathBuf {
     s.out.join("runs").join(format!("{}-seed{seed}", m.name))
+}
+
+/// The study's jobs, `(method, seed)`, in the order [`study`] runs them. Each is two steps,
+/// [`train_job`] then [`card_job`], which a scheduler (ara3c.ray) may run anywhere that sees
+/// `s.out`: [`study`] afterwards finds every run finished and every card cached, and only
+/// assembles the report.
+pub fn jobs(s: &StudySettings) -> Vec<(&'static str, usize)> {
+    METHODS
+        .iter()
+        .flat_map(|m| (0..s.seeds).map(move |k| (m.name, k)))
+        .collect()
+}
+
+fn method(name: &str) -> Result<&'static Method> {
+    METHODS
+        .iter()
+        .find(|m| m.name == name)
+        .ok_or_else(|| anyhow::anyhow!("the study has no method `{name}`"))
+}
+
+/// What every job needs first, once: the output folder and the oracle's reference returns
+/// (`oracle.json`), so that jobs run side by side only read it.
+pub fn prepare(s: &StudySettings) -> Result<()> {
+    if s.seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    std::fs::create_dir_all(&s.out)
+        .with_context(|| format!("cannot create {}", s.out.display()))?;
+    robustness::Reference::new(&s.base.env, &s.card, &s.out, s.quiet).map(|_| ())
+}
+
+/// Trains the run of `method` and `seed` into its folder, as [`study`] does (a finished run is
+/// reused, an interrupted one resumes); returns the folder.
+pub fn train_job(
+    s: &StudySettings,
+    method_name: &str,
+    seed: usize,
+    stop: &AtomicBool,
+) -> Result<PathBuf> {
+    let m = method(method_name)?;
+    let dir = study_run_dir(s, m, seed);
+    ensure_trained(s.quiet, method_config(s, m, seed)?, &dir, stop)?;
+    Ok(dir)
+}
+
+/// The robustness card of a trained run, cached as [`study`] caches it.
+pub fn card_job(
+    s: &StudySettings,
+    method_name: &str,
+    seed: usize,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let m = method(method_name)?;
+    let reference = robustness::Reference::new(&s.base.env, &s.card, &s.out, true)?;
+    let dir = study_run_dir(s, m, seed);
+    robustness::policy_card_cached(&dir, m.name, &reference, &s.card, &s.out, s.quiet, stop)
+        .map(|_| ())
 }
 
 /// Runs the study into `s.out`; returns the report's path.
