@@ -13,7 +13,7 @@
 
 use ara3c::env::external::{self, Factory, Registration};
 use ara3c::env::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1};
+use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use std::sync::{Arc, Mutex};
@@ -156,8 +156,8 @@ impl Env for GymEnv {
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
-        let env = self.env.as_ref().expect("not dropped").clone();
         let outcome = Python::attach(|py| -> PyResult<()> {
+            let env = self.env.as_ref().expect("not dropped").clone_ref(py);
             let kwargs = PyDict::new(py);
             kwargs.set_item("seed", seed)?;
             let out = env.bind(py).call_method("reset", (), Some(&kwargs))?;
@@ -180,8 +180,8 @@ impl Env for GymEnv {
         for (a, &p) in self.action.iter_mut().zip(protagonist) {
             *a = p.clamp(-bound, bound);
         }
-        let env = self.env.as_ref().expect("not dropped").clone();
         let outcome = Python::attach(|py| -> PyResult<(f64, bool, bool)> {
+            let env = self.env.as_ref().expect("not dropped").clone_ref(py);
             let action = if self.action_float32 {
                 let v: Vec<f32> = self.action.iter().map(|&a| a as f32).collect();
                 PyArray1::from_vec(py, v).into_any()

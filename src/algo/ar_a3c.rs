@@ -704,12 +704,16 @@ fn split_agents(
         .filter(|p| p.name == PROTAGONIST && p.nets == AgentNets::protagonist(cfg, spec))
         .ok_or_else(mismatch)?;
     let adversaries: Vec<Agent> = agents.collect();
-    let nets = AgentNets::adversary(cfg, spec);
+    // The adversary's networks only when there is one: an environment without an adversary
+    // input (adversary_dim 0, an external one) has no adversary network to describe.
     let fits = adversaries.len() == population(cfg)
-        && adversaries
-            .iter()
-            .enumerate()
-            .all(|(i, a)| a.name == adversary_name(i) && a.nets == nets);
+        && (adversaries.is_empty() || {
+            let nets = AgentNets::adversary(cfg, spec);
+            adversaries
+                .iter()
+                .enumerate()
+                .all(|(i, a)| a.name == adversary_name(i) && a.nets == nets)
+        });
     if !fits {
         return Err(mismatch());
     }

@@ -23,11 +23,14 @@ pub const PACKAGES: &[&str] = &[
     // The Python package's build and its PettingZoo check (tests/python_package.rs).
     "maturin==1.16.0",
     "pettingzoo==1.27.0",
+    // ara3c.ray's checks on a local 2-CPU cluster (tests/python/ray_test.py): an 81 MB wheel,
+    // +260 MB installed; its pip install took 131 s on the loaded 2-core dev machine.
+    "ray==2.61.0",
 ];
 /// One import per package above: the venv is complete when these all import.
 pub const IMPORTS: &str = "import dm_env_rpc.v1.compliance, numpy, absl, grpc, gymnasium, \
     tensorboard.backend.event_processing.event_accumulator, onnx, onnxruntime, roslibpy, \
-    maturin, pettingzoo";
+    maturin, pettingzoo, ray";
 
 fn venv_python(dir: &Path) -> PathBuf {
     if cfg!(windows) {
