@@ -90,6 +90,7 @@ fn python_package_builds_and_passes_its_checks() {
     let started = std::time::Instant::now();
     let out = Command::new(&python)
         .arg(root.join("tests/python/ray_test.py"))
+        .arg(env!("CARGO_BIN_EXE_ara3c"))
         .arg(&work)
         // A cluster of its own: never one that RAY_ADDRESS names.
         .env_remove("RAY_ADDRESS")

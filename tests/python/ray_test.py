@@ -1,6 +1,6 @@
 """Checks of `ara3c.ray` on a local 2-CPU Ray cluster (driven by tests/python_package.rs).
 
-Usage: python ray_test.py WORK_DIR
+Usage: python ray_test.py ARA3C_BINARY WORK_DIR
 
 The reference is a local run: the same grid trained in this process (`ara3c.train`,
 `ara3c.evaluate`) must give the same policy files byte for byte (one worker per run, seeded)
@@ -11,6 +11,7 @@ write what the local study writes.
 
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -20,7 +21,8 @@ import ray
 import ara3c
 import ara3c.ray
 
-WORK = Path(sys.argv[1])
+BIN = sys.argv[1]
+WORK = Path(sys.argv[2])
 BASE = dict(workers=1, episodes=16, checkpoint_every=5)
 GRID = ara3c.ray.Grid(
     WORK / "grid",
@@ -116,6 +118,19 @@ def check_study_tasks():
         b = WORK / "study-local" / "runs" / f"{m}-seed0"
         assert policy_bytes(a) == policy_bytes(b), m
     print(f"study of {len(methods)} runs: {on_ray:.1f} s on Ray, {here:.1f} s locally")
+    # `ara3c reproduce --ray ADDRESS` drives the same study through `python -m ara3c.ray`, on
+    # this cluster: every run and card is reused, the report rewritten.
+    mtimes = {p: p.stat().st_mtime_ns for p in (WORK / "study-ray").rglob("*.safetensors")}
+    address = ray.get_runtime_context().gcs_address
+    out = subprocess.run(
+        [BIN, "reproduce", "--study", "robustness", "--ray", address, "--seeds", "1", "--quick",
+         "--episodes", "4", "--config", str(cfg), "--out", str(WORK / "study-ray"), "--quiet"],
+        capture_output=True, text=True, env={**os.environ, "ARA3C_PYTHON": sys.executable})
+    assert out.returncode == 0, out.stderr
+    assert "REPORT.md" in out.stdout, out.stdout
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    bad = subprocess.run([BIN, "reproduce", "--ray", address], capture_output=True, text=True)
+    assert bad.returncode != 0 and "--study robustness" in bad.stderr, bad.stderr
 
 
 CHECKS = [check_grid_matches_local_and_is_reused, check_lost_worker_reruns_and_resumes, check_study_tasks]
