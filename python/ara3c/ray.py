@@ -167,6 +167,11 @@ def _noop(*_args: Any) -> None:
     return None
 
 
+def _env_names() -> List[str]:
+    # A call into the Rust extension: a task's cost when it does (almost) no work.
+    return _ara3c.env_names()
+
+
 # ---------------------------------------------------------------------------------------------
 # Drivers
 
@@ -308,7 +313,7 @@ def _overhead(address: Optional[str], tasks: int, init_kwargs: Dict[str, Any]) -
     """Round trip of `tasks` empty tasks and of `tasks` tasks calling the Rust library."""
     ray = _ray(address, init_kwargs)
     noop = ray.remote(num_cpus=1)(_noop)
-    call = ray.remote(num_cpus=1)(_ara3c.env_names)
+    call = ray.remote(num_cpus=1)(_env_names)
     ray.get([noop.remote() for _ in range(8)])  # start the workers
     ray.get([call.remote() for _ in range(8)])
     for what, f in (("empty task", noop), ("task calling ara3c", call)):
