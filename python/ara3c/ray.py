@@ -247,8 +247,9 @@ def run(
     ``address`` is Ray's (``None``: the cluster in ``RAY_ADDRESS``, else a new local one;
     ``"auto"``; ``"ray://head:10001"``; ``"local"``: a new cluster on this machine); an
     already initialised Ray is used as it is, and ``init_kwargs`` go to ``ray.init``
-    (``num_cpus=2``, ...). Each task asks for ``cpus_per_task`` CPUs (default: the run's
-    ``workers``, 2 unless set, so a task's worker threads get cores of their own). A task
+    (``num_cpus=2``, ...). Each task asks for ``cpus_per_task`` CPUs (default: a grid run's
+    ``workers``, 2 unless set; 2 for the study, its runs' default), so that a task's worker
+    threads get cores of their own. A task
     whose worker or node dies is rerun up to ``max_retries`` times; it resumes the run from
     its checkpoint.
 
@@ -284,12 +285,19 @@ def run(
     grid = study_or_grid
     runs = grid.runs()
     refs = {}
+    # One remote function per kind and CPU count (each ray.remote exports a function).
+    remote: Dict[Any, Any] = {}
+
+    def task(f, cpus):
+        if (f, cpus) not in remote:
+            remote[(f, cpus)] = ray.remote(num_cpus=cpus, max_retries=max_retries)(f)
+        return remote[(f, cpus)]
+
     for name, cfg in runs:
         run_dir, eval_file = _grid_paths(grid, name)
         cpus = cpus_per_task if cpus_per_task is not None else cfg.get("workers", 2)
-        opts = dict(num_cpus=cpus, max_retries=max_retries)
-        summary = ray.remote(**opts)(train_run).remote(run_dir, cfg)
-        evaluation = ray.remote(**opts)(_evaluate_after).remote(
+        summary = task(train_run, cpus).remote(run_dir, cfg)
+        evaluation = task(_evaluate_after, cpus).remote(
             run_dir, grid.evaluation, eval_file, summary)
         refs[name] = (run_dir, summary, evaluation)
     rows = []
