@@ -289,7 +289,7 @@ def check_train_on_a_gymnasium_env():
     # Several workers, each with its own instance, also train.
     two = ara3c.train(env=make, out=WORK / "gym-2w", episodes=8, workers=2, seed=0, quiet=True)
     assert two.summary["episodes_finished"] == 8
-    # No name is left registered: the same name trains again, and a name trains once at a time.
+    # No name is left registered after a call: the same name trains again.
     ara3c.train(env=make, out=WORK / "gym-d", episodes=1, workers=1, quiet=True)
 
 
