@@ -70,7 +70,7 @@ pub struct ReproduceCmd {
     /// Run every training and card of the robustness study as a Ray task on the cluster at
     /// ADDRESS (`auto`, `ray://head:10001`, or `local` for a cluster on this machine) through
     /// the Python package (`python -m ara3c.ray`; the Python is $ARA3C_PYTHON or python3, with
-    /// `ara3c` and `ray` installed). The results land in --out as a local run's do.
+    /// `ara3c` and `ray` installed). The results land in --out as a local run's do [default: none: the study runs here].
     #[arg(long, value_name = "ADDRESS", conflicts_with = "rig")]
     ray: Option<String>,
 }
