@@ -258,3 +258,36 @@ fn recover_runs_over_the_twin_of_the_rig_model() {
     );
     assert!(out.join("recover.csv").exists() && out.join("recover.png").exists());
 }
+
+#[test]
+fn physics_flags_on_a_rig_say_they_change_only_the_model_and_a_sweep_of_them_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = policy(dir.path());
+    let t = twin("pendulum-v0", &[]);
+    let url = format!("rig://ws://{}?env=pendulum-v0", t.addr);
+    let p = run.to_str().unwrap();
+    let bin = env!("CARGO_BIN_EXE_ara3c");
+    let eval = Command::new(bin)
+        .args(["eval", "--policy", p, "--env", &url, "--episodes", "1"])
+        .args(["--end-mass", "0.08"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&eval.stderr);
+    assert!(eval.status.success(), "{err}");
+    assert!(
+        err.contains("warning: `end_mass`") && err.contains("not the rig's physics"),
+        "{err}"
+    );
+    let sweep = Command::new(bin)
+        .args(["sweep", "--policy", p, "--env", &url, "--episodes", "1"])
+        .args(["--param", "end_mass=0:0.08:3", "--quiet", "--out"])
+        .arg(dir.path().join("sweep"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&sweep.stderr);
+    assert!(!sweep.status.success(), "a sweep of a rig's mass ran");
+    assert!(
+        err.starts_with("error: cannot sweep `end_mass`") && err.trim().lines().count() == 1,
+        "{err}"
+    );
+}

@@ -367,6 +367,19 @@ fn an_emergency_stop_latches_until_it_is_cleared_explicitly() {
     // The explicit clear, then a reset: the rig runs again.
     let r = panel.call("/rig/clear_estop", "c1");
     assert_eq!(r["values"]["success"], true, "{r}");
+    assert!(
+        r["values"]["message"].as_str().unwrap().contains("cleared"),
+        "{r}"
+    );
+    // A second clear has nothing to clear, and says so.
+    let r = panel.call("/rig/clear_estop", "c2");
+    assert!(
+        r["values"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("no emergency stop"),
+        "{r}"
+    );
     env.reset(None).unwrap();
     let s = env.step(&[1.0], &[]).unwrap();
     assert!((s.applied_protagonist[0] - 1.0).abs() < 1e-12);

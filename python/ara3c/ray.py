@@ -29,6 +29,7 @@ import hashlib
 import itertools
 import json
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -42,6 +43,9 @@ __all__ = ["Grid", "Study", "run", "run_local", "train_run", "evaluate_run"]
 
 # ---------------------------------------------------------------------------------------------
 # What to run
+
+
+_NAME = re.compile(r"(?!\.\.?$)[A-Za-z0-9._-]+")
 
 
 @dataclass
@@ -62,6 +66,17 @@ class Grid:
     settings: Dict[str, Dict[str, Any]] = field(default_factory=lambda: {"default": {}})
     base: Dict[str, Any] = field(default_factory=dict)
     evaluation: Dict[str, Any] = field(default_factory=lambda: {"episodes": 100, "seed": 0})
+
+    def __post_init__(self) -> None:
+        # Names become folder names under out/runs: one plain component each.
+        for kind, names in (("method", self.methods), ("setting", self.settings)):
+            if not isinstance(names, dict):
+                raise TypeError(f"Grid {kind}s must be a dict of name -> config fields, got {type(names).__name__}")
+            for name in names:
+                if not isinstance(name, str) or not _NAME.fullmatch(name):
+                    raise _ara3c.Error(
+                        f"Grid {kind} name {name!r} is not a plain name (letters, digits, '.', '_', '-'; "
+                        "it names a folder under out/runs)")
 
     def runs(self) -> List[Tuple[str, Dict[str, Any]]]:
         """(name, config fields) of every run, in a fixed order."""
@@ -257,6 +272,8 @@ def run(
     summary and evaluation (also in ``out/results.json`` and ``.csv``); for the study the path
     of its ``REPORT.md``.
     """
+    if not isinstance(study_or_grid, (Grid, Study)):
+        raise TypeError(f"ara3c.ray.run takes a Grid or a Study, got {type(study_or_grid).__name__}")
     ray = _ray(address, init_kwargs)
     started = time.monotonic()
     if isinstance(study_or_grid, Study):

@@ -330,8 +330,14 @@ fn train<'py>(
     let dir_text = dir.display().to_string();
     if signal.is_some() || (summary.interrupted && !by_callback.load(Ordering::SeqCst)) {
         return Err(PyKeyboardInterrupt::new_err(format!(
-            "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c.train(resume={dir_text:?})",
-            summary.episodes_finished, summary.episodes_planned
+            "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c.train({}resume={dir_text:?})",
+            summary.episodes_finished,
+            summary.episodes_planned,
+            if _registration.is_some() {
+                "env=make_env, "
+            } else {
+                ""
+            }
         )));
     }
     Ok((dir_text, to_py(py, &summary)?))
@@ -340,8 +346,21 @@ fn train<'py>(
 /// The resolved config of a run directory, as a dict (config.toml's contents).
 #[pyfunction]
 fn read_run_config<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny>> {
-    let cfg = run::read_run_config(&dir).map_err(py_err)?;
-    to_py(py, &cfg)
+    match run::read_run_config(&dir) {
+        Ok(cfg) => to_py(py, &cfg),
+        // A run trained on a Python environment names one that is registered only while its
+        // training runs: its config is still worth reading, as the file says it.
+        // (the config's check formats the environment's error into its message.)
+        Err(e) if format!("{e:#}").contains("is an environment a program supplied") => {
+            let path = dir.join(run::CONFIG_FILE);
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| py_err(anyhow::anyhow!("cannot read {}: {e}", path.display())))?;
+            let table: toml::Table = toml::from_str(&text)
+                .map_err(|e| py_err(anyhow::anyhow!("{}: {}", path.display(), e.message())))?;
+            to_py(py, &table)
+        }
+        Err(e) => Err(py_err(e)),
+    }
 }
 
 /// The config `train` would train with these arguments, without training (`--print-config`).
@@ -427,6 +446,12 @@ impl Agent {
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let obs = obs.as_array();
         self.check_obs(obs.ncols())?;
+        // A NaN or infinite reading (a failed sensor) would come out as a plausible torque.
+        if let Some(((r, c), v)) = obs.indexed_iter().find(|(_, v)| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "observation {r}, value {c} is {v}: observations must be finite numbers"
+            )));
+        }
         let n = obs.nrows();
         let mut out = vec![0.0; n * self.action_dim];
         let mut actor = self.actor.lock().unwrap_or_else(|p| p.into_inner());

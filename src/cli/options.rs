@@ -157,6 +157,12 @@ impl EvalArgs {
     /// Checks the evaluation flags before any work, and warns of values that do nothing or are
     /// probably mistakes. Called once per command (not per policy).
     pub fn check(&self) -> Result<()> {
+        if let Some(env) = self.env.as_deref().filter(|e| ara3c::rig::is_rig(e)) {
+            let physics = self.physics.0.get("physics").and_then(|p| p.as_table());
+            for key in physics.into_iter().flat_map(|t| t.keys()) {
+                warn(ara3c::rig::physics_note(env, key));
+            }
+        }
         if let Some(d) = self.difficulty {
             if !(d.is_finite() && d >= 0.0) {
                 bail!("--difficulty must be a number ≥ 0, got {d}");

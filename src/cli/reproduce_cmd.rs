@@ -180,6 +180,15 @@ fn run_on_ray(cmd: &ReproduceCmd, address: &str) -> Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("robustness"));
+    // Asked first, so that a Python without the package gets our one line, not a traceback.
+    let probe = std::process::Command::new(&python)
+        .args(["-c", "import ara3c.ray, ray"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status();
+    if !matches!(probe, Ok(s) if s.success()) {
+        bail!("--ray runs `{python} -m ara3c.ray`, but {python} cannot import ara3c and ray: set ARA3C_PYTHON to a Python with both installed (pip install \"./python[ray]\"; see docs/scaling.md)");
+    }
     let mut c = std::process::Command::new(&python);
     c.args(["-m", "ara3c.ray", "study", "--address", address, "--out"])
         .arg(&out)
@@ -314,12 +323,14 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
     let settings = cmd.settings();
     let cfg0 = bench_config(cases[0], &settings)?;
     println!(
-        "{} episodes of {} with {} workers × {} environments, {} kernels; solved = deterministic \
+        "{} episodes of {} with {} worker{} × {} environment{}, {} kernels; solved = deterministic \
          eval ({} episodes) ≥ {} at a snapshot (every {} episodes)",
         cmd.episodes,
         cfg0.env,
         cmd.workers,
+        if cmd.workers == 1 { "" } else { "s" },
         cmd.envs_per_worker,
+        if cmd.envs_per_worker == 1 { "" } else { "s" },
         kernels,
         SOLVE_EPISODES,
         SOLVED_RETURN,

@@ -17,6 +17,10 @@
 use super::{Env, EnvError, EnvSpec};
 use std::sync::{Arc, Mutex};
 
+/// The prefix of the names the Python package registers (`py:Pendulum-v1`): a run directory
+/// whose `env` has it was trained on a Python environment, which only Python can supply again.
+pub const PYTHON_PREFIX: &str = "py:";
+
 /// Builds one instance of an external environment (one per worker, one per evaluation).
 pub type Factory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvError> + Send + Sync>;
 

@@ -61,6 +61,10 @@ pub enum EnvError {
     InvalidState(String),
     #[error("unknown environment `{0}` (run `ara3c env list` to see the environments)")]
     Unknown(String),
+    /// An external environment ([`external`]) that is not registered now: the run was trained
+    /// by a program (the Python package) that supplied the environment itself.
+    #[error("`{0}` is an environment a program supplied at training time (a Python env: ara3c.train(env=make_env)) and is not registered here: resume the run from Python with ara3c.train(env=make_env, resume=DIR), or play its policy on a registered environment (--env NAME)")]
+    NotRegistered(String),
     /// A remote environment lost its connection. No environment produces it yet, but a step
     /// may return it at any time: callers must treat every step as fallible.
     #[error("environment connection failed: {0}")]

@@ -38,10 +38,14 @@ pub const ENVIRONMENTS: &[EnvEntry] = &[
 
 /// The entry called `name`.
 pub fn entry(name: &str) -> Result<&'static EnvEntry, EnvError> {
-    ENVIRONMENTS
-        .iter()
-        .find(|e| e.name == name)
-        .ok_or_else(|| EnvError::Unknown(name.to_string()))
+    ENVIRONMENTS.iter().find(|e| e.name == name).ok_or_else(|| {
+        // The Python package names the environments it registers `py:<id>`.
+        if name.starts_with(super::external::PYTHON_PREFIX) {
+            EnvError::NotRegistered(name.to_string())
+        } else {
+            EnvError::Unknown(name.to_string())
+        }
+    })
 }
 
 /// Whether `name` is a registered environment (or a well-formed `dm-env-rpc://` or `rig://`

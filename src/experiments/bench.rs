@@ -225,7 +225,10 @@ pub fn summary(runs: &[BenchRun], knows_solve: bool) -> (String, String) {
     let solve = if !knows_solve {
         "not reported by that build".to_string()
     } else if solve.is_empty() {
-        format!("not solved in {} runs", runs.len())
+        match runs.len() {
+            1 => "not solved".to_string(),
+            n => format!("not solved in {n} runs"),
+        }
     } else {
         format!(
             "best {:.2} s, median {:.2} s ({} of {} solved)",

@@ -87,6 +87,16 @@ impl SweepSpec {
     /// Checks that environment `env` has the parameter; the error lists the ones it has.
     pub fn check(&self, env: &str) -> Result<()> {
         let names = parameters(env)?;
+        let physical = registry::parameters(env)
+            .map(|f| f.iter().any(|f| f.name == self.param))
+            .unwrap_or(false);
+        if physical && crate::rig::is_rig(env) {
+            // A sweep of it would measure one world, labelled as several.
+            bail!(
+                "cannot sweep {}",
+                crate::rig::physics_note(env, &self.param)
+            );
+        }
         if !names.contains(&self.param.as_str()) {
             bail!(
                 "cannot sweep `{}` on {env}: choose one of {}",

@@ -277,6 +277,16 @@ pub fn rig_spec(
     Ok(spec)
 }
 
+/// What setting physics parameter `key` for the rig at `url` does: it changes only the client's
+/// model of the rig (its spec, reward and observations, e.g. `actuator`), never the rig, whose
+/// physics is its own.
+pub fn physics_note(url: &str, key: &str) -> String {
+    format!(
+        "`{key}` on {url} changes only ara3c's model of the rig (its reward and observations), not the rig's physics (for a twin, start `ara3c rig twin` with --{} instead)",
+        key.replace('_', "-")
+    )
+}
+
 /// The parameter table of the model a rig URL names.
 pub fn rig_parameters(url: &str) -> Result<Vec<crate::fields::Field>, EnvError> {
     crate::env::registry::parameters(&RigUrl::parse(url)?.env)

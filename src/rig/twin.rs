@@ -644,9 +644,12 @@ impl Rig {
                     // The connection only forwards the contract's two services.
                     if self.safety.state() == RigState::EStop {
                         self.safety.clear_estop();
-                        self.set_status("emergency stop cleared: reset to start an episode".into());
+                        let cleared = "emergency stop cleared: reset to start an episode";
+                        self.set_status(cleared.into());
+                        (true, cleared.to_string())
+                    } else {
+                        (true, "no emergency stop is latched".to_string())
                     }
-                    (true, "no emergency stop is latched".to_string())
                 };
                 let text = protocol::trigger_response(&service, ok, &message, &id);
                 self.send(Some(conn), None, text);

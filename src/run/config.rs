@@ -647,6 +647,16 @@ impl TrainConfig {
                 format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
             ));
         }
+        // Two workers (or environments) on one rig would both command and reset one rod.
+        if crate::rig::is_rig(&self.env) && self.workers * self.envs_per_worker > 1 {
+            return Err(field_error(
+                if self.workers > 1 { "workers" } else { "envs_per_worker" },
+                format!(
+                    "a rig is one physical system, driven by one worker: train on {} with --workers 1 and envs_per_worker = 1 (got {} × {})",
+                    self.env, self.workers, self.envs_per_worker
+                ),
+            ));
+        }
         if self.adversaries > 1 && self.has_adversary() && self.envs_per_worker > 1 {
             return Err(field_error(
                 "envs_per_worker",
@@ -828,6 +838,22 @@ mod tests {
         cfg.validate().unwrap();
         let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
         assert_eq!(back, cfg);
+    }
+
+    #[test]
+    fn a_rig_is_driven_by_one_worker() {
+        let rig = |workers, envs_per_worker| TrainConfig {
+            env: "rig://ws://127.0.0.1:9090".into(),
+            algo: Algo::A3c,
+            workers,
+            envs_per_worker,
+            ..TrainConfig::default()
+        };
+        rig(1, 1).validate().unwrap();
+        for (w, k, field) in [(2, 1, "`workers`"), (1, 2, "`envs_per_worker`")] {
+            let err = rig(w, k).validate().unwrap_err().to_string();
+            assert!(err.contains(field) && err.contains("--workers 1"), "{err}");
+        }
     }
 
     #[test]

@@ -108,6 +108,12 @@ def check_policy():
         raise AssertionError("a wrong observation size was accepted")
     except ValueError as e:
         assert "reads 3 observation values, got 4" in str(e), e
+    for bad in (np.nan, np.inf):
+        try:
+            pi.act(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, bad]]))
+            raise AssertionError(f"an observation of {bad} gave an action")
+        except ValueError as e:
+            assert "observation 1, value 2" in str(e) and "finite" in str(e), e
     try:
         import torch  # noqa: F401
     except ImportError:
@@ -291,6 +297,16 @@ def check_train_on_a_gymnasium_env():
     assert two.summary["episodes_finished"] == 8
     # No name is left registered after a call: the same name trains again.
     ara3c.train(env=make, out=WORK / "gym-d", episodes=1, workers=1, quiet=True)
+    # Afterwards the run's config still reads, and what needs the environment says how to get it.
+    assert run.config["env"] == "py:Pendulum-v1", run.config
+    assert ara3c.Run(run.directory).config["episodes"] == 6
+    for needs_env in (lambda: ara3c.evaluate(run.directory, episodes=1),
+                      lambda: ara3c.train(resume=run.directory, episodes=7, quiet=True)):
+        try:
+            needs_env()
+            raise AssertionError("a run on a Python env was played without it")
+        except ara3c.Error as e:
+            assert "env=make_env" in str(e) and "\n" not in str(e), e
 
 
 class _Raising:
@@ -352,7 +368,7 @@ def check_gymnasium_env_errors_and_ctrl_c():
         ara3c.train(env=make, out=WORK / "gym-ctrl-c", episodes=1_000_000, workers=2, quiet=True)
         raise AssertionError("Ctrl-C did not stop training")
     except KeyboardInterrupt as e:
-        assert "checkpoint saved" in str(e), e
+        assert "checkpoint saved" in str(e) and "env=make_env, resume=" in str(e), e
     assert time.monotonic() - started < 30
     summary = json.loads((WORK / "gym-ctrl-c" / "summary.json").read_text())
     assert summary["interrupted"] and summary["episodes_finished"] > 0, summary

@@ -65,6 +65,19 @@ def check_grid_matches_local_and_is_reused():
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
     assert [r["evaluation"] for r in again["runs"]] == [r["evaluation"] for r in result["runs"]]
     print(f"grid of 4 runs on Ray: {first:.1f} s; again (all reused): {second:.1f} s")
+    # Names are folder names: a path in one is refused before anything runs, as is a non-grid.
+    for bad in ("a/b", "..", "../escape"):
+        try:
+            ara3c.ray.Grid(WORK / "bad", methods={bad: {}})
+            raise AssertionError(f"method name {bad!r} was accepted")
+        except ara3c.Error as e:
+            assert "not a plain name" in str(e), e
+    try:
+        ara3c.ray.run(5)
+        raise AssertionError("ara3c.ray.run(5) ran")
+    except TypeError as e:
+        assert "Grid or a Study" in str(e), e
+    assert not (WORK / "bad").exists()
 
 
 def check_lost_worker_reruns_and_resumes():
@@ -131,6 +144,12 @@ def check_study_tasks():
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
     bad = subprocess.run([BIN, "reproduce", "--ray", address], capture_output=True, text=True)
     assert bad.returncode != 0 and "--study robustness" in bad.stderr, bad.stderr
+    # A Python without the package: one line that says what to set, no traceback.
+    bare = subprocess.run(
+        [BIN, "reproduce", "--study", "robustness", "--ray", address, "--out", str(WORK / "never")],
+        capture_output=True, text=True, env={**os.environ, "ARA3C_PYTHON": "/nonexistent/python3"})
+    assert bare.returncode == 1 and "ARA3C_PYTHON" in bare.stderr, bare.stderr
+    assert len(bare.stderr.strip().splitlines()) == 1 and not (WORK / "never").exists(), bare.stderr
 
 
 CHECKS = [check_grid_matches_local_and_is_reused, check_lost_worker_reruns_and_resumes, check_study_tasks]
