@@ -291,3 +291,20 @@ fn physics_flags_on_a_rig_say_they_change_only_the_model_and_a_sweep_of_them_is_
         "{err}"
     );
 }
+
+#[test]
+fn a_twin_with_a_bad_setting_fails_before_it_says_it_listens() {
+    let o = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["rig", "twin", "--lockstep", "--listen", "127.0.0.1:0"])
+        .args(["--obs-noise", "nan"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        o.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("invalid perturbation `obs_noise`"), "{err}");
+}

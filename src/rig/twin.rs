@@ -103,6 +103,9 @@ impl TwinConfig {
         }
         let spec = registry::spec(&self.env, &self.physics)?;
         check_model(&spec).map_err(anyhow::Error::msg)?;
+        // Checked here too (the model checks them when it is built, after the bind), so that
+        // a bad one fails before the twin says it is listening.
+        self.perturb.validate()?;
         self.contract.validate().map_err(anyhow::Error::msg)?;
         let l = &self.limits;
         for (name, v) in [
