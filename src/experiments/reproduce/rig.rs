@@ -197,18 +197,7 @@ fn measured_return(
     });
     let path = s.out.join("measured").join(format!("{name}.json"));
     let st: Stats = cached_json(s.quiet, &path, key, || {
-        let file = load(dir)?;
-        let mut actor = Actor::new(file.protagonist);
-        let settings = EvalSettings {
-            env: env.into(),
-            physics: physics.clone(),
-            perturb: Default::default(),
-            difficulty: 0.0,
-            episodes: s.eval_episodes,
-            seed: EVAL_SEED,
-            stochastic: false,
-        };
-        Ok(eval::evaluate(&mut actor, &mut Opponent::None, &settings)?.stats)
+        deterministic_return(s, dir, env, physics)
     })?;
     Ok(st.mean)
 }
@@ -282,6 +271,28 @@ fn measured_impact(
     })
 }
 
+/// The return statistics of a run's protagonist (μ actions, no adversary) on `env`, with the
+/// stage's evaluation episodes and seed: what every cached return of the stage measures.
+fn deterministic_return(
+    s: &RigSettings,
+    dir: &Path,
+    env: &str,
+    physics: &EnvParams,
+) -> Result<Stats> {
+    let file = load(dir)?;
+    let mut actor = Actor::new(file.protagonist);
+    let settings = EvalSettings {
+        env: env.into(),
+        physics: physics.clone(),
+        perturb: Default::default(),
+        difficulty: 0.0,
+        episodes: s.eval_episodes,
+        seed: EVAL_SEED,
+        stochastic: false,
+    };
+    Ok(eval::evaluate(&mut actor, &mut Opponent::None, &settings)?.stats)
+}
+
 /// The zero-shot return over rosbridge: the policy on an in-process twin (lock-step) serving
 /// the same world.
 fn measured_on_twin(s: &RigSettings, dir: &Path, name: &str) -> Result<f64> {
@@ -300,18 +311,7 @@ fn measured_on_twin(s: &RigSettings, dir: &Path, name: &str) -> Result<f64> {
             ..crate::rig::TwinConfig::new(RIG)
         };
         let twin = crate::rig::TwinHandle::start(cfg, "127.0.0.1:0".parse().expect("valid"))?;
-        let file = load(dir)?;
-        let mut actor = Actor::new(file.protagonist);
-        let settings = EvalSettings {
-            env: twin.url(""),
-            physics: s.rig_physics.clone(),
-            perturb: Default::default(),
-            difficulty: 0.0,
-            episodes: s.eval_episodes,
-            seed: EVAL_SEED,
-            stochastic: false,
-        };
-        Ok(eval::evaluate(&mut actor, &mut Opponent::None, &settings)?.stats)
+        deterministic_return(s, dir, &twin.url(""), &s.rig_physics)
     })?;
     Ok(st.mean)
 }
