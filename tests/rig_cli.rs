@@ -308,3 +308,106 @@ fn a_twin_with_a_bad_setting_fails_before_it_says_it_listens() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("invalid perturbation `obs_noise`"), "{err}");
 }
+
+/// The episode column of a run's `progress.csv`.
+fn progress_episodes(dir: &Path) -> Vec<usize> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect()
+}
+
+#[test]
+fn training_survives_its_twin_killed_and_restarted_ten_times() {
+    use std::io::{BufRead, BufReader};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    let mut twin_proc = twin("pendulum-v0", &[]);
+    let port = twin_proc.port();
+    let restart = || {
+        Server::start(
+            Command::new(env!("CARGO_BIN_EXE_ara3c"))
+                .args([
+                    "rig",
+                    "twin",
+                    "--lockstep",
+                    "--env",
+                    "pendulum-v0",
+                    "--listen",
+                ])
+                .arg(format!("127.0.0.1:{port}"))
+                .stderr(Stdio::null()),
+        )
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let url = format!("rig://ws://127.0.0.1:{port}?env=pendulum-v0");
+    let episodes = 120;
+    let mut train = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["train", "--algo", "a3c", "--quiet", "--workers", "1"])
+        .args([
+            "--episodes",
+            &episodes.to_string(),
+            "--checkpoint-every",
+            "5",
+        ])
+        .args(["--env", &url, "--out"])
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines: Arc<Mutex<Vec<String>>> = Arc::default();
+    let stderr = {
+        let (pipe, lines) = (train.stderr.take().unwrap(), lines.clone());
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                lines.lock().unwrap().push(line);
+            }
+        })
+    };
+    let warned = || {
+        let l = lines.lock().unwrap();
+        l.iter().filter(|l| l.contains("reconnecting in")).count()
+    };
+    let wait_for = |n: usize, train: &mut std::process::Child| {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while progress_episodes(&run).len() < n {
+            assert!(train.try_wait().unwrap().is_none(), "training ended early");
+            assert!(Instant::now() < deadline, "training made no progress");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    // Kill the twin mid-run and start it again on the same port; once the run has noticed (a
+    // warning) and booked a few more episodes on the new one, again.
+    wait_for(3, &mut train);
+    for _ in 0..10 {
+        let seen = warned();
+        twin_proc.kill();
+        twin_proc = restart();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while warned() == seen {
+            assert!(train.try_wait().unwrap().is_none(), "training ended early");
+            assert!(Instant::now() < deadline, "the run never noticed the kill");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let booked = progress_episodes(&run).len();
+        wait_for((booked + 3).min(episodes), &mut train);
+    }
+    let status = train.wait().unwrap();
+    stderr.join().unwrap();
+    let all = lines.lock().unwrap().join("\n");
+    assert!(status.success() && !all.contains("panicked"), "{all}");
+    assert!(warned() >= 10, "{all}");
+    // Every episode booked once and complete (200 steps); the discarded ones nowhere.
+    let mut booked = progress_episodes(&run);
+    booked.sort();
+    assert_eq!(booked, (0..episodes).collect::<Vec<_>>());
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["episodes_finished"], episodes);
+    assert_eq!(summary["global_steps"], episodes * 200);
+    assert_eq!(summary["interrupted"], false);
+}
