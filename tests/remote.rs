@@ -16,10 +16,12 @@ use ara3c::remote::proto::*;
 use ara3c::remote::{tensors, uid, RemoteEnv, ServeConfig, ServerHandle};
 use ara3c::run::{config::TrainConfig, policy};
 use common::server::Server;
+use common::train::{
+    progress_episodes, train_in_background, train_watched, wait_for_episodes, Lines,
+};
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn server(env: &str, physics: EnvParams, token: Option<&str>) -> ServerHandle {
@@ -454,65 +456,6 @@ fn checkpoint_of(dir: &std::path::Path) -> (TrainConfig, TrainState) {
     (cfg, state)
 }
 
-/// The episode column of `progress.csv`.
-fn progress_episodes(dir: &std::path::Path) -> Vec<usize> {
-    std::fs::read_to_string(dir.join("progress.csv"))
-        .unwrap_or_default()
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split(',').next()?.parse().ok())
-        .collect()
-}
-
-type Lines = std::sync::Arc<std::sync::Mutex<Vec<String>>>;
-
-/// `ara3c train` against `url` into `dir` in the background; its standard error lines are
-/// collected as they come (`lines`) and returned whole by the thread.
-fn train_in_background(
-    url: &str,
-    dir: &std::path::Path,
-    extra: &[&str],
-) -> (Child, std::thread::JoinHandle<String>) {
-    train_watched(url, dir, extra, Lines::default())
-}
-
-fn train_watched(
-    url: &str,
-    dir: &std::path::Path,
-    extra: &[&str],
-    lines: Lines,
-) -> (Child, std::thread::JoinHandle<String>) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["train", "--algo", "a3c", "--quiet", "--env", url, "--out"])
-        .arg(dir)
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let collect = std::thread::spawn(move || {
-        let mut all = String::new();
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            all.push_str(&line);
-            all.push('\n');
-            lines.lock().unwrap().push(line);
-        }
-        all
-    });
-    (child, collect)
-}
-
-/// Waits until the run in `dir` has booked at least `n` episodes (or `child` has exited).
-fn wait_for_episodes(dir: &std::path::Path, n: usize, child: &mut Child) {
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while progress_episodes(dir).len() < n {
-        assert!(child.try_wait().unwrap().is_none(), "training ended early");
-        assert!(Instant::now() < deadline, "training made no progress");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 #[test]
 fn training_survives_its_server_killed_and_restarted_ten_times() {
     let mut server = spawn_server(0);
@@ -537,14 +480,7 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
     );
     // Kill the server and start it again on the same port at once; once the run has noticed
     // (a warning) and booked a few more episodes (so it is connected to the new one), again.
-    let warned = || {
-        lines
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|l| l.contains("reconnecting in"))
-            .count()
-    };
+    let warned = || common::train::count(&lines, "reconnecting in");
     wait_for_episodes(&run, 5, &mut train);
     for _ in 0..10 {
         let seen = warned();

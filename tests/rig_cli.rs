@@ -6,9 +6,11 @@
 mod common;
 
 use common::server::Server;
+use common::train::{count, progress_episodes, train_watched, wait_for_episodes, Lines};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
+use std::time::{Duration, Instant};
 
 const PI: &str = "3.141592653589793";
 
@@ -33,20 +35,7 @@ fn policy(dir: &Path) -> PathBuf {
 }
 
 fn twin(env: &str, flags: &[&str]) -> Server {
-    Server::start(
-        Command::new(env!("CARGO_BIN_EXE_ara3c"))
-            .args([
-                "rig",
-                "twin",
-                "--lockstep",
-                "--env",
-                env,
-                "--listen",
-                "127.0.0.1:0",
-            ])
-            .args(flags)
-            .stderr(Stdio::inherit()),
-    )
+    Server::lockstep_twin(env, 0, flags)
 }
 
 fn json(args: &[&str]) -> Value {
@@ -309,84 +298,36 @@ fn a_twin_with_a_bad_setting_fails_before_it_says_it_listens() {
     assert!(err.contains("invalid perturbation `obs_noise`"), "{err}");
 }
 
-/// The episode column of a run's `progress.csv`.
-fn progress_episodes(dir: &Path) -> Vec<usize> {
-    std::fs::read_to_string(dir.join("progress.csv"))
-        .unwrap_or_default()
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split(',').next()?.parse().ok())
-        .collect()
-}
-
 #[test]
 fn training_survives_its_twin_killed_and_restarted_ten_times() {
-    use std::io::{BufRead, BufReader};
-    use std::sync::{Arc, Mutex};
-    use std::time::{Duration, Instant};
     let mut twin_proc = twin("pendulum-v0", &[]);
     let port = twin_proc.port();
-    let restart = || {
-        Server::start(
-            Command::new(env!("CARGO_BIN_EXE_ara3c"))
-                .args([
-                    "rig",
-                    "twin",
-                    "--lockstep",
-                    "--env",
-                    "pendulum-v0",
-                    "--listen",
-                ])
-                .arg(format!("127.0.0.1:{port}"))
-                .stderr(Stdio::null()),
-        )
-    };
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let url = format!("rig://ws://127.0.0.1:{port}?env=pendulum-v0");
     let episodes = 120;
-    let mut train = Command::new(env!("CARGO_BIN_EXE_ara3c"))
-        .args(["train", "--algo", "a3c", "--quiet", "--workers", "1"])
-        .args([
+    let lines = Lines::default();
+    let (mut train, stderr) = train_watched(
+        &url,
+        &run,
+        &[
+            "--workers",
+            "1",
             "--episodes",
             &episodes.to_string(),
             "--checkpoint-every",
             "5",
-        ])
-        .args(["--env", &url, "--out"])
-        .arg(&run)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let lines: Arc<Mutex<Vec<String>>> = Arc::default();
-    let stderr = {
-        let (pipe, lines) = (train.stderr.take().unwrap(), lines.clone());
-        std::thread::spawn(move || {
-            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
-                lines.lock().unwrap().push(line);
-            }
-        })
-    };
-    let warned = || {
-        let l = lines.lock().unwrap();
-        l.iter().filter(|l| l.contains("reconnecting in")).count()
-    };
-    let wait_for = |n: usize, train: &mut std::process::Child| {
-        let deadline = Instant::now() + Duration::from_secs(120);
-        while progress_episodes(&run).len() < n {
-            assert!(train.try_wait().unwrap().is_none(), "training ended early");
-            assert!(Instant::now() < deadline, "training made no progress");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    };
+        ],
+        lines.clone(),
+    );
+    let warned = || count(&lines, "reconnecting in");
     // Kill the twin mid-run and start it again on the same port; once the run has noticed (a
     // warning) and booked a few more episodes on the new one, again.
-    wait_for(3, &mut train);
+    wait_for_episodes(&run, 3, &mut train);
     for _ in 0..10 {
         let seen = warned();
         twin_proc.kill();
-        twin_proc = restart();
+        twin_proc = Server::lockstep_twin("pendulum-v0", port, &[]);
         let deadline = Instant::now() + Duration::from_secs(60);
         while warned() == seen {
             assert!(train.try_wait().unwrap().is_none(), "training ended early");
@@ -394,11 +335,10 @@ fn training_survives_its_twin_killed_and_restarted_ten_times() {
             std::thread::sleep(Duration::from_millis(5));
         }
         let booked = progress_episodes(&run).len();
-        wait_for((booked + 3).min(episodes), &mut train);
+        wait_for_episodes(&run, (booked + 3).min(episodes), &mut train);
     }
     let status = train.wait().unwrap();
-    stderr.join().unwrap();
-    let all = lines.lock().unwrap().join("\n");
+    let all = stderr.join().unwrap();
     assert!(status.success() && !all.contains("panicked"), "{all}");
     assert!(warned() >= 10, "{all}");
     // Every episode booked once and complete (200 steps); the discarded ones nowhere.

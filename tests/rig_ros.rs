@@ -417,19 +417,7 @@ fn a_url_whose_model_is_not_the_rigs_is_refused_by_name() {
 
 /// `ara3c rig twin --lockstep --env pendulum-v0` as a process on `port` (0 = any).
 fn spawn_twin(port: u16) -> Server {
-    Server::start(
-        Command::new(env!("CARGO_BIN_EXE_ara3c"))
-            .args([
-                "rig",
-                "twin",
-                "--lockstep",
-                "--env",
-                "pendulum-v0",
-                "--listen",
-            ])
-            .arg(format!("127.0.0.1:{port}"))
-            .stderr(Stdio::inherit()),
-    )
+    Server::lockstep_twin("pendulum-v0", port, &[])
 }
 
 #[test]

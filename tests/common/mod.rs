@@ -4,6 +4,7 @@
 
 pub mod python;
 pub mod server;
+pub mod train;
 
 use std::path::Path;
 use std::process::{Command, Output};

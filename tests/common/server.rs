@@ -48,6 +48,17 @@ impl Server {
         Self::start(Command::new(env!("CARGO_BIN_EXE_ara3c")).args(args))
     }
 
+    /// `ara3c rig twin --lockstep --env ENV FLAGS` listening on `port` of 127.0.0.1 (0 = any).
+    pub fn lockstep_twin(env: &str, port: u16, flags: &[&str]) -> Server {
+        Self::start(
+            Command::new(env!("CARGO_BIN_EXE_ara3c"))
+                .args(["rig", "twin", "--lockstep", "--env", env, "--listen"])
+                .arg(format!("127.0.0.1:{port}"))
+                .args(flags)
+                .stderr(Stdio::inherit()),
+        )
+    }
+
     pub fn port(&self) -> u16 {
         self.addr.rsplit(':').next().unwrap().parse().unwrap()
     }

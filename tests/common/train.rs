@@ -1,0 +1,77 @@
+//! A training run under test: `ara3c train` in the background with its standard error
+//! watched line by line, and what its run directory has booked so far (for tests that kill
+//! the environment under a run: `remote.rs`, `rig_cli.rs`).
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The episode column of `progress.csv`.
+pub fn progress_episodes(dir: &Path) -> Vec<usize> {
+    std::fs::read_to_string(dir.join("progress.csv"))
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next()?.parse().ok())
+        .collect()
+}
+
+pub type Lines = std::sync::Arc<std::sync::Mutex<Vec<String>>>;
+
+/// `ara3c train` against `url` into `dir` in the background; its standard error lines are
+/// collected as they come (`lines`) and returned whole by the thread.
+pub fn train_in_background(
+    url: &str,
+    dir: &Path,
+    extra: &[&str],
+) -> (Child, std::thread::JoinHandle<String>) {
+    train_watched(url, dir, extra, Lines::default())
+}
+
+pub fn train_watched(
+    url: &str,
+    dir: &Path,
+    extra: &[&str],
+    lines: Lines,
+) -> (Child, std::thread::JoinHandle<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ara3c"))
+        .args(["train", "--algo", "a3c", "--quiet", "--env", url, "--out"])
+        .arg(dir)
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let collect = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            all.push_str(&line);
+            all.push('\n');
+            lines.lock().unwrap().push(line);
+        }
+        all
+    });
+    (child, collect)
+}
+
+/// Waits until the run in `dir` has booked at least `n` episodes (or `child` has exited).
+pub fn wait_for_episodes(dir: &Path, n: usize, child: &mut Child) {
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while progress_episodes(dir).len() < n {
+        assert!(child.try_wait().unwrap().is_none(), "training ended early");
+        assert!(Instant::now() < deadline, "training made no progress");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// How many of `lines` contain `needle`.
+pub fn count(lines: &Lines, needle: &str) -> usize {
+    lines
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|l| l.contains(needle))
+        .count()
+}
