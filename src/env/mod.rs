@@ -33,6 +33,14 @@ pub mod wrappers;
 
 use thiserror::Error;
 
+/// The error for environment parameter `name` set to a value it cannot take.
+pub(crate) fn invalid_parameter(name: &str, reason: impl Into<String>) -> EnvError {
+    EnvError::InvalidParameter {
+        name: name.to_string(),
+        reason: reason.into(),
+    }
+}
+
 /// What can go wrong in an environment. Every variant names the problem in one line.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum EnvError {

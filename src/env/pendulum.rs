@@ -36,6 +36,7 @@
 //! results were produced that way (its code sent the sum to gym, which clipped it to ±2);
 //! `two-motors` models the dual-motor rig of section 4.4.
 
+use super::invalid_parameter as invalid;
 use super::params::EnvParams;
 use super::registry::EnvEntry;
 use super::{check_action, check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
@@ -120,13 +121,6 @@ impl Default for PendulumConfig {
             damping: 0.0,
             friction: 0.0,
         }
-    }
-}
-
-fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
-    EnvError::InvalidParameter {
-        name: name.to_string(),
-        reason: reason.into(),
     }
 }
 

@@ -12,6 +12,7 @@
 //! Policies that see a short history of observations (`obs_history`) can infer the dynamics
 //! they are in.
 
+use super::invalid_parameter as invalid;
 use super::params::EnvParams;
 use super::{registry, EnvError};
 use crate::fields::Kind;
@@ -23,13 +24,6 @@ use std::collections::BTreeMap;
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Randomize(pub BTreeMap<String, Vec<f64>>);
-
-fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
-    EnvError::InvalidParameter {
-        name: name.to_string(),
-        reason: reason.into(),
-    }
-}
 
 impl Randomize {
     pub fn is_empty(&self) -> bool {

@@ -46,6 +46,7 @@
 //! and documented here and in `docs/rig.md`; `ara3c rig calibrate` fits the uncertain ones to a
 //! log of the real rig).
 
+use super::invalid_parameter as invalid;
 use super::params::EnvParams;
 use super::pendulum::angle_normalize;
 use super::registry::EnvEntry;
@@ -184,13 +185,6 @@ impl Default for RigConfig {
             thermal_current_ma: 1500.0,
             cooldown_s: 600.0,
         }
-    }
-}
-
-fn invalid(name: &str, reason: impl Into<String>) -> EnvError {
-    EnvError::InvalidParameter {
-        name: name.to_string(),
-        reason: reason.into(),
     }
 }
 
