@@ -346,21 +346,20 @@ fn train<'py>(
 /// The resolved config of a run directory, as a dict (config.toml's contents).
 #[pyfunction]
 fn read_run_config<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny>> {
-    match run::read_run_config(&dir) {
-        Ok(cfg) => to_py(py, &cfg),
-        // A run trained on a Python environment names one that is registered only while its
-        // training runs: its config is still worth reading, as the file says it.
-        // (the config's check formats the environment's error into its message.)
-        Err(e) if format!("{e:#}").contains("is an environment a program supplied") => {
-            let path = dir.join(run::CONFIG_FILE);
-            let text = std::fs::read_to_string(&path)
-                .map_err(|e| py_err(anyhow::anyhow!("cannot read {}: {e}", path.display())))?;
-            let table: toml::Table = toml::from_str(&text)
-                .map_err(|e| py_err(anyhow::anyhow!("{}: {}", path.display(), e.message())))?;
-            to_py(py, &table)
+    use ara3c::env::external;
+    // A run trained on a Python environment names one that is registered only while its
+    // training runs, so the config's check would refuse it: its config is read as the file
+    // says it (what needs the environment says how to supply it again).
+    let path = dir.join(run::CONFIG_FILE);
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        if let Ok(table) = toml::from_str::<toml::Table>(&text) {
+            let env = table.get("env").and_then(|e| e.as_str()).unwrap_or("");
+            if env.starts_with(external::PYTHON_PREFIX) && !external::is_external(env) {
+                return to_py(py, &table);
+            }
         }
-        Err(e) => Err(py_err(e)),
     }
+    to_py(py, &run::read_run_config(&dir).map_err(py_err)?)
 }
 
 /// The config `train` would train with these arguments, without training (`--print-config`).
