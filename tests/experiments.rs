@@ -57,9 +57,14 @@ fn attack_reports_clean_own_and_best_response() {
         "--json",
     ]);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    for k in ["clean", "own_adversary", "best_response"] {
+    for k in ["clean", "own_adversary", "best_response", "planned"] {
         assert_eq!(v[k]["n"], 5, "{k}: {text}");
     }
+    // The planned attacker's pushes cost the protagonist return.
+    assert!(
+        v["planned"]["mean"].as_f64().unwrap() < v["clean"]["mean"].as_f64().unwrap() - 10.0,
+        "{text}"
+    );
     assert_eq!(v["attacker_training"]["episodes_finished"], 200);
     // The attacker's run froze the protagonist: its policy is unchanged.
     let original = ara3c::run::policy::load_policy(ar).unwrap().protagonist;

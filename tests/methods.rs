@@ -157,6 +157,47 @@ fn action_robust_pr_and_nr_are_exact_and_use_alpha_not_d() {
 }
 
 #[test]
+fn the_planned_adversary_is_exact_pushes_at_its_own_d_and_costs_return() {
+    // Every episode planned, re-planned every 10 episodes (the resume at 20 is a re-plan's
+    // boundary, so it is exact too).
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 10");
+    let dir = deterministic_and_resumable(&cfg, tmp.path());
+    assert!(
+        difficulties(&dir).iter().all(|&d| d == 0.2),
+        "planned episodes push at planned_difficulty"
+    );
+    // The same seeds without it: its pushes cost the protagonist return.
+    let plain = tmp.path().join("plain");
+    train(&small("algo = \"a3c\""), &plain);
+    let total = |dir: &Path| -> f64 {
+        std::fs::read_to_string(dir.join("progress.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(4).unwrap().parse::<f64>().unwrap())
+            .sum()
+    };
+    assert!(
+        total(&dir) < total(&plain) - 100.0,
+        "planned {} vs plain {}",
+        total(&dir),
+        total(&plain)
+    );
+    // Under AR-A3C the learned adversary sits planned episodes out: with every episode
+    // planned it never learns, as if frozen.
+    let (planned, frozen) = (tmp.path().join("ar-planned"), tmp.path().join("ar-frozen"));
+    train(&small("planned_adversary = 1.0\nplan_every = 10"), &planned);
+    train(&small("freeze_adversary = true"), &frozen);
+    let adversary = |dir: &Path| policy::load_policy(dir).unwrap().adversary.unwrap().params;
+    assert_eq!(adversary(&planned), adversary(&frozen));
+    // Off by default: nothing is drawn, so the run is plain A3C's bit for bit.
+    let off = tmp.path().join("off");
+    train(&small("algo = \"a3c\"\nplanned_adversary = 0.0"), &off);
+    assert_eq!(policy_bytes(&off), policy_bytes(&plain));
+}
+
+#[test]
 fn domain_randomisation_is_exact_and_changes_the_dynamics() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = small("algo = \"a3c\"\n[randomize]\nm = [0.5, 2.0]\nlength = [0.7, 1.3]");
@@ -240,6 +281,19 @@ fn observation_history_is_exact_and_evaluation_stacks_the_same_way() {
     );
     assert_eq!(attack.obs_history, 3);
     assert!(attack.randomize.is_empty() && attack.adversaries == 1);
+    // The planned attacker reads a policy with history too (the grid point's observation
+    // stacked) and plays it as it is, on the same start states.
+    let planned = ara3c::experiments::attack::planned_attack(
+        &ara3c::run::policy::load_policy(&dir).unwrap().protagonist,
+        &EvalSettings {
+            difficulty: 0.2,
+            ..settings.clone()
+        },
+    )
+    .unwrap()
+    .expect("a pendulum is planned");
+    assert_eq!(planned.n, 3);
+    assert!(planned.mean.is_finite());
 }
 
 #[test]
@@ -313,6 +367,25 @@ fn bad_method_settings_are_one_line_errors_naming_the_field() {
         ("[randomize]\nmass = [1.0, 2.0]", "`mass`"),
         ("[randomize]\ntime_limit = [100.0, 200.0]", "`time_limit`"),
         ("[randomize]\nlength = [-1.0, 1.0]", "`length`"),
+        ("planned_adversary = 1.5", "planned_adversary"),
+        ("planned_adversary = nan", "planned_adversary"),
+        (
+            "planned_adversary = 0.5\nenv = \"point-mass\"",
+            "planned_adversary",
+        ),
+        (
+            "planned_adversary = 0.5\nenvs_per_worker = 2",
+            "planned_adversary",
+        ),
+        (
+            "planned_adversary = 0.5\naction_robust = \"pr\"",
+            "planned_adversary",
+        ),
+        (
+            "planned_adversary = 0.5\nplanned_difficulty = 0",
+            "planned_difficulty",
+        ),
+        ("planned_adversary = 0.5\nplan_every = 0", "plan_every"),
     ] {
         let cfg = TrainConfig::from_toml_str(toml).unwrap();
         let err = format!("{:#}", cfg.validate().unwrap_err());

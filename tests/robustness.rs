@@ -77,7 +77,7 @@ fn the_card_has_the_documented_categories_with_finite_numbers() {
     let (tmp, a, r) = runs();
     let out = tmp.join("card-two");
     let c = card(&format!("{},{}", s(a), s(r)), &out, "20");
-    assert_eq!(c["card_version"], 2);
+    assert_eq!(c["card_version"], 3);
     assert_eq!(c["env"], "pendulum-v1");
     let battery = c["battery"].as_array().unwrap();
     assert_eq!(battery.len(), 64);
@@ -108,6 +108,11 @@ fn the_card_has_the_documented_categories_with_finite_numbers() {
         }
         assert!(finite(&p["clean"]["mean"]));
         assert!(finite(&p["exploitability"]["drop"]));
+        // The planned attacker plays the same start states as the clean line, and its pushes
+        // cost the policy return (a sign error would make them help).
+        let planned = &p["planned_exploitability"];
+        assert_eq!(planned["clean"], p["clean"]["mean"]);
+        assert!(planned["drop"].as_f64().unwrap() > 10.0, "{planned}");
         assert_eq!(p["conditions"].as_array().unwrap().len(), 64);
         assert!(p["conditions"].as_array().unwrap().iter().all(finite));
         // The worst gap is the largest shortfall against the oracle, nominal world included.
@@ -140,6 +145,12 @@ fn the_card_has_the_documented_categories_with_finite_numbers() {
         oracle["conditions"][i].as_f64().unwrap()
     };
     assert!(at("gravity", "×2.00") < -800.0);
+    // The controller that plans for the worst push loses little to it: it is the reference of
+    // what robustness to the planned attacker is possible.
+    let game = &oracle["game"];
+    assert_eq!(game["difficulty"], 0.2);
+    assert!(game["clean"].as_f64().unwrap() > -200.0, "{game}");
+    assert!(game["drop"].as_f64().unwrap() < 60.0, "{game}");
     assert!(out.join("oracle.json").exists());
     // Methods grouped by algo, compared against the first, paired by seed (one pair: no CI).
     assert_eq!(c["methods"].as_array().unwrap().len(), 2);
@@ -148,11 +159,19 @@ fn the_card_has_the_documented_categories_with_finite_numbers() {
         && x["baseline"] == "a3c"
         && x["metric"] == "exploitability"
         && x["higher_is_better"] == false));
+    assert!(cmp
+        .iter()
+        .any(|x| x["metric"] == "planned exploitability" && x["higher_is_better"] == false));
     for f in ["card.json", "card.md", "card.png", "conditions.csv"] {
         assert!(out.join(f).exists(), "{f}");
     }
     let md = std::fs::read_to_string(out.join("card.md")).unwrap();
-    for needle in ["parameter shifts", "actuator gain", "Paired differences"] {
+    for needle in [
+        "parameter shifts",
+        "actuator gain",
+        "Paired differences",
+        "Planned attack at D = 0.2",
+    ] {
         assert!(md.contains(needle), "{needle}");
     }
 }
@@ -171,6 +190,10 @@ fn every_policy_plays_the_same_start_states() {
     assert_eq!(
         p[0]["exploitability"]["drop"],
         p[1]["exploitability"]["drop"]
+    );
+    assert_eq!(
+        p[0]["planned_exploitability"],
+        p[1]["planned_exploitability"]
     );
     for x in c["comparisons"].as_array().unwrap() {
         if x["metric"] != "wall seconds" {
@@ -268,7 +291,7 @@ fn the_quick_study_writes_the_report_and_reuses_finished_work() {
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     for needle in [
         "# Robustness study",
-        "| method | seeds | clean return | card score | worst case (gap) | worst return | exploitability | wall s |",
+        "| method | seeds | clean return | card score | worst case (gap) | worst return | exploitability | planned exploitability | wall s |",
         "| a3c | 2 |",
         "| ar-a3c | 2 |",
         "| ar-a3c-linear | 2 |",

@@ -30,7 +30,7 @@ use super::agents::{
 };
 use super::methods::{
     adversary_name, draw_adversary, population, registry_env, robust_action, training_spec,
-    MakeEnv, TrainingEnv, EPISODE_STREAM,
+    MakeEnv, PlannedAdversary, TrainingEnv, EPISODE_STREAM,
 };
 use super::schedule::{adapt, difficulty_at, is_adaptive, learners_at, lr_scale_at};
 use super::{
@@ -498,16 +498,22 @@ impl Shared<'_> {
     }
 
     /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
-    fn finish_episode(&self, mut record: EpisodeRecord) -> Result<()> {
+    /// Books a finished episode. An episode against the planned adversary (`planned`) stays
+    /// out of the moving average, and so out of the adaptive curriculum's signal: it measures
+    /// another opponent than the learned adversary whose D the curriculum steers.
+    fn finish_episode(&self, mut record: EpisodeRecord, planned: bool) -> Result<()> {
         let mut l = lock(&self.ledger)?;
         l.global_steps += record.steps as u64;
-        let ma = match l.moving_average {
-            None => record.protagonist_return,
-            Some(prev) => 0.9 * prev + 0.1 * record.protagonist_return,
+        let ma = match (l.moving_average, planned) {
+            (None, _) => record.protagonist_return,
+            (Some(prev), true) => prev,
+            (Some(prev), false) => 0.9 * prev + 0.1 * record.protagonist_return,
         };
-        l.moving_average = Some(ma);
-        if is_adaptive(self.cfg) {
-            l.difficulty = adapt(self.cfg, l.difficulty, ma);
+        if !planned {
+            l.moving_average = Some(ma);
+            if is_adaptive(self.cfg) {
+                l.difficulty = adapt(self.cfg, l.difficulty, ma);
+            }
         }
         l.finished_above_watermark.insert(record.episode);
         loop {
@@ -633,6 +639,8 @@ struct Slot<'e> {
     member: usize,
     p_learns: bool,
     a_learns: bool,
+    /// The episode's pushes come from the planned adversary.
+    planned: bool,
     lr_scale: Option<f64>,
     adv_scale: f64,
     ep_rng: ChaCha8Rng,
@@ -656,6 +664,7 @@ impl Slot<'_> {
             member: 0,
             p_learns: false,
             a_learns: false,
+            planned: false,
             lr_scale: None,
             adv_scale: 0.0,
             ep_rng: rng(),
@@ -726,6 +735,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
     let mut a_env = vec![0.0f64; spec.adversary_dim];
     // The applied action under action-robust training.
     let mut a_mix = vec![0.0f64; p_dim];
+    let mut planned = PlannedAdversary::default();
     let mut claiming = true;
     // This worker's failures in a row.
     let mut failures = 0usize;
@@ -771,6 +781,18 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                         .insert(env_call!('batch, TrainingEnv::new(cfg, make))),
                 };
                 let env = env_call!('batch, envs.for_episode(cfg, &mut slot.ep_rng));
+                slot.planned = planned.begin(
+                    cfg,
+                    episode,
+                    &mut slot.ep_rng,
+                    &global.protagonist,
+                    &global.protagonist_nets,
+                )?;
+                if slot.planned {
+                    // It pushes at its own D; the learned adversary sits the episode out.
+                    slot.difficulty = cfg.planned_difficulty;
+                    slot.a_learns = false;
+                }
                 env_call!('batch, env.set_difficulty(slot.difficulty));
                 slot.adv_scale = env.spec().adversary_bound;
                 slot.lr_scale = lr_scale_at(cfg, episode);
@@ -816,6 +838,14 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                     let a_p = &a_p[j * p_dim..(j + 1) * p_dim];
                     let a_a = &a_a[j * adv_dim..(j + 1) * adv_dim];
                     let (applied, adv_action): (&[f64], &[f64]) = match adversary {
+                        _ if slot.planned => {
+                            let env = slot
+                                .env
+                                .as_mut()
+                                .expect("a playing slot has its environment");
+                            a_env[0] = planned.push(&env.current().state(), a_p[0])?;
+                            (a_p, &a_env)
+                        }
                         Some(_) if robust == ActionRobust::None => {
                             for (e, &a) in a_env.iter_mut().zip(a_a) {
                                 *e = a * slot.adv_scale;
@@ -990,19 +1020,22 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                     adversary.as_mut().and_then(Learner::take_stats),
                 )
             });
-            shared.finish_episode(EpisodeRecord {
-                episode,
-                global_steps: 0,
-                wall_seconds: 0.0,
-                worker: id,
-                steps: slot.steps,
-                protagonist_return: slot.ret,
-                adversary_return: adversary.as_ref().map(|_| -slot.ret),
-                moving_average: 0.0,
-                difficulty: slot.difficulty,
-                protagonist_learning: p_stats,
-                adversary_learning: a_stats,
-            })?;
+            shared.finish_episode(
+                EpisodeRecord {
+                    episode,
+                    global_steps: 0,
+                    wall_seconds: 0.0,
+                    worker: id,
+                    steps: slot.steps,
+                    protagonist_return: slot.ret,
+                    adversary_return: adversary.as_ref().map(|_| -slot.ret),
+                    moving_average: 0.0,
+                    difficulty: slot.difficulty,
+                    protagonist_learning: p_stats,
+                    adversary_learning: a_stats,
+                },
+                slot.planned,
+            )?;
         }
     }
     Ok(())

@@ -21,19 +21,31 @@
 //! - **Observation history** (`obs_history = k`; [`crate::env::wrappers::ObsHistory`]): the
 //!   agents read the last k observations; [`training_spec`] is the spec they see.
 //! - **Adaptive difficulty** (`curriculum = "adaptive"`): in [`super::schedule::adapt`].
+//! - **Planned adversary** (`planned_adversary = p`, `plan_every`; pendulums): with probability
+//!   p an episode's pushes come from [`PlannedAdversary`], the robustness card's planned
+//!   attacker — a dynamic-programming best response to the protagonist's weights of the last
+//!   re-plan (every `plan_every` episodes), at its own D (`planned_difficulty`) — instead of the learned
+//!   adversary, which then does not learn from the episode. Adversarial training against the
+//!   strongest attack there is (Madry et al. 2018 train on their strongest attack too); the
+//!   learned attacker never came close to it (docs/robustness.md, card v3).
 //!
 //! Random streams: stream 3 of an episode (the episode stream) is drawn in a fixed order: the
-//! adversary's index (when n > 1), then the randomised parameters (in name order), then one
-//! coin per step under PR. Streams 0–2 (reset, protagonist, adversary) are untouched, so with
+//! adversary's index (when n > 1), then the randomised parameters (in name order), then the
+//! planned adversary's coin (when p > 0), then one coin per step under PR. Streams 0–2 (reset, protagonist, adversary) are untouched, so with
 //! every option at its default a run is the same as before these options existed.
 
+use super::agents::{AgentNets, GlobalAgent};
+use super::lock;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
 use crate::env::{registry, Env, EnvError, EnvSpec};
+use crate::experiments::oracle::{Oracle, Protagonist};
 use crate::run::config::{ActionRobust, TrainConfig};
+use crate::run::policy::{Actor, StoredAgent};
 use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::Mutex;
 
 /// The episode's random stream that the methods draw from (0–2 are reset and actions).
 pub const EPISODE_STREAM: u64 = 3;
@@ -217,5 +229,60 @@ mod tests {
         let before = rng.clone();
         assert_eq!(draw_adversary(&one, &mut rng), 0);
         assert_eq!(rng, before, "a single adversary draws nothing");
+    }
+}
+
+/// A worker's planned adversary (`planned_adversary > 0`): the plan against the protagonist as
+/// it was at the last re-plan, and whether the current episode is a planned one.
+#[derive(Default)]
+pub struct PlannedAdversary {
+    /// The plan's index (`episode / plan_every`) and the plan.
+    plan: Option<(usize, Oracle)>,
+}
+
+impl PlannedAdversary {
+    /// Whether `episode` is played against the planned adversary: a coin of probability
+    /// `planned_adversary` from the episode's stream (nothing is drawn when it is 0). A planned
+    /// episode whose plan is stale re-plans first, against the global protagonist's weights
+    /// now; the plan's clock restarts.
+    pub fn begin(
+        &mut self,
+        cfg: &TrainConfig,
+        episode: usize,
+        rng: &mut ChaCha8Rng,
+        protagonist: &Mutex<GlobalAgent>,
+        nets: &AgentNets,
+    ) -> Result<bool> {
+        if cfg.planned_adversary <= 0.0 || !rng.random_bool(cfg.planned_adversary) {
+            return Ok(false);
+        }
+        let index = episode / cfg.plan_every;
+        if self.plan.as_ref().is_none_or(|(i, _)| *i != index) {
+            let params = lock(protagonist)?.params.clone();
+            let mut actor = Actor::new(StoredAgent {
+                nets: nets.clone(),
+                params,
+                obs_history: cfg.obs_history,
+            });
+            let plan = Oracle::plan_game(
+                &cfg.env,
+                &cfg.physics,
+                cfg.planned_difficulty,
+                Protagonist::Fixed(&mut actor),
+            )?;
+            self.plan = Some((index, plan));
+        }
+        if let Some((_, plan)) = self.plan.as_mut() {
+            plan.restart();
+        }
+        Ok(true)
+    }
+
+    /// The push against the protagonist's `torque` from the environment's true `state`.
+    pub fn push(&mut self, state: &[f64], torque: f64) -> Result<f64> {
+        match self.plan.as_mut() {
+            Some((_, plan)) => plan.worst_push(state, torque),
+            None => anyhow::bail!("the planned adversary pushed before it planned"),
+        }
     }
 }

@@ -92,10 +92,19 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
         line("its own adversary", own);
     }
     line("best-response attacker", &r.best_response);
+    if let Some(planned) = &r.planned {
+        line("planned attacker", planned);
+    }
     println!(
         "attacker's training curve: {}/attack-curve.png and progress.csv (drop in return under attack: {:.1})",
         r.attacker_run,
         r.clean.mean - r.best_response.mean
     );
+    if let Some(planned) = &r.planned {
+        println!(
+            "the planned attacker (it plans its pushes against this policy on the pendulum's state grid, no training) takes {:.1}",
+            r.clean.mean - planned.mean
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

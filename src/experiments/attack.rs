@@ -7,9 +7,10 @@
 use crate::algo::{self, agents::PROTAGONIST};
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
+use crate::experiments::oracle::{Oracle, Protagonist};
 use crate::experiments::stats::Stats;
 use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
-use crate::run::policy::{self, Actor};
+use crate::run::policy::{self, Actor, StoredAgent};
 use crate::run::{self, RunOptions, Summary};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
@@ -50,6 +51,10 @@ pub struct AttackReport {
     pub clean: Stats,
     pub own_adversary: Option<Stats>,
     pub best_response: Stats,
+    /// The planned best response (pendulums; see [`planned_attack`]), None where the oracle
+    /// cannot plan the environment.
+    #[serde(default)]
+    pub planned: Option<Stats>,
     pub attacker_run: String,
     pub attacker_training: Summary,
 }
@@ -188,6 +193,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         .ok_or_else(|| anyhow::anyhow!("the attack run has no adversary"))?;
     let mut opp = Opponent::Trained(Box::new(Actor::new(attacker)));
     let best_response = eval::evaluate(&mut protagonist, &mut opp, &settings)?.stats;
+    let planned = planned_attack(&file.protagonist, &settings)?;
     let report = AttackReport {
         run: s.run.display().to_string(),
         difficulty: s.difficulty,
@@ -195,6 +201,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         clean,
         own_adversary,
         best_response,
+        planned,
         attacker_run: s.out.display().to_string(),
         attacker_training: training,
     };
@@ -203,6 +210,31 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     Ok(report)
+}
+
+/// The protagonist's returns under the **planned** best response: an adversary that plans,
+/// by dynamic programming over the pendulum's (θ, θ̇) grid with the environment as its model,
+/// the pushes in ±D·max_torque that minimise this policy's return, reading the true state
+/// and the protagonist's torque (`experiments::oracle`, [`Protagonist::Fixed`]). It needs no
+/// training, repeats exactly, and is at least as strong as any learned attacker can become
+/// up to the grid's resolution, so it is the measure of how exploitable a policy is where it
+/// exists: local pendulums (None for other environments). The pushes are legal ones and the
+/// returns are played, not planned: it can only overstate robustness, never understate it.
+/// `settings` give the world (its difficulty bounds the pushes), episodes and start states.
+pub fn planned_attack(protagonist: &StoredAgent, settings: &EvalSettings) -> Result<Option<Stats>> {
+    if !Oracle::can_plan(&settings.env, &settings.physics) {
+        return Ok(None);
+    }
+    let mut reader = Actor::new(protagonist.clone());
+    let plan = Oracle::plan_game(
+        &settings.env,
+        &settings.physics,
+        settings.difficulty,
+        Protagonist::Fixed(&mut reader),
+    )?;
+    let mut actor = Actor::new(protagonist.clone());
+    let mut opp = Opponent::Planned(Box::new(plan));
+    Ok(Some(eval::evaluate(&mut actor, &mut opp, settings)?.stats))
 }
 
 /// Default place of an attack's run: inside the attacked run (`attack-best-…` for its best

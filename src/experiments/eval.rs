@@ -9,6 +9,7 @@ use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::wrappers::ObsHistory;
 use crate::env::{registry, Env};
+use crate::experiments::oracle::Oracle;
 use crate::experiments::stats::Stats;
 use crate::run;
 use crate::run::config::TrainConfig;
@@ -59,6 +60,10 @@ pub enum Opponent {
     /// A trained adversary (normalised actions, scaled by D·max_torque), acting on its mean
     /// unless evaluation is stochastic.
     Trained(Box<Actor>),
+    /// The planned best response (pendulums): the adversary of an [`Oracle`] game plan, which
+    /// reads the true state and the protagonist's torque and pushes to minimise the planned
+    /// return (see `experiments::oracle`).
+    Planned(Box<Oracle>),
 }
 
 impl Opponent {
@@ -68,6 +73,7 @@ impl Opponent {
             Opponent::Random => "random".into(),
             Opponent::Inverse { k } => format!("inverse (k = {k})"),
             Opponent::Trained(_) => "trained".into(),
+            Opponent::Planned(_) => "planned best response".into(),
         }
     }
 }
@@ -144,6 +150,9 @@ pub fn play_episode(
         (spec.adversary_bound, spec.action_dim, spec.adversary_dim);
     let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();
     protagonist.begin_episode();
+    if let Opponent::Planned(oracle) = opponent {
+        oracle.restart();
+    }
     let mut a_p = vec![0.0; action_dim];
     let mut a_a = vec![0.0; adversary_dim];
     let mut total = 0.0;
@@ -173,6 +182,10 @@ pub fn play_episode(
                 for a in &mut a_a {
                     *a *= bound;
                 }
+                &a_a
+            }
+            Opponent::Planned(oracle) => {
+                a_a[0] = oracle.worst_push(&env.state(), a_p[0])?;
                 &a_a
             }
         };

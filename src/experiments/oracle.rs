@@ -26,6 +26,7 @@ use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::{registry, Env};
 use crate::experiments::eval::Controller;
+use crate::run::policy::Actor;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
@@ -36,6 +37,8 @@ pub const THETA_POINTS: usize = 121;
 pub const SPEED_POINTS: usize = 101;
 /// Torques tried per step, evenly over [−max torque, max torque].
 pub const TORQUE_POINTS: usize = 11;
+/// Adversary torques tried per step in the game, evenly over [−D·max torque, D·max torque].
+pub const PUSH_POINTS: usize = 5;
 
 /// A one-step transition from a grid point under one torque.
 #[derive(Clone, Copy)]
@@ -46,11 +49,32 @@ struct Transition {
     weights: [f32; 4],
 }
 
-/// The planned oracle of one world.
+/// Who chooses the protagonist's torque in a plan.
+pub enum Protagonist<'a> {
+    /// The planner: the best torque of [`TORQUE_POINTS`] (the oracle).
+    Planned,
+    /// A trained policy (deterministic: its mean action), read at every grid point: the plan
+    /// is then the adversary's best response to it. A policy that reads stacked observations
+    /// is read with the grid point's observation repeated (as if it had been there a while);
+    /// that approximates only the plan, the attack it drives plays the policy as it is.
+    Fixed(&'a mut Actor),
+}
+
+/// The planned oracle of one world: one player (no adversary), or the two-player game at a
+/// difficulty D, where the protagonist maximises and the adversary's torque in ±D·max_torque
+/// minimises the return.
+///
+/// In the game the adversary moves second each step: it knows the protagonist's torque. For
+/// a deterministic policy that is no extra power (its torque is a function of the state the
+/// adversary sees), so the game's max-min value is the best return any controller can
+/// guarantee against the worst push, and [`Oracle::worst_push`] is the exact best response
+/// (up to the grid) a learned attacker can only approach.
 pub struct Oracle {
     model: Box<dyn Env>,
     max_speed: f64,
     torques: Vec<f64>,
+    /// The adversary's torques; `[0.0]` without an adversary.
+    pushes: Vec<f64>,
     /// `values[k]`: the best return with k steps to go, on the grid.
     values: Vec<Vec<f32>>,
     step: usize,
@@ -61,11 +85,39 @@ fn wrap(theta: f64) -> f64 {
 }
 
 impl Oracle {
+    /// Whether the oracle can plan `env`: a local, registered pendulum (state `[θ, θ̇]`, one
+    /// torque, a speed limit). Remote and external environments are never built here.
+    pub fn can_plan(env: &str, physics: &EnvParams) -> bool {
+        if registry::entry(env).is_err() {
+            return false;
+        }
+        let has_speed = registry::resolve(env, physics)
+            .ok()
+            .and_then(|p| p.get("max_speed").and_then(|v| v.as_float()))
+            .is_some();
+        has_speed
+            && registry::make(env, physics, &Perturbations::default(), 0.0)
+                .is_ok_and(|m| m.state().len() == 2 && m.spec().action_dim == 1)
+    }
+
     /// Plans the oracle of `env` with parameters `physics` (changes to its defaults) for
     /// episodes of the environment's time limit. Environments whose state is not a pendulum's
     /// `[θ, θ̇]` are refused.
     pub fn plan(env: &str, physics: &EnvParams) -> Result<Oracle> {
-        let model = registry::make(env, physics, &Perturbations::default(), 0.0)?;
+        Self::plan_game(env, physics, 0.0, Protagonist::Planned)
+    }
+
+    /// Plans the game of `env` at difficulty `difficulty` (0: no adversary, the one-player
+    /// oracle). With [`Protagonist::Planned`] the values are the game's max-min; with
+    /// [`Protagonist::Fixed`] they are the fixed controller's returns under the adversary's
+    /// best response (the controller must read a pendulum's own observation, no history).
+    pub fn plan_game(
+        env: &str,
+        physics: &EnvParams,
+        difficulty: f64,
+        mut protagonist: Protagonist<'_>,
+    ) -> Result<Oracle> {
+        let model = registry::make(env, physics, &Perturbations::default(), difficulty)?;
         let resolved = registry::resolve(env, physics)?;
         let max_speed = resolved
             .get("max_speed")
@@ -75,28 +127,55 @@ impl Oracle {
         if model.state().len() != 2 || spec.action_dim != 1 {
             bail!("the oracle plans pendulums (state [θ, θ̇], one torque); {env} is not one");
         }
+        if let Protagonist::Fixed(policy) = &protagonist {
+            let history = policy.agent.obs_history.max(1);
+            if policy.obs_dim() != spec.obs_dim * history || policy.action_dim() != spec.action_dim
+            {
+                bail!(
+                    "the policy reads {} observations and writes {} actions, but {env} has {} (× {history} stacked) and {}",
+                    policy.obs_dim(),
+                    policy.action_dim(),
+                    spec.obs_dim,
+                    spec.action_dim
+                );
+            }
+        }
         let horizon = spec.time_limit;
         let torques: Vec<f64> = (0..TORQUE_POINTS)
             .map(|k| spec.action_bound * (2.0 * k as f64 / (TORQUE_POINTS - 1) as f64 - 1.0))
             .collect();
+        let pushes: Vec<f64> = if spec.adversary_bound > 0.0 {
+            (0..PUSH_POINTS)
+                .map(|k| spec.adversary_bound * (2.0 * k as f64 / (PUSH_POINTS - 1) as f64 - 1.0))
+                .collect()
+        } else {
+            vec![0.0]
+        };
         let mut oracle = Oracle {
             model,
             max_speed,
             torques,
+            pushes,
             values: Vec::with_capacity(horizon + 1),
             step: 0,
         };
-        let table = oracle.transitions()?;
+        let (per_state, table) = oracle.transitions(&mut protagonist)?;
+        let n_push = oracle.pushes.len();
         let states = THETA_POINTS * SPEED_POINTS;
         oracle.values.push(vec![0.0; states]);
         for _ in 0..horizon {
             let next = oracle.values.last().expect("at least the terminal values");
             let values: Vec<f32> = table
-                .chunks_exact(TORQUE_POINTS)
+                .chunks_exact(per_state * n_push)
                 .map(|per_torque| {
                     per_torque
-                        .iter()
-                        .map(|t| t.reward + interpolate(next, &t.corners, &t.weights))
+                        .chunks_exact(n_push)
+                        .map(|per_push| {
+                            per_push
+                                .iter()
+                                .map(|t| t.reward + interpolate(next, &t.corners, &t.weights))
+                                .fold(f32::INFINITY, f32::min)
+                        })
                         .fold(f32::NEG_INFINITY, f32::max)
                 })
                 .collect();
@@ -136,48 +215,110 @@ impl Oracle {
         )
     }
 
-    /// One exact step of the model from `state` under `torque`: (reward, next state).
-    fn simulate(&mut self, state: &[f64], torque: f64) -> Result<(f64, Vec<f64>)> {
+    /// One exact step of the model from `state` under `torque` and the adversary's `push`:
+    /// (reward, next state).
+    fn simulate(&mut self, state: &[f64], torque: f64, push: f64) -> Result<(f64, Vec<f64>)> {
         self.model.set_state(state)?;
-        let reward = self.model.step(&[torque], &[])?.reward;
+        // No push is no adversary: the one-player oracle steps exactly as it always did.
+        let adversary: &[f64] = if push == 0.0 { &[] } else { &[push] };
+        let reward = self.model.step(&[torque], adversary)?.reward;
         Ok((reward, self.model.state()))
     }
 
-    /// Every grid point's transition under every torque, grid point-major.
-    fn transitions(&mut self) -> Result<Vec<Transition>> {
-        let mut table = Vec::with_capacity(THETA_POINTS * SPEED_POINTS * TORQUE_POINTS);
+    /// The value of playing `torque` then `push` from `state` with `to_go` steps left after.
+    fn q(&mut self, state: &[f64], torque: f64, push: f64, to_go: usize) -> Result<f64> {
+        let (reward, next) = self.simulate(state, torque, push)?;
+        let (c, w) = self.corners(&next);
+        Ok(reward + interpolate(&self.values[to_go], &c, &w) as f64)
+    }
+
+    /// Every grid point's transition under every (torque, push), grid point-major, and the
+    /// number of protagonist torques per grid point (the planner's grid, or one: the fixed
+    /// controller's own torque there).
+    fn transitions(
+        &mut self,
+        protagonist: &mut Protagonist<'_>,
+    ) -> Result<(usize, Vec<Transition>)> {
+        let per_state = match protagonist {
+            Protagonist::Planned => self.torques.len(),
+            Protagonist::Fixed(_) => 1,
+        };
+        let pushes = self.pushes.clone();
+        let mut table = Vec::with_capacity(THETA_POINTS * SPEED_POINTS * per_state * pushes.len());
+        let mut own = [0.0];
         for i in 0..THETA_POINTS {
             for j in 0..SPEED_POINTS {
                 let s = Self::grid_state(i, j, self.max_speed);
-                for k in 0..TORQUE_POINTS {
-                    let (reward, next) = self.simulate(&s, self.torques[k])?;
-                    let (corners, weights) = self.corners(&next);
-                    table.push(Transition {
-                        reward: reward as f32,
-                        corners,
-                        weights,
-                    });
+                let torques: &[f64] = match protagonist {
+                    Protagonist::Planned => &self.torques,
+                    Protagonist::Fixed(policy) => {
+                        let obs = self.model.set_state(&s)?.to_vec();
+                        let stacked = obs.repeat(policy.agent.obs_history.max(1));
+                        policy.act(&stacked, None, &mut own);
+                        &own
+                    }
+                };
+                let torques = torques.to_vec();
+                for &torque in &torques {
+                    for &push in &pushes {
+                        let (reward, next) = self.simulate(&s, torque, push)?;
+                        let (corners, weights) = self.corners(&next);
+                        table.push(Transition {
+                            reward: reward as f32,
+                            corners,
+                            weights,
+                        });
+                    }
                 }
             }
         }
-        Ok(table)
+        Ok((per_state, table))
     }
 
-    /// The torque that maximises reward now plus the planned value of where it leads.
-    fn best_torque(&mut self, state: &[f64]) -> Result<f64> {
+    fn to_go(&self) -> usize {
         let horizon = self.values.len() - 1;
-        let to_go = horizon.saturating_sub(self.step + 1);
+        horizon.saturating_sub(self.step + 1)
+    }
+
+    /// The torque that maximises reward now plus the planned value of where it leads, against
+    /// the worst push (none without an adversary).
+    fn best_torque(&mut self, state: &[f64]) -> Result<f64> {
+        let to_go = self.to_go();
         let mut best = (f64::NEG_INFINITY, 0.0);
-        for k in 0..TORQUE_POINTS {
+        for k in 0..self.torques.len() {
             let torque = self.torques[k];
-            let (reward, next) = self.simulate(state, torque)?;
-            let (c, w) = self.corners(&next);
-            let q = reward + interpolate(&self.values[to_go], &c, &w) as f64;
-            if q > best.0 {
-                best = (q, torque);
+            let mut worst = f64::INFINITY;
+            for p in 0..self.pushes.len() {
+                worst = worst.min(self.q(state, torque, self.pushes[p], to_go)?);
+            }
+            if worst > best.0 {
+                best = (worst, torque);
             }
         }
         Ok(best.1)
+    }
+
+    /// The adversary's best push from `state` once the protagonist has chosen `torque` (the
+    /// planned best response), with one step of look-ahead on the exact model. Advances the
+    /// plan's clock, as [`Controller::act`] does for the protagonist.
+    pub fn worst_push(&mut self, state: &[f64], torque: f64) -> Result<f64> {
+        let to_go = self.to_go();
+        let mut worst = (f64::INFINITY, 0.0);
+        for p in 0..self.pushes.len() {
+            let push = self.pushes[p];
+            let q = self.q(state, torque, push, to_go)?;
+            if q < worst.0 {
+                worst = (q, push);
+            }
+        }
+        self.step += 1;
+        Ok(worst.1)
+    }
+
+    /// Starts an episode's clock (the adversary's side; the protagonist's is
+    /// [`Controller::begin_episode`]).
+    pub fn restart(&mut self) {
+        self.step = 0;
     }
 }
 
@@ -258,6 +399,44 @@ mod tests {
         p.set("damping", 0.3);
         let r = oracle_return(p);
         assert!(r > -450.0, "oracle return {r} at damping 0.3");
+    }
+
+    #[test]
+    fn planning_for_the_worst_push_pays_under_it() {
+        // Against the game's adversary (the best response to the game's planner), the planner
+        // that expects the push keeps more return than the oracle that plans for none.
+        let p = EnvParams::new();
+        let mut s = settings(p.clone());
+        s.difficulty = 0.2;
+        let attacked = |player: &mut Oracle| {
+            let adv = Oracle::plan_game("pendulum-v1", &p, 0.2, Protagonist::Planned).unwrap();
+            eval::evaluate(player, &mut Opponent::Planned(Box::new(adv)), &s)
+                .unwrap()
+                .stats
+                .mean
+        };
+        let mut game = Oracle::plan_game("pendulum-v1", &p, 0.2, Protagonist::Planned).unwrap();
+        let mut clean = Oracle::plan("pendulum-v1", &p).unwrap();
+        let (g, c) = (attacked(&mut game), attacked(&mut clean));
+        assert!(g > c + 5.0, "game planner {g}, clean oracle {c}");
+        // And the pushes hurt both: the adversary minimises.
+        let free = oracle_return(p.clone());
+        assert!(c < free - 5.0, "clean oracle {free} clean, {c} attacked");
+    }
+
+    #[test]
+    fn only_local_pendulums_are_planned() {
+        let p = EnvParams::new();
+        assert!(Oracle::can_plan("pendulum-v1", &p));
+        assert!(Oracle::can_plan("pendulum-v0", &p));
+        for env in [
+            "bandit",
+            "point-mass",
+            "no-such-env",
+            "dm-env-rpc://127.0.0.1:1",
+        ] {
+            assert!(!Oracle::can_plan(env, &p), "{env}");
+        }
     }
 
     #[test]

@@ -21,7 +21,7 @@ use crate::env::perturb::{Impact, Perturbations};
 use crate::env::registry;
 use crate::experiments::attack::{self, AttackSettings};
 use crate::experiments::eval::{self, Controller, EvalSettings, Opponent};
-use crate::experiments::oracle::Oracle;
+use crate::experiments::oracle::{Oracle, Protagonist};
 use crate::experiments::plot::{self, Chart, Series};
 use crate::experiments::reproduce::{cached_json, fingerprint, paired_difference, Difference};
 use crate::experiments::stats::{mean_ci95, quantile_sorted, unique_in_order};
@@ -36,8 +36,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
 /// The battery's version: raised whenever a condition, a level, an aggregate or the attack's
-/// settings change, so that cards of one version are comparable.
-pub const CARD_VERSION: u32 = 2;
+/// settings change, so that cards of one version are comparable. v3 added the planned
+/// exploitability (the attacker that plans against the policy) and the game's reference.
+pub const CARD_VERSION: u32 = 3;
 
 /// The environments the card has a battery for (both pendulums share the parameter table).
 pub const CARD_ENVIRONMENTS: &[&str] = &["pendulum-v1", "pendulum-v0"];
@@ -424,6 +425,17 @@ pub struct Exploitability {
     pub attacker_run: String,
 }
 
+/// The planned best-response test (card v3): return without and with the attacker that plans
+/// its pushes against this policy (`attack::planned_attack`), at the same difficulty and
+/// start states as the learned attacker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannedExploitability {
+    pub clean: f64,
+    pub attacked: f64,
+    /// clean − attacked (lower is better).
+    pub drop: f64,
+}
+
 /// The card of one policy.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyCard {
@@ -445,6 +457,9 @@ pub struct PolicyCard {
     /// Where that gap is (`test: level`).
     pub worst_gap_at: String,
     pub exploitability: Option<Exploitability>,
+    /// The planned attacker's drop (card v3).
+    #[serde(default)]
+    pub planned_exploitability: Option<PlannedExploitability>,
     /// Each condition's mean return, in battery order.
     pub conditions: Vec<f64>,
     /// The run's training wall time, when its summary.json says.
@@ -548,6 +563,67 @@ pub struct OracleReference {
     pub clean: f64,
     /// In battery order.
     pub conditions: Vec<f64>,
+    /// The two-player game at the attack's difficulty, planned (card v3).
+    #[serde(default)]
+    pub game: Option<GameReference>,
+}
+
+/// What robustness to the planned attacker is possible: the controller that plans the game at
+/// D (max over its torques of min over the adversary's pushes, `Oracle::plan_game`), played
+/// clean and against the game's adversary (which is the best response to it) from the card's
+/// start states. Its drop is the exploitability of a controller built to resist; the same
+/// for every policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GameReference {
+    pub difficulty: f64,
+    pub clean: f64,
+    pub attacked: f64,
+    pub drop: f64,
+}
+
+/// The settings of the card's exploitability tests: the nominal world at `difficulty`, the
+/// card's episodes and start states.
+fn attack_settings(env: &str, s: &CardSettings, difficulty: f64) -> EvalSettings {
+    EvalSettings {
+        env: env.to_string(),
+        physics: EnvParams::new(),
+        perturb: Perturbations::default(),
+        difficulty,
+        episodes: s.episodes,
+        seed: s.seed,
+        stochastic: false,
+    }
+}
+
+/// The game's reference at the attack's difficulty (None where the oracle cannot plan).
+fn game_reference(env: &str, s: &CardSettings) -> Result<Option<GameReference>> {
+    let physics = EnvParams::new();
+    if !Oracle::can_plan(env, &physics) {
+        return Ok(None);
+    }
+    let d = ATTACK_DIFFICULTY;
+    let mut player = Oracle::plan_game(env, &physics, d, Protagonist::Planned)?;
+    let clean = eval::evaluate(
+        &mut player,
+        &mut Opponent::None,
+        &attack_settings(env, s, 0.0),
+    )?
+    .stats
+    .mean;
+    let adversary = Oracle::plan_game(env, &physics, d, Protagonist::Planned)?;
+    let attacked = eval::evaluate(
+        &mut player,
+        &mut Opponent::Planned(Box::new(adversary)),
+        &attack_settings(env, s, d),
+    )?
+    .stats
+    .mean;
+    Ok(Some(GameReference {
+        difficulty: d,
+        clean,
+        attacked,
+        drop: clean - attacked,
+    }))
 }
 
 fn clean_condition() -> Condition {
@@ -584,7 +660,11 @@ pub fn oracle_reference(battery: &Battery, s: &CardSettings) -> Result<OracleRef
         .iter()
         .map(&mut play)
         .collect::<Result<Vec<_>>>()?;
-    Ok(OracleReference { clean, conditions })
+    Ok(OracleReference {
+        clean,
+        conditions,
+        game: game_reference(env, s)?,
+    })
 }
 
 /// What every policy is measured against: the battery and the oracle's returns on it.
@@ -753,6 +833,16 @@ pub fn policy_card(
     } else {
         None
     };
+    let planned_exploitability = {
+        let settings = attack_settings(env, s, ATTACK_DIFFICULTY);
+        attack::planned_attack(&file.protagonist, &settings)?.map(|attacked| {
+            PlannedExploitability {
+                clean: clean.mean,
+                attacked: attacked.mean,
+                drop: clean.mean - attacked.mean,
+            }
+        })
+    };
     let summary: Option<Summary> = std::fs::read_to_string(run_dir.join(SUMMARY_FILE))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
@@ -768,6 +858,7 @@ pub fn policy_card(
         worst_gap,
         worst_gap_at,
         exploitability,
+        planned_exploitability,
         conditions: returns.iter().map(|r| mean(r)).collect(),
         wall_seconds: summary.as_ref().map(|s| s.wall_seconds),
         env_steps: summary.as_ref().map(|s| s.global_steps),
@@ -862,6 +953,11 @@ pub fn metrics(p: &PolicyCard) -> Vec<(&'static str, Option<f64>, bool)> {
     out.push((
         "exploitability",
         p.exploitability.as_ref().map(|e| e.drop),
+        false,
+    ));
+    out.push((
+        "planned exploitability",
+        p.planned_exploitability.as_ref().map(|e| e.drop),
         false,
     ));
     out.push(("wall seconds", p.wall_seconds, false));
@@ -1096,11 +1192,23 @@ impl Card {
             o,
             "Returns (higher is better); each category: mean / 10th percentile / worst condition. \
              Score = mean of the three category means. Worst gap = the largest shortfall against the oracle (a controller that knows \
-             each world's physics and state; lower is better), and where. Exploitability = return lost to the attacker (lower is better).\n"
+             each world's physics and state; lower is better), and where. Exploitability = return lost to the learned attacker; \
+             planned = return lost to the attacker that plans its pushes against the policy (lower is better).\n"
         );
+        if let Some(g) = &self.oracle.game {
+            let _ = writeln!(
+                o,
+                "Planned attack at D = {}: a controller that plans the game (max over its torques of min over the pushes) scores {} clean and {} against it (drop {}); the oracle scores {} clean.\n",
+                g.difficulty,
+                f1(g.clean),
+                f1(g.attacked),
+                f1(g.drop),
+                f1(self.oracle.clean)
+            );
+        }
         let _ = writeln!(
             o,
-            "| policy | method | seed | clean | parameter shifts | disturbances | sensing and actuation | score | worst | worst gap (where) | exploitability |\n|---|---|---|---|---|---|---|---|---|---|---|"
+            "| policy | method | seed | clean | parameter shifts | disturbances | sensing and actuation | score | worst | worst gap (where) | exploitability | planned |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
         );
         for p in &self.policies {
             let cats: Vec<String> = p
@@ -1117,7 +1225,7 @@ impl Card {
                 .collect();
             let _ = writeln!(
                 o,
-                "| {} | {} | {} | {} | {} | {} | {} | {} ({}) | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} ({}) | {} | {} |",
                 p.run,
                 p.method,
                 p.seed,
@@ -1127,7 +1235,10 @@ impl Card {
                 f1(p.worst),
                 f1(p.worst_gap),
                 p.worst_gap_at,
-                p.exploitability.as_ref().map_or("-".into(), |e| f1(e.drop))
+                p.exploitability.as_ref().map_or("-".into(), |e| f1(e.drop)),
+                p.planned_exploitability
+                    .as_ref()
+                    .map_or("-".into(), |e| f1(e.drop))
             );
         }
         let names: Vec<&str> = self.methods.iter().map(|m| m.method.as_str()).collect();
@@ -1160,7 +1271,7 @@ impl Card {
         }
         let _ = writeln!(
             o,
-            "\nPer method, mean [95% CI across runs]:\n\n| method | runs | clean | score | worst | worst gap | parameter shifts | disturbances | sensing and actuation | exploitability |\n|---|---|---|---|---|---|---|---|---|---|"
+            "\nPer method, mean [95% CI across runs]:\n\n| method | runs | clean | score | worst | worst gap | parameter shifts | disturbances | sensing and actuation | exploitability | planned |\n|---|---|---|---|---|---|---|---|---|---|---|"
         );
         for m in &self.methods {
             let get = |name: &str| {
@@ -1171,7 +1282,7 @@ impl Card {
             };
             let _ = writeln!(
                 o,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 m.method,
                 m.runs,
                 get("clean"),
@@ -1181,7 +1292,8 @@ impl Card {
                 get("parameter shifts"),
                 get("disturbances"),
                 get("sensing and actuation"),
-                get("exploitability")
+                get("exploitability"),
+                get("planned exploitability")
             );
         }
         let pairs = unique_in_order(
@@ -1192,7 +1304,7 @@ impl Card {
         if !pairs.is_empty() {
             let _ = writeln!(
                 o,
-                "\nPaired differences (method − baseline, paired by seed), mean [95% CI]; worst gap and exploitability: lower is better:\n\n| method − baseline | pairs | clean | score | worst | worst gap | parameter shifts | disturbances | sensing and actuation | exploitability |\n|---|---|---|---|---|---|---|---|---|---|"
+                "\nPaired differences (method − baseline, paired by seed), mean [95% CI]; worst gap and exploitability: lower is better:\n\n| method − baseline | pairs | clean | score | worst | worst gap | parameter shifts | disturbances | sensing and actuation | exploitability | planned |\n|---|---|---|---|---|---|---|---|---|---|---|"
             );
             for (m, b) in pairs {
                 let get = |metric: &str| {
@@ -1204,7 +1316,7 @@ impl Card {
                     .map_or(0, |c| c.difference.a_values.len());
                 let _ = writeln!(
                     o,
-                    "| {m} − {b} | {n} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    "| {m} − {b} | {n} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     get("clean"),
                     get("score"),
                     get("worst"),
@@ -1212,7 +1324,8 @@ impl Card {
                     get("parameter shifts"),
                     get("disturbances"),
                     get("sensing and actuation"),
-                    get("exploitability")
+                    get("exploitability"),
+                    get("planned exploitability")
                 );
             }
         }

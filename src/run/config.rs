@@ -333,6 +333,20 @@ config_struct! {
         ///
         /// [Tessler et al. 2019: 0.1]
         alpha: f64 = 0.1, Float;
+        /// Probability per episode that the planned adversary pushes instead of the learned one (pendulums; 0 = off).
+        ///
+        /// The planned adversary is the card's planned attacker (`experiments::oracle`): a
+        /// dynamic-programming best response to the current protagonist, pushing in ±D·max_torque
+        /// at the config's D, re-planned every `plan_every` episodes. A learned adversary does
+        /// not learn from an episode it did not play [not in the paper: adversarial training
+        /// against the strongest attack, as in Madry et al. 2018].
+        planned_adversary: f64 = 0.0, Float;
+        /// Episodes between re-plans of the planned adversary against the current protagonist.
+        plan_every: usize = 500, Int;
+        /// Difficulty D of the planned adversary's pushes (its own, whatever the curriculum does with the learned one's).
+        ///
+        /// [paper: D = 0.2, the difficulty of its simulation results; also the card's attack]
+        planned_difficulty: f64 = 0.2, Float;
         /// Observations stacked for the agents (the last k, newest first; 1 = no history).
         ///
         /// Lets a policy infer the dynamics it is in under `[randomize]`; recorded in the policy
@@ -686,6 +700,50 @@ impl TrainConfig {
                 "alpha",
                 format!("must lie in [0, 1], got {}", self.alpha),
             ));
+        }
+        if !(self.planned_adversary.is_finite() && (0.0..=1.0).contains(&self.planned_adversary)) {
+            return Err(field_error(
+                "planned_adversary",
+                format!("must lie in [0, 1], got {}", self.planned_adversary),
+            ));
+        }
+        if self.planned_adversary > 0.0 {
+            if !crate::experiments::oracle::Oracle::can_plan(&self.env, &self.physics) {
+                return Err(field_error(
+                    "planned_adversary",
+                    format!(
+                        "the planned adversary plans local pendulums (pendulum-v1, pendulum-v0), not {}",
+                        self.env
+                    ),
+                ));
+            }
+            if self.envs_per_worker != 1 {
+                return Err(field_error(
+                    "planned_adversary",
+                    format!("needs envs_per_worker = 1, got {}", self.envs_per_worker),
+                ));
+            }
+            if self.action_robust != ActionRobust::None {
+                return Err(field_error(
+                    "planned_adversary",
+                    format!(
+                        "pushes through the adversary's torque, which action_robust = {} replaces: use one or the other",
+                        self.action_robust
+                    ),
+                ));
+            }
+            if !(self.planned_difficulty.is_finite() && self.planned_difficulty > 0.0) {
+                return Err(field_error(
+                    "planned_difficulty",
+                    format!(
+                        "the planned adversary pushes in ±D·max_torque: D must be above 0, got {}",
+                        self.planned_difficulty
+                    ),
+                ));
+            }
+            if self.plan_every == 0 {
+                return Err(field_error("plan_every", "must be at least 1".to_string()));
+            }
         }
         match self.adaptive_band[..] {
             [low, high] if low.is_finite() && high.is_finite() && low < high => {}

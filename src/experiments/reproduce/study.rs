@@ -105,6 +105,25 @@ action_robust = "nr"
 alpha = 0.1"#,
         about: "noisy action-robust MDP (Tessler et al. 2019), alpha = 0.1",
     },
+    Method {
+        name: "planned",
+        overlay: r#"algo = "a3c"
+planned_adversary = 0.25
+plan_every = 500"#,
+        about: "A3C with the planned adversary (the card's planned attacker against the current protagonist, re-planned every 500 episodes) pushing at D = 0.2 in a quarter of the episodes",
+    },
+    Method {
+        name: "adaptive+planned",
+        overlay: r#"algo = "ar-a3c"
+curriculum = "adaptive"
+difficulty_start = 0.0
+difficulty = 0.8
+adaptive_band = [-400.0, -200.0]
+adaptive_step = 0.005
+planned_adversary = 0.25
+plan_every = 500"#,
+        about: "the adaptive curriculum, with the planned adversary in a quarter of the episodes instead of the learned one",
+    },
 ];
 
 /// The two baselines of the report's paired intervals.
@@ -374,20 +393,22 @@ fn report(s: &StudySettings, card: &Card) -> String {
         o,
         "\n## Per method\n\nMean [95% CI across seeds]. Clean return, card score and worst return: higher is better; \
          worst case (the largest gap to the oracle, card v2), exploitability (return lost to a fresh best-response \
-         attacker) and wall time: lower is better.\n\n\
-         | method | seeds | clean return | card score | worst case (gap) | worst return | exploitability | wall s |\n|---|---|---|---|---|---|---|---|"
+         attacker), planned exploitability (return lost to the attacker that plans its pushes against the policy, card v3) \
+         and wall time: lower is better.\n\n\
+         | method | seeds | clean return | card score | worst case (gap) | worst return | exploitability | planned exploitability | wall s |\n|---|---|---|---|---|---|---|---|---|"
     );
     for m in METHODS {
         let runs = card.method(m.name).map_or(0, |x| x.runs);
         let _ = writeln!(
             o,
-            "| {} | {runs} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {runs} | {} | {} | {} | {} | {} | {} | {} |",
             m.name,
             cell(card, m.name, "clean"),
             cell(card, m.name, "score"),
             cell(card, m.name, "worst gap"),
             cell(card, m.name, "worst"),
             cell(card, m.name, "exploitability"),
+            cell(card, m.name, "planned exploitability"),
             cell(card, m.name, "wall seconds")
         );
     }
@@ -403,18 +424,19 @@ fn report(s: &StudySettings, card: &Card) -> String {
         let _ = writeln!(
             o,
             "method − {b}, mean [95% CI] and verdict (better/worse: the interval excludes 0).\n\n\
-             | method | clean return | card score | worst case (gap) | worst return | exploitability |\n|---|---|---|---|---|---|"
+             | method | clean return | card score | worst case (gap) | worst return | exploitability | planned exploitability |\n|---|---|---|---|---|---|---|"
         );
         for m in METHODS.iter().filter(|m| m.name != b) {
             let _ = writeln!(
                 o,
-                "| {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} |",
                 m.name,
                 versus(card, m.name, b, "clean"),
                 versus(card, m.name, b, "score"),
                 versus(card, m.name, b, "worst gap"),
                 versus(card, m.name, b, "worst"),
-                versus(card, m.name, b, "exploitability")
+                versus(card, m.name, b, "exploitability"),
+                versus(card, m.name, b, "planned exploitability")
             );
         }
     }
