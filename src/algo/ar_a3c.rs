@@ -94,7 +94,19 @@ struct Ledger {
     since_checkpoint: usize,
     /// The watermark at which the next evaluation snapshot is due (`usize::MAX`: never).
     next_eval: usize,
+    /// Records booked but not yet sent ([`Shared::finish_episode`]), in booking order.
+    pending: Vec<EpisodeRecord>,
+    /// When `pending` was last sent.
+    last_sent: Instant,
 }
+
+/// Episode records are sent in bursts, at most this long after they were booked: each send
+/// to a sleeping receiver is a futex wake (a system call, and a context switch on the run
+/// loop's side), and one per episode was ~7 % of a one-worker run's profile. A burst wakes
+/// the receiver once. The progress output lags by at most this much.
+const SEND_RECORDS_EVERY: std::time::Duration = std::time::Duration::from_millis(20);
+/// ... or when this many are waiting, whichever comes first.
+const MAX_PENDING_RECORDS: usize = 256;
 
 /// The first multiple of `eval_every` above `episode` (`usize::MAX` when evaluation is off).
 fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
@@ -497,7 +509,24 @@ impl Shared<'_> {
         Some((l.next_to_assign - 1, l.difficulty))
     }
 
-    /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
+    /// Sends the records booked and not yet sent, in booking order.
+    fn send_records(&self, l: &mut Ledger) {
+        for r in l.pending.drain(..) {
+            // A send fails only when the receiver is gone, i.e. the run is being torn down.
+            let _ = self.events.send(Event::Episode(r));
+        }
+        l.last_sent = Instant::now();
+    }
+
+    /// [`Shared::send_records`] from outside the ledger's lock (a failure's report, the end of
+    /// training). A poisoned ledger (a worker panicked) still sends what it holds.
+    fn flush_records(&self) {
+        let mut l = self.ledger.lock().unwrap_or_else(|e| e.into_inner());
+        self.send_records(&mut l);
+    }
+
+    /// Books a finished episode; queues its record (sent in bursts: [`SEND_RECORDS_EVERY`])
+    /// and, when due, sends an evaluation or checkpoint snapshot.
     fn finish_episode(&self, mut record: EpisodeRecord) -> Result<()> {
         let mut l = lock(&self.ledger)?;
         l.global_steps += record.steps as u64;
@@ -509,7 +538,12 @@ impl Shared<'_> {
         if is_adaptive(self.cfg) {
             l.difficulty = adapt(self.cfg, l.difficulty, ma);
         }
-        l.finished_above_watermark.insert(record.episode);
+        if record.episode == l.watermark {
+            // The usual case (always so with one worker): no set node to allocate and free.
+            l.watermark += 1;
+        } else {
+            l.finished_above_watermark.insert(record.episode);
+        }
         loop {
             let w = l.watermark;
             if !l.finished_above_watermark.remove(&w) {
@@ -521,16 +555,26 @@ impl Shared<'_> {
         record.moving_average = ma;
         record.global_steps = l.global_steps;
         record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
-        // A send fails only when the receiver is gone, i.e. the run is being torn down.
-        let _ = self.events.send(Event::Episode(record));
-        if l.watermark >= l.next_eval {
+        l.pending.push(record);
+        let eval_due = l.watermark >= l.next_eval;
+        let checkpoint_due =
+            l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes;
+        // A snapshot goes after the records it covers, as when each record was sent at once.
+        if eval_due
+            || checkpoint_due
+            || l.pending.len() >= MAX_PENDING_RECORDS
+            || l.last_sent.elapsed() >= SEND_RECORDS_EVERY
+        {
+            self.send_records(&mut l);
+        }
+        if eval_due {
             // The watermark may pass several multiples at once with many workers: one
             // evaluation, labelled with the watermark it was taken at.
             l.next_eval = next_eval_after(self.cfg, l.watermark);
             let snap = self.policy_snapshot(l.watermark, l.global_steps)?;
             let _ = self.events.send(Event::Eval(Box::new(snap)));
         }
-        if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
+        if checkpoint_due {
             l.since_checkpoint = 0;
             let snap =
                 self.snapshot(l.watermark, l.global_steps, l.moving_average, l.difficulty)?;
@@ -877,6 +921,8 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                 .into());
             }
             let backoff = env_backoff(failures);
+            // The episodes booked before the failure are reported before it.
+            shared.flush_records();
             let _ = shared.events.send(Event::EnvFailure(EnvFailure {
                 worker: id,
                 episode: slots[at].episode.map_or(0, |e| e.0),
@@ -1090,6 +1136,8 @@ fn train_with(
             difficulty: state.difficulty.unwrap_or(cfg.difficulty_start),
             since_checkpoint: 0,
             next_eval: next_eval_after(cfg, state.next_episode),
+            pending: Vec::with_capacity(MAX_PENDING_RECORDS),
+            last_sent: Instant::now(),
         }),
         stop,
         failed: AtomicBool::new(false),
@@ -1118,6 +1166,8 @@ fn train_with(
             .map(|h| joined(h.join(), "a worker").and_then(|r| r))
             .collect()
     });
+    // Whatever the workers' outcome, every booked episode is reported.
+    shared.flush_records();
     // A worker's own error comes first; a worker that gave up on its environment is reported
     // with the state to save.
     let mut gave_up = None;
