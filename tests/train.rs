@@ -252,7 +252,7 @@ fn bandit_mu(dir: &Path) -> f64 {
 
 /// Through the whole pipeline (workers, returns, advantages, RMSProp on the global network), the
 /// protagonist finds the known best action of a one-step game, with and without an adversary,
-/// and with several workers.
+/// and with several workers (locked and Hogwild).
 #[test]
 fn converges_on_a_problem_with_a_known_optimum() {
     let tmp = tempfile::tempdir().unwrap();
@@ -293,6 +293,16 @@ fn converges_on_a_problem_with_a_known_optimum() {
         TrainConfig {
             algo: Algo::A3c,
             workers: 2,
+            ..base.clone()
+        },
+    ));
+    // Lock-free updates race with two workers; they still find the optimum.
+    cases.push((
+        "ar-a3c-2-workers-hogwild".into(),
+        TrainConfig {
+            difficulty: 0.1,
+            workers: 2,
+            hogwild: true,
             ..base.clone()
         },
     ));
@@ -372,6 +382,21 @@ fn tensors_sha256(dir: &Path) -> String {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn one_env_per_worker_trains_the_weights_of_the_previous_worker() {
+    golden_one_worker_runs(&[]);
+}
+
+/// Hogwild (`--hogwild`: no lock on the global network) with one worker is the locked run bit
+/// for bit: the same golden checksums as the previous worker (nothing races with one worker,
+/// and the update is the same kernel on the same numbers; `src/algo/global.rs`).
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn hogwild_with_one_worker_is_the_locked_run_bit_for_bit() {
+    golden_one_worker_runs(&["--hogwild"]);
+}
+
+/// The two golden one-worker runs (see above), with `flags` added, against their checksums.
+#[cfg(target_arch = "x86_64")]
+fn golden_one_worker_runs(flags: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let cases: [(&[&str], &str); 2] = [
         (
@@ -391,6 +416,7 @@ fn one_env_per_worker_trains_the_weights_of_the_previous_worker() {
             .args(["--envs-per-worker", "1", "--quiet", "--out"])
             .arg(&dir)
             .args(*extra)
+            .args(flags)
             .output()
             .unwrap();
         assert!(
@@ -398,7 +424,7 @@ fn one_env_per_worker_trains_the_weights_of_the_previous_worker() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert_eq!(tensors_sha256(&dir), *golden, "{extra:?}");
+        assert_eq!(tensors_sha256(&dir), *golden, "{extra:?} {flags:?}");
     }
 }
 

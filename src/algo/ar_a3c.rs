@@ -28,6 +28,7 @@
 use super::agents::{
     f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST,
 };
+use super::global::{Scratch, SharedAgent};
 use super::methods::{
     adversary_name, draw_adversary, population, registry_env, robust_action, training_spec,
     MakeEnv, TrainingEnv, EPISODE_STREAM,
@@ -116,11 +117,11 @@ fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
     }
 }
 
-/// The global network as the workers share it, one lock per agent.
+/// The global network as the workers share it, one lock per agent (or none: `hogwild`).
 struct Global {
-    protagonist: Mutex<GlobalAgent>,
+    protagonist: SharedAgent,
     /// The adversaries (none for A3C, one for AR-A3C, n for a population).
-    adversaries: Vec<Mutex<GlobalAgent>>,
+    adversaries: Vec<SharedAgent>,
     /// The agents' architectures, for the snapshots.
     protagonist_nets: AgentNets,
     adversary_nets: Option<AgentNets>,
@@ -153,13 +154,16 @@ struct Learner {
     bound: f32,
     /// Sums of the losses and entropy of this episode's updates ([`Learner::take_stats`]).
     stats: LearnStats,
+    /// The optimisers' scratch of a Hogwild update (None under the lock).
+    scratch: Option<Scratch>,
 }
 
 impl Learner {
-    fn new(nets: AgentNets, global: &GlobalAgent, cfg: &TrainConfig) -> Self {
+    fn new(nets: AgentNets, shared: &SharedAgent, cfg: &TrainConfig) -> Result<Self> {
+        let global = &shared.get()?;
         let dim = nets.actor.action_dim;
         let (k, full) = (cfg.envs_per_worker, cfg.t_max * cfg.envs_per_worker);
-        Learner {
+        Ok(Learner {
             actor_ws: {
                 let mut ws = Workspace::new(&nets.actor.mlp);
                 ws.set_batch(&nets.actor.mlp, full);
@@ -179,9 +183,10 @@ impl Learner {
             sigma: vec![0.0; k * dim],
             bound: nets.actor.bound as f32,
             stats: LearnStats::default(),
+            scratch: shared.scratch(),
             local: global.params.clone(),
             nets,
-        }
+        })
     }
 
     /// The acting pass on `m` observations (`[m][obs_dim]`, one per environment): μ and σ of
@@ -242,7 +247,7 @@ impl Learner {
         batch: &Batch<'_>,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         self.learn(batch, None, cfg, lr_scale, global)
     }
@@ -256,7 +261,7 @@ impl Learner {
         scratch: &mut Subset,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         let (m, obs_dim) = (batch.m, batch.obs.len() / batch.rewards.len());
         let d = self.nets.actor.action_dim;
@@ -302,7 +307,7 @@ impl Learner {
         actions: Option<&[f32]>,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         let (obs, rewards, m) = (batch.obs, batch.rewards, batch.m);
         let n = rewards.len();
@@ -380,23 +385,13 @@ impl Learner {
             clip_grad_norm(&mut self.actor_grads, cfg.max_grad_norm);
             clip_grad_norm(&mut self.critic_grads, cfg.max_grad_norm);
         }
-        let mut g = lock(global)?;
-        let GlobalAgent {
-            params,
-            actor_opt,
-            critic_opt,
-        } = &mut *g;
-        if let Some(f) = lr_scale {
-            actor_opt.lr = cfg.actor_lr * f;
-            critic_opt.lr = cfg.critic_lr * f;
-        }
-        actor_opt.step_into(&mut params.actor, &self.actor_grads, &mut self.local.actor);
-        critic_opt.step_into(
-            &mut params.critic,
+        global.apply(
+            lr_scale.map(|f| (cfg.actor_lr * f, cfg.critic_lr * f)),
+            &self.actor_grads,
             &self.critic_grads,
-            &mut self.local.critic,
-        );
-        Ok(())
+            &mut self.local,
+            self.scratch.as_mut(),
+        )
     }
 
     /// The means of the updates since the last call (None if there were none), and a fresh
@@ -405,11 +400,8 @@ impl Learner {
         std::mem::take(&mut self.stats).mean()
     }
 
-    fn pull(&mut self, global: &Mutex<GlobalAgent>) -> Result<()> {
-        let g = lock(global)?;
-        self.local.actor.copy_from_slice(&g.params.actor);
-        self.local.critic.copy_from_slice(&g.params.critic);
-        Ok(())
+    fn pull(&mut self, global: &SharedAgent) -> Result<()> {
+        global.pull(&mut self.local)
     }
 }
 
@@ -437,14 +429,14 @@ impl Shared<'_> {
         let mut agents = vec![Agent {
             name: PROTAGONIST,
             nets: g.protagonist_nets.clone(),
-            global: lock(&g.protagonist)?.clone(),
+            global: g.protagonist.get()?,
         }];
         if let Some(nets) = &g.adversary_nets {
             for (i, adv) in g.adversaries.iter().enumerate() {
                 agents.push(Agent {
                     name: adversary_name(i),
                     nets: nets.clone(),
-                    global: lock(adv)?.clone(),
+                    global: adv.get()?,
                 });
             }
         }
@@ -464,11 +456,11 @@ impl Shared<'_> {
         let mut agents = vec![(
             PROTAGONIST,
             g.protagonist_nets.clone(),
-            lock(&g.protagonist)?.params.clone(),
+            g.protagonist.params()?,
         )];
         if let Some(nets) = &g.adversary_nets {
             for (i, adv) in g.adversaries.iter().enumerate() {
-                agents.push((adversary_name(i), nets.clone(), lock(adv)?.params.clone()));
+                agents.push((adversary_name(i), nets.clone(), adv.params()?));
             }
         }
         Ok(PolicySnapshot {
@@ -736,15 +728,11 @@ impl Slot<'_> {
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Result<()> {
     let cfg = shared.cfg;
     let global = &shared.global;
-    let mut protagonist = Learner::new(
-        global.protagonist_nets.clone(),
-        &*lock(&global.protagonist)?,
-        cfg,
-    );
+    let mut protagonist = Learner::new(global.protagonist_nets.clone(), &global.protagonist, cfg)?;
     // One adversary learner whatever the population: a population member's weights are
     // pulled into it when the member is drawn (one environment per worker only: validated).
     let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
-        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), &*lock(a)?, cfg)),
+        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), a, cfg)?),
         _ => None,
     };
     let robust = cfg.action_robust;
@@ -1119,12 +1107,12 @@ fn train_with(
     let shared = Shared {
         cfg,
         global: Global {
-            protagonist: Mutex::new(protagonist.global),
+            protagonist: SharedAgent::new(protagonist.global, cfg),
             protagonist_nets: protagonist.nets,
             adversary_nets: adversaries.first().map(|a| a.nets.clone()),
             adversaries: adversaries
                 .into_iter()
-                .map(|a| Mutex::new(a.global))
+                .map(|a| SharedAgent::new(a.global, cfg))
                 .collect(),
         },
         ledger: Mutex::new(Ledger {
@@ -1369,8 +1357,8 @@ mod tests {
             }
         };
         // All three environments, learning from 0 and 2.
-        let some = Mutex::new(global.clone());
-        let mut learner = Learner::new(nets.clone(), &global, &cfg);
+        let some = SharedAgent::new(global.clone(), &cfg);
+        let mut learner = Learner::new(nets.clone(), &some, &cfg).unwrap();
         // The actions of environment 1 come from a stream of their own, as in a worker.
         let mut rng_a = ChaCha8Rng::seed_from_u64(8);
         act(&mut learner, &[0, 1, 2], &mut rng_a);
@@ -1393,8 +1381,8 @@ mod tests {
             .update_some(&batch, &[true, false, true], &mut subset, &cfg, None, &some)
             .unwrap();
         // Environments 0 and 2 alone, with the same actions.
-        let alone = Mutex::new(global.clone());
-        let mut learner = Learner::new(nets, &global, &cfg);
+        let alone = SharedAgent::new(global.clone(), &cfg);
+        let mut learner = Learner::new(nets, &alone, &cfg).unwrap();
         act(&mut learner, &[0, 2], &mut ChaCha8Rng::seed_from_u64(1));
         learner.actions = kept_actions;
         let pick = |v: &[f32], w: usize| -> Vec<f32> {
@@ -1414,7 +1402,7 @@ mod tests {
             m: 2,
         };
         learner.update(&batch, &cfg, None, &alone).unwrap();
-        let (a, b) = (some.into_inner().unwrap(), alone.into_inner().unwrap());
+        let (a, b) = (some.get().unwrap(), alone.get().unwrap());
         assert_eq!(a, b);
         assert_ne!(a, global, "the update changed the weights");
     }

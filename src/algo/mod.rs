@@ -12,6 +12,7 @@
 
 pub mod agents;
 pub mod ar_a3c;
+mod global;
 pub mod methods;
 pub mod schedule;
 

@@ -229,6 +229,15 @@ config_struct! {
         /// network's locks. 1 is the paper's worker, bit for bit [not in the paper; cf. the
         /// vectorised environments of A2C/PAAC, Clemente et al. 2017].
         envs_per_worker: usize = 1, Int;
+        /// Update the global network without locks (Hogwild).
+        ///
+        /// Workers apply their RMSProp steps to the shared weights and accumulators at the
+        /// same time, as the original A3C did ("without locking" [Mnih et al. 2016, §4],
+        /// after Hogwild!, Recht et al. 2011); an update may build on weights another worker
+        /// is writing, and a checkpoint may hold part of one. Off: each agent's update holds
+        /// its lock, as the paper's code did [code]. With one worker both are the same run bit
+        /// for bit. Measured effect: docs/performance.md (Hogwild).
+        hogwild: bool = false, Bool;
         /// Steps between updates of the global network (n of the n-step return).
         ///
         /// [code: 10]
