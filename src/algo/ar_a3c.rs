@@ -28,6 +28,7 @@
 use super::agents::{
     f32_into, sample_actions, Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST,
 };
+use super::global::{Scratch, SharedAgent};
 use super::methods::{
     adversary_name, draw_adversary, population, registry_env, robust_action, training_spec,
     MakeEnv, PlannedAdversary, TrainingEnv, EPISODE_STREAM,
@@ -94,7 +95,19 @@ struct Ledger {
     since_checkpoint: usize,
     /// The watermark at which the next evaluation snapshot is due (`usize::MAX`: never).
     next_eval: usize,
+    /// Records booked but not yet sent ([`Shared::finish_episode`]), in booking order.
+    pending: Vec<EpisodeRecord>,
+    /// When `pending` was last sent.
+    last_sent: Instant,
 }
+
+/// Episode records are sent in bursts, at most this long after they were booked: each send
+/// to a sleeping receiver is a futex wake (a system call, and a context switch on the run
+/// loop's side), and one per episode was ~7 % of a one-worker run's profile. A burst wakes
+/// the receiver once. The progress output lags by at most this much.
+const SEND_RECORDS_EVERY: std::time::Duration = std::time::Duration::from_millis(20);
+/// ... or when this many are waiting, whichever comes first.
+const MAX_PENDING_RECORDS: usize = 256;
 
 /// The first multiple of `eval_every` above `episode` (`usize::MAX` when evaluation is off).
 fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
@@ -104,11 +117,11 @@ fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {
     }
 }
 
-/// The global network as the workers share it, one lock per agent.
+/// The global network as the workers share it, one lock per agent (or none: `hogwild`).
 struct Global {
-    protagonist: Mutex<GlobalAgent>,
+    protagonist: SharedAgent,
     /// The adversaries (none for A3C, one for AR-A3C, n for a population).
-    adversaries: Vec<Mutex<GlobalAgent>>,
+    adversaries: Vec<SharedAgent>,
     /// The agents' architectures, for the snapshots.
     protagonist_nets: AgentNets,
     adversary_nets: Option<AgentNets>,
@@ -141,13 +154,16 @@ struct Learner {
     bound: f32,
     /// Sums of the losses and entropy of this episode's updates ([`Learner::take_stats`]).
     stats: LearnStats,
+    /// The optimisers' scratch of a Hogwild update (None under the lock).
+    scratch: Option<Scratch>,
 }
 
 impl Learner {
-    fn new(nets: AgentNets, global: &GlobalAgent, cfg: &TrainConfig) -> Self {
+    fn new(nets: AgentNets, shared: &SharedAgent, cfg: &TrainConfig) -> Result<Self> {
+        let global = &shared.get()?;
         let dim = nets.actor.action_dim;
         let (k, full) = (cfg.envs_per_worker, cfg.t_max * cfg.envs_per_worker);
-        Learner {
+        Ok(Learner {
             actor_ws: {
                 let mut ws = Workspace::new(&nets.actor.mlp);
                 ws.set_batch(&nets.actor.mlp, full);
@@ -167,9 +183,10 @@ impl Learner {
             sigma: vec![0.0; k * dim],
             bound: nets.actor.bound as f32,
             stats: LearnStats::default(),
+            scratch: shared.scratch(),
             local: global.params.clone(),
             nets,
-        }
+        })
     }
 
     /// The acting pass on `m` observations (`[m][obs_dim]`, one per environment): μ and σ of
@@ -230,7 +247,7 @@ impl Learner {
         batch: &Batch<'_>,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         self.learn(batch, None, cfg, lr_scale, global)
     }
@@ -244,7 +261,7 @@ impl Learner {
         scratch: &mut Subset,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         let (m, obs_dim) = (batch.m, batch.obs.len() / batch.rewards.len());
         let d = self.nets.actor.action_dim;
@@ -290,7 +307,7 @@ impl Learner {
         actions: Option<&[f32]>,
         cfg: &TrainConfig,
         lr_scale: Option<f64>,
-        global: &Mutex<GlobalAgent>,
+        global: &SharedAgent,
     ) -> Result<()> {
         let (obs, rewards, m) = (batch.obs, batch.rewards, batch.m);
         let n = rewards.len();
@@ -368,23 +385,13 @@ impl Learner {
             clip_grad_norm(&mut self.actor_grads, cfg.max_grad_norm);
             clip_grad_norm(&mut self.critic_grads, cfg.max_grad_norm);
         }
-        let mut g = lock(global)?;
-        let GlobalAgent {
-            params,
-            actor_opt,
-            critic_opt,
-        } = &mut *g;
-        if let Some(f) = lr_scale {
-            actor_opt.lr = cfg.actor_lr * f;
-            critic_opt.lr = cfg.critic_lr * f;
-        }
-        actor_opt.step_into(&mut params.actor, &self.actor_grads, &mut self.local.actor);
-        critic_opt.step_into(
-            &mut params.critic,
+        global.apply(
+            lr_scale.map(|f| (cfg.actor_lr * f, cfg.critic_lr * f)),
+            &self.actor_grads,
             &self.critic_grads,
-            &mut self.local.critic,
-        );
-        Ok(())
+            &mut self.local,
+            self.scratch.as_mut(),
+        )
     }
 
     /// The means of the updates since the last call (None if there were none), and a fresh
@@ -393,11 +400,8 @@ impl Learner {
         std::mem::take(&mut self.stats).mean()
     }
 
-    fn pull(&mut self, global: &Mutex<GlobalAgent>) -> Result<()> {
-        let g = lock(global)?;
-        self.local.actor.copy_from_slice(&g.params.actor);
-        self.local.critic.copy_from_slice(&g.params.critic);
-        Ok(())
+    fn pull(&mut self, global: &SharedAgent) -> Result<()> {
+        global.pull(&mut self.local)
     }
 }
 
@@ -425,14 +429,14 @@ impl Shared<'_> {
         let mut agents = vec![Agent {
             name: PROTAGONIST,
             nets: g.protagonist_nets.clone(),
-            global: lock(&g.protagonist)?.clone(),
+            global: g.protagonist.get()?,
         }];
         if let Some(nets) = &g.adversary_nets {
             for (i, adv) in g.adversaries.iter().enumerate() {
                 agents.push(Agent {
                     name: adversary_name(i),
                     nets: nets.clone(),
-                    global: lock(adv)?.clone(),
+                    global: adv.get()?,
                 });
             }
         }
@@ -452,11 +456,11 @@ impl Shared<'_> {
         let mut agents = vec![(
             PROTAGONIST,
             g.protagonist_nets.clone(),
-            lock(&g.protagonist)?.params.clone(),
+            g.protagonist.params()?,
         )];
         if let Some(nets) = &g.adversary_nets {
             for (i, adv) in g.adversaries.iter().enumerate() {
-                agents.push((adversary_name(i), nets.clone(), lock(adv)?.params.clone()));
+                agents.push((adversary_name(i), nets.clone(), adv.params()?));
             }
         }
         Ok(PolicySnapshot {
@@ -497,10 +501,27 @@ impl Shared<'_> {
         Some((l.next_to_assign - 1, l.difficulty))
     }
 
-    /// Books a finished episode; sends its record and, when due, a checkpoint snapshot.
-    /// Books a finished episode. An episode against the planned adversary (`planned`) stays
-    /// out of the moving average, and so out of the adaptive curriculum's signal: it measures
-    /// another opponent than the learned adversary whose D the curriculum steers.
+    /// Sends the records booked and not yet sent, in booking order.
+    fn send_records(&self, l: &mut Ledger) {
+        for r in l.pending.drain(..) {
+            // A send fails only when the receiver is gone, i.e. the run is being torn down.
+            let _ = self.events.send(Event::Episode(r));
+        }
+        l.last_sent = Instant::now();
+    }
+
+    /// [`Shared::send_records`] from outside the ledger's lock (a failure's report, the end of
+    /// training). A poisoned ledger (a worker panicked) still sends what it holds.
+    fn flush_records(&self) {
+        let mut l = self.ledger.lock().unwrap_or_else(|e| e.into_inner());
+        self.send_records(&mut l);
+    }
+
+    /// Books a finished episode; queues its record (sent in bursts: [`SEND_RECORDS_EVERY`])
+    /// and, when due, sends an evaluation or checkpoint snapshot. An episode against the
+    /// planned adversary (`planned`) stays out of the moving average, and so out of the
+    /// adaptive curriculum's signal: it measures another opponent than the learned adversary
+    /// whose D the curriculum steers.
     fn finish_episode(&self, mut record: EpisodeRecord, planned: bool) -> Result<()> {
         let mut l = lock(&self.ledger)?;
         l.global_steps += record.steps as u64;
@@ -515,7 +536,12 @@ impl Shared<'_> {
                 l.difficulty = adapt(self.cfg, l.difficulty, ma);
             }
         }
-        l.finished_above_watermark.insert(record.episode);
+        if record.episode == l.watermark {
+            // The usual case (always so with one worker): no set node to allocate and free.
+            l.watermark += 1;
+        } else {
+            l.finished_above_watermark.insert(record.episode);
+        }
         loop {
             let w = l.watermark;
             if !l.finished_above_watermark.remove(&w) {
@@ -527,16 +553,26 @@ impl Shared<'_> {
         record.moving_average = ma;
         record.global_steps = l.global_steps;
         record.wall_seconds = self.wall_before + self.started.elapsed().as_secs_f64();
-        // A send fails only when the receiver is gone, i.e. the run is being torn down.
-        let _ = self.events.send(Event::Episode(record));
-        if l.watermark >= l.next_eval {
+        l.pending.push(record);
+        let eval_due = l.watermark >= l.next_eval;
+        let checkpoint_due =
+            l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes;
+        // A snapshot goes after the records it covers, as when each record was sent at once.
+        if eval_due
+            || checkpoint_due
+            || l.pending.len() >= MAX_PENDING_RECORDS
+            || l.last_sent.elapsed() >= SEND_RECORDS_EVERY
+        {
+            self.send_records(&mut l);
+        }
+        if eval_due {
             // The watermark may pass several multiples at once with many workers: one
             // evaluation, labelled with the watermark it was taken at.
             l.next_eval = next_eval_after(self.cfg, l.watermark);
             let snap = self.policy_snapshot(l.watermark, l.global_steps)?;
             let _ = self.events.send(Event::Eval(Box::new(snap)));
         }
-        if l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes {
+        if checkpoint_due {
             l.since_checkpoint = 0;
             let snap =
                 self.snapshot(l.watermark, l.global_steps, l.moving_average, l.difficulty)?;
@@ -701,15 +737,11 @@ impl Slot<'_> {
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Result<()> {
     let cfg = shared.cfg;
     let global = &shared.global;
-    let mut protagonist = Learner::new(
-        global.protagonist_nets.clone(),
-        &*lock(&global.protagonist)?,
-        cfg,
-    );
+    let mut protagonist = Learner::new(global.protagonist_nets.clone(), &global.protagonist, cfg)?;
     // One adversary learner whatever the population: a population member's weights are
     // pulled into it when the member is drawn (one environment per worker only: validated).
     let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
-        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), &*lock(a)?, cfg)),
+        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), a, cfg)?),
         _ => None,
     };
     let robust = cfg.action_robust;
@@ -907,6 +939,8 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                 .into());
             }
             let backoff = env_backoff(failures);
+            // The episodes booked before the failure are reported before it.
+            shared.flush_records();
             let _ = shared.events.send(Event::EnvFailure(EnvFailure {
                 worker: id,
                 episode: slots[at].episode.map_or(0, |e| e.0),
@@ -1106,12 +1140,12 @@ fn train_with(
     let shared = Shared {
         cfg,
         global: Global {
-            protagonist: Mutex::new(protagonist.global),
+            protagonist: SharedAgent::new(protagonist.global, cfg),
             protagonist_nets: protagonist.nets,
             adversary_nets: adversaries.first().map(|a| a.nets.clone()),
             adversaries: adversaries
                 .into_iter()
-                .map(|a| Mutex::new(a.global))
+                .map(|a| SharedAgent::new(a.global, cfg))
                 .collect(),
         },
         ledger: Mutex::new(Ledger {
@@ -1123,6 +1157,8 @@ fn train_with(
             difficulty: state.difficulty.unwrap_or(cfg.difficulty_start),
             since_checkpoint: 0,
             next_eval: next_eval_after(cfg, state.next_episode),
+            pending: Vec::with_capacity(MAX_PENDING_RECORDS),
+            last_sent: Instant::now(),
         }),
         stop,
         failed: AtomicBool::new(false),
@@ -1151,6 +1187,8 @@ fn train_with(
             .map(|h| joined(h.join(), "a worker").and_then(|r| r))
             .collect()
     });
+    // Whatever the workers' outcome, every booked episode is reported.
+    shared.flush_records();
     // A worker's own error comes first; a worker that gave up on its environment is reported
     // with the state to save.
     let mut gave_up = None;
@@ -1352,8 +1390,8 @@ mod tests {
             }
         };
         // All three environments, learning from 0 and 2.
-        let some = Mutex::new(global.clone());
-        let mut learner = Learner::new(nets.clone(), &global, &cfg);
+        let some = SharedAgent::new(global.clone(), &cfg);
+        let mut learner = Learner::new(nets.clone(), &some, &cfg).unwrap();
         // The actions of environment 1 come from a stream of their own, as in a worker.
         let mut rng_a = ChaCha8Rng::seed_from_u64(8);
         act(&mut learner, &[0, 1, 2], &mut rng_a);
@@ -1376,8 +1414,8 @@ mod tests {
             .update_some(&batch, &[true, false, true], &mut subset, &cfg, None, &some)
             .unwrap();
         // Environments 0 and 2 alone, with the same actions.
-        let alone = Mutex::new(global.clone());
-        let mut learner = Learner::new(nets, &global, &cfg);
+        let alone = SharedAgent::new(global.clone(), &cfg);
+        let mut learner = Learner::new(nets, &alone, &cfg).unwrap();
         act(&mut learner, &[0, 2], &mut ChaCha8Rng::seed_from_u64(1));
         learner.actions = kept_actions;
         let pick = |v: &[f32], w: usize| -> Vec<f32> {
@@ -1397,7 +1435,7 @@ mod tests {
             m: 2,
         };
         learner.update(&batch, &cfg, None, &alone).unwrap();
-        let (a, b) = (some.into_inner().unwrap(), alone.into_inner().unwrap());
+        let (a, b) = (some.get().unwrap(), alone.get().unwrap());
         assert_eq!(a, b);
         assert_ne!(a, global, "the update changed the weights");
     }

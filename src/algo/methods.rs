@@ -34,8 +34,8 @@
 //! planned adversary's coin (when p > 0), then one coin per step under PR. Streams 0–2 (reset, protagonist, adversary) are untouched, so with
 //! every option at its default a run is the same as before these options existed.
 
-use super::agents::{AgentNets, GlobalAgent};
-use super::lock;
+use super::agents::AgentNets;
+use super::global::SharedAgent;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
 use crate::env::{registry, Env, EnvError, EnvSpec};
@@ -45,7 +45,6 @@ use crate::run::policy::{Actor, StoredAgent};
 use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use std::sync::Mutex;
 
 /// The episode's random stream that the methods draw from (0–2 are reset and actions).
 pub const EPISODE_STREAM: u64 = 3;
@@ -235,7 +234,7 @@ mod tests {
 /// A worker's planned adversary (`planned_adversary > 0`): the plan against the protagonist as
 /// it was at the last re-plan, and whether the current episode is a planned one.
 #[derive(Default)]
-pub struct PlannedAdversary {
+pub(super) struct PlannedAdversary {
     /// The plan's index (`episode / plan_every`) and the plan.
     plan: Option<(usize, Oracle)>,
 }
@@ -245,12 +244,12 @@ impl PlannedAdversary {
     /// `planned_adversary` from the episode's stream (nothing is drawn when it is 0). A planned
     /// episode whose plan is stale re-plans first, against the global protagonist's weights
     /// now; the plan's clock restarts.
-    pub fn begin(
+    pub(super) fn begin(
         &mut self,
         cfg: &TrainConfig,
         episode: usize,
         rng: &mut ChaCha8Rng,
-        protagonist: &Mutex<GlobalAgent>,
+        protagonist: &SharedAgent,
         nets: &AgentNets,
     ) -> Result<bool> {
         if cfg.planned_adversary <= 0.0 || !rng.random_bool(cfg.planned_adversary) {
@@ -258,7 +257,7 @@ impl PlannedAdversary {
         }
         let index = episode / cfg.plan_every;
         if self.plan.as_ref().is_none_or(|(i, _)| *i != index) {
-            let params = lock(protagonist)?.params.clone();
+            let params = protagonist.params()?;
             let mut actor = Actor::new(StoredAgent {
                 nets: nets.clone(),
                 params,
@@ -279,7 +278,7 @@ impl PlannedAdversary {
     }
 
     /// The push against the protagonist's `torque` from the environment's true `state`.
-    pub fn push(&mut self, state: &[f64], torque: f64) -> Result<f64> {
+    pub(super) fn push(&mut self, state: &[f64], torque: f64) -> Result<f64> {
         match self.plan.as_mut() {
             Some((_, plan)) => plan.worst_push(state, torque),
             None => anyhow::bail!("the planned adversary pushed before it planned"),
