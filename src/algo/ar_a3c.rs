@@ -31,7 +31,7 @@ use super::agents::{
 use super::global::{Scratch, SharedAgent};
 use super::methods::{
     adversary_name, draw_adversary, population, registry_env, robust_action, training_spec,
-    MakeEnv, PlannedAdversary, TrainingEnv, EPISODE_STREAM,
+    MakeEnv, PlanCache, PlannedAdversary, TrainingEnv, EPISODE_STREAM,
 };
 use super::schedule::{adapt, difficulty_at, is_adaptive, learners_at, lr_scale_at};
 use super::{
@@ -415,6 +415,8 @@ struct Shared<'a> {
     events: Sender<Event>,
     started: Instant,
     wall_before: f64,
+    /// The planned adversary's latest plan, shared by the workers (planned_adversary > 0).
+    plans: PlanCache,
 }
 
 impl Shared<'_> {
@@ -819,6 +821,7 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                     &mut slot.ep_rng,
                     &global.protagonist,
                     &global.protagonist_nets,
+                    &shared.plans,
                 )?;
                 if slot.planned {
                     // It pushes at its own D; the learned adversary sits the episode out.
@@ -1165,6 +1168,7 @@ fn train_with(
         events,
         started: Instant::now(),
         wall_before: state.wall_seconds,
+        plans: PlanCache::default(),
     };
     let results: Vec<Result<()>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..cfg.workers)

@@ -39,12 +39,13 @@ use super::global::SharedAgent;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
 use crate::env::{registry, Env, EnvError, EnvSpec};
-use crate::experiments::oracle::{Oracle, Protagonist};
+use crate::experiments::oracle::{Oracle, PlanValues, Protagonist};
 use crate::run::config::{ActionRobust, TrainConfig};
 use crate::run::policy::{Actor, StoredAgent};
 use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::sync::{Arc, Mutex};
 
 /// The episode's random stream that the methods draw from (0–2 are reset and actions).
 pub const EPISODE_STREAM: u64 = 3;
@@ -231,19 +232,24 @@ mod tests {
     }
 }
 
-/// A worker's planned adversary (`planned_adversary > 0`): the plan against the protagonist as
-/// it was at the last re-plan, and whether the current episode is a planned one.
+/// The workers' latest plan of the planned adversary: its index (`episode / plan_every`) and
+/// values. One worker plans, under this lock, and the others play the same plan.
+pub(super) type PlanCache = Mutex<Option<(usize, PlanValues)>>;
+
+/// A worker's planned adversary (`planned_adversary > 0`): its player of the latest plan
+/// against the protagonist.
 #[derive(Default)]
 pub(super) struct PlannedAdversary {
-    /// The plan's index (`episode / plan_every`) and the plan.
+    /// The plan's index and this worker's player of it.
     plan: Option<(usize, Oracle)>,
 }
 
 impl PlannedAdversary {
     /// Whether `episode` is played against the planned adversary: a coin of probability
     /// `planned_adversary` from the episode's stream (nothing is drawn when it is 0). A planned
-    /// episode whose plan is stale re-plans first, against the global protagonist's weights
-    /// now; the plan's clock restarts.
+    /// episode whose plan is stale takes the workers' plan from `plans` when it is as new, or
+    /// else re-plans, against the global protagonist's weights now, for every worker. The
+    /// plan's clock restarts.
     pub(super) fn begin(
         &mut self,
         cfg: &TrainConfig,
@@ -251,25 +257,38 @@ impl PlannedAdversary {
         rng: &mut ChaCha8Rng,
         protagonist: &SharedAgent,
         nets: &AgentNets,
+        plans: &PlanCache,
     ) -> Result<bool> {
         if cfg.planned_adversary <= 0.0 || !rng.random_bool(cfg.planned_adversary) {
             return Ok(false);
         }
         let index = episode / cfg.plan_every;
-        if self.plan.as_ref().is_none_or(|(i, _)| *i != index) {
-            let params = protagonist.params()?;
-            let mut actor = Actor::new(StoredAgent {
-                nets: nets.clone(),
-                params,
-                obs_history: cfg.obs_history,
-            });
-            let plan = Oracle::plan_game(
-                &cfg.env,
-                &cfg.physics,
-                cfg.planned_difficulty,
-                Protagonist::Fixed(&mut actor),
-            )?;
-            self.plan = Some((index, plan));
+        if self.plan.as_ref().is_none_or(|(i, _)| *i < index) {
+            let mut cache = plans
+                .lock()
+                .map_err(|_| anyhow::anyhow!("another worker failed while planning"))?;
+            let (at, values) = match cache.as_ref() {
+                Some((at, values)) if *at >= index => (*at, Arc::clone(values)),
+                _ => {
+                    let mut actor = Actor::new(StoredAgent {
+                        nets: nets.clone(),
+                        params: protagonist.params()?,
+                        obs_history: cfg.obs_history,
+                    });
+                    let plan = Oracle::plan_game(
+                        &cfg.env,
+                        &cfg.physics,
+                        cfg.planned_difficulty,
+                        Protagonist::Fixed(&mut actor),
+                    )?;
+                    *cache = Some((index, plan.values()));
+                    (index, plan.values())
+                }
+            };
+            drop(cache);
+            let player =
+                Oracle::with_values(&cfg.env, &cfg.physics, cfg.planned_difficulty, values)?;
+            self.plan = Some((at, player));
         }
         if let Some((_, plan)) = self.plan.as_mut() {
             plan.restart();

@@ -30,6 +30,7 @@ use crate::run::policy::Actor;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
+use std::sync::Arc;
 
 /// Grid points of θ over one turn (periodic).
 pub const THETA_POINTS: usize = 121;
@@ -39,6 +40,10 @@ pub const SPEED_POINTS: usize = 101;
 pub const TORQUE_POINTS: usize = 11;
 /// Adversary torques tried per step in the game, evenly over [−D·max torque, D·max torque].
 pub const PUSH_POINTS: usize = 5;
+
+/// A plan: `values[k]` is the planned return with k steps to go at each grid point. Shared
+/// (read-only) between the players of one plan.
+pub type PlanValues = Arc<Vec<Vec<f32>>>;
 
 /// A one-step transition from a grid point under one torque.
 #[derive(Clone, Copy)]
@@ -76,7 +81,7 @@ pub struct Oracle {
     /// The adversary's torques; `[0.0]` without an adversary.
     pushes: Vec<f64>,
     /// `values[k]`: the best return with k steps to go, on the grid.
-    values: Vec<Vec<f32>>,
+    values: PlanValues,
     step: usize,
 }
 
@@ -117,17 +122,9 @@ impl Oracle {
         difficulty: f64,
         mut protagonist: Protagonist<'_>,
     ) -> Result<Oracle> {
-        let model = registry::make(env, physics, &Perturbations::default(), difficulty)?;
-        let resolved = registry::resolve(env, physics)?;
-        let max_speed = resolved
-            .get("max_speed")
-            .and_then(|v| v.as_float())
-            .with_context(|| format!("the oracle plans pendulums; {env} has no max_speed"))?;
-        let spec = model.spec().clone();
-        if model.state().len() != 2 || spec.action_dim != 1 {
-            bail!("the oracle plans pendulums (state [θ, θ̇], one torque); {env} is not one");
-        }
+        let mut oracle = Self::unplanned(env, physics, difficulty)?;
         if let Protagonist::Fixed(policy) = &protagonist {
+            let spec = oracle.model.spec();
             let history = policy.agent.obs_history.max(1);
             if policy.obs_dim() != spec.obs_dim * history || policy.action_dim() != spec.action_dim
             {
@@ -140,31 +137,14 @@ impl Oracle {
                 );
             }
         }
-        let horizon = spec.time_limit;
-        let torques: Vec<f64> = (0..TORQUE_POINTS)
-            .map(|k| spec.action_bound * (2.0 * k as f64 / (TORQUE_POINTS - 1) as f64 - 1.0))
-            .collect();
-        let pushes: Vec<f64> = if spec.adversary_bound > 0.0 {
-            (0..PUSH_POINTS)
-                .map(|k| spec.adversary_bound * (2.0 * k as f64 / (PUSH_POINTS - 1) as f64 - 1.0))
-                .collect()
-        } else {
-            vec![0.0]
-        };
-        let mut oracle = Oracle {
-            model,
-            max_speed,
-            torques,
-            pushes,
-            values: Vec::with_capacity(horizon + 1),
-            step: 0,
-        };
+        let horizon = oracle.model.spec().time_limit;
         let (per_state, table) = oracle.transitions(&mut protagonist)?;
         let n_push = oracle.pushes.len();
         let states = THETA_POINTS * SPEED_POINTS;
-        oracle.values.push(vec![0.0; states]);
+        let mut plan: Vec<Vec<f32>> = Vec::with_capacity(horizon + 1);
+        plan.push(vec![0.0; states]);
         for _ in 0..horizon {
-            let next = oracle.values.last().expect("at least the terminal values");
+            let next = plan.last().expect("at least the terminal values");
             let values: Vec<f32> = table
                 .chunks_exact(per_state * n_push)
                 .map(|per_torque| {
@@ -179,9 +159,65 @@ impl Oracle {
                         .fold(f32::NEG_INFINITY, f32::max)
                 })
                 .collect();
-            oracle.values.push(values);
+            plan.push(values);
         }
+        oracle.values = Arc::new(plan);
         Ok(oracle)
+    }
+
+    /// Another player of the plan `values` (from [`Oracle::values`] of a plan of the same
+    /// `env`, `physics` and `difficulty`), with its own model and clock: one plan, shared by
+    /// the workers that play it.
+    pub fn with_values(
+        env: &str,
+        physics: &EnvParams,
+        difficulty: f64,
+        values: PlanValues,
+    ) -> Result<Oracle> {
+        let mut oracle = Self::unplanned(env, physics, difficulty)?;
+        let horizon = oracle.model.spec().time_limit;
+        if values.len() != horizon + 1 || values[0].len() != THETA_POINTS * SPEED_POINTS {
+            bail!("a plan of another environment or horizon than {env}'s");
+        }
+        oracle.values = values;
+        Ok(oracle)
+    }
+
+    /// The plan's values, to share with [`Oracle::with_values`].
+    pub fn values(&self) -> PlanValues {
+        Arc::clone(&self.values)
+    }
+
+    /// The oracle of `env` before planning: its model, grids and no values yet.
+    fn unplanned(env: &str, physics: &EnvParams, difficulty: f64) -> Result<Oracle> {
+        let model = registry::make(env, physics, &Perturbations::default(), difficulty)?;
+        let resolved = registry::resolve(env, physics)?;
+        let max_speed = resolved
+            .get("max_speed")
+            .and_then(|v| v.as_float())
+            .with_context(|| format!("the oracle plans pendulums; {env} has no max_speed"))?;
+        let spec = model.spec().clone();
+        if model.state().len() != 2 || spec.action_dim != 1 {
+            bail!("the oracle plans pendulums (state [θ, θ̇], one torque); {env} is not one");
+        }
+        let torques: Vec<f64> = (0..TORQUE_POINTS)
+            .map(|k| spec.action_bound * (2.0 * k as f64 / (TORQUE_POINTS - 1) as f64 - 1.0))
+            .collect();
+        let pushes: Vec<f64> = if spec.adversary_bound > 0.0 {
+            (0..PUSH_POINTS)
+                .map(|k| spec.adversary_bound * (2.0 * k as f64 / (PUSH_POINTS - 1) as f64 - 1.0))
+                .collect()
+        } else {
+            vec![0.0]
+        };
+        Ok(Oracle {
+            model,
+            max_speed,
+            torques,
+            pushes,
+            values: Arc::new(vec![]),
+            step: 0,
+        })
     }
 
     fn grid_state(i: usize, j: usize, max_speed: f64) -> [f64; 2] {
