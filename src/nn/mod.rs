@@ -29,6 +29,7 @@
 //! given batch size nothing is allocated.
 
 pub mod fast;
+mod fused;
 mod heads;
 pub mod optim;
 
@@ -267,6 +268,11 @@ pub trait Scalar:
     fn exp_fast(self) -> Self;
     /// ln(1 + x) for x in [0, 1], for the `fma` level ([`fast::ln_1p_unit`] for `f32`).
     fn ln_1p_unit_fast(self) -> Self;
+    /// The slice as `f32`, when `Self` is `f32`: the fused kernels' intrinsics are written for
+    /// `f32` (`f64`, the gradient checks' type, runs their generic code).
+    fn as_f32(s: &[Self]) -> Option<&[f32]>;
+    /// [`Scalar::as_f32`] for a mutable slice.
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl Scalar for f32 {
@@ -294,6 +300,14 @@ impl Scalar for f32 {
     fn ln_1p_unit_fast(self) -> Self {
         fast::ln_1p_unit(self)
     }
+    #[inline(always)]
+    fn as_f32(s: &[Self]) -> Option<&[f32]> {
+        Some(s)
+    }
+    #[inline(always)]
+    fn as_f32_mut(s: &mut [Self]) -> Option<&mut [f32]> {
+        Some(s)
+    }
 }
 
 impl Scalar for f64 {
@@ -320,6 +334,14 @@ impl Scalar for f64 {
     #[inline(always)]
     fn ln_1p_unit_fast(self) -> Self {
         self.ln_1p()
+    }
+    #[inline(always)]
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    #[inline(always)]
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
     }
 }
 
@@ -760,7 +782,10 @@ impl Mlp {
             out,
             ..
         } = ws;
-        for l in 0..nh {
+        // The fma level fuses the last hidden layer with one-output heads (`fused_heads`).
+        let fused = if F { self.fused_heads() } else { 0 };
+        let plain = if fused > 0 { nh - 1 } else { nh };
+        for l in 0..plain {
             let li = &self.layers[l];
             let (prev, rest) = a.split_at_mut(l);
             let x: &[T] = if l == 0 {
@@ -780,6 +805,41 @@ impl Mlp {
             self.activation
                 .apply_slice::<T, F>(zr, &mut rest[0][rows(li.out_dim)]);
         }
+        if fused > 0 {
+            let l = nh - 1;
+            let li = &self.layers[l];
+            let (prev, rest) = a.split_at_mut(l);
+            let x: &[T] = if l == 0 {
+                &inp[rows(ni)]
+            } else {
+                &prev[l - 1][rows(li.in_dim)]
+            };
+            let (w, b) = (li.weight(params), li.bias(params));
+            let (zl, al) = (&mut z[l][rows(li.out_dim)], &mut rest[0][rows(li.out_dim)]);
+            let head = |k: usize| {
+                let h = &self.layers[nh + k];
+                (h.weight(params), h.bias(params)[0])
+            };
+            match (fused, self.activation) {
+                (1, act) => {
+                    let (w0, b0) = head(0);
+                    let y0 = &mut out[0][first..first + m];
+                    fused_rows::<T, 1>(w, b, x, zl, al, [w0], act, |r, d| {
+                        y0[r] = b0 + d[0];
+                    });
+                }
+                (_, act) => {
+                    let ((w0, b0), (w1, b1)) = (head(0), head(1));
+                    let (o0, o1) = out.split_at_mut(1);
+                    let (y0, y1) = (&mut o0[0][first..first + m], &mut o1[0][first..first + m]);
+                    fused_rows::<T, 2>(w, b, x, zl, al, [w0, w1], act, |r, d| {
+                        y0[r] = b0 + d[0];
+                        y1[r] = b1 + d[1];
+                    });
+                }
+            }
+            return;
+        }
         let x: &[T] = if nh == 0 {
             &inp[rows(ni)]
         } else {
@@ -798,6 +858,19 @@ impl Mlp {
         }
     }
 
+    /// The number of heads the fused kernels of the `fma` level serve, 0 if they do not apply:
+    /// at least one hidden layer and one or two heads of one output each (the pendulum's actor,
+    /// μ and σ, and critic, V).
+    #[inline(always)]
+    fn fused_heads(&self) -> usize {
+        let k = self.heads.len();
+        if !self.hidden.is_empty() && k <= 2 && self.heads.iter().all(|h| h.1 == 1) {
+            k
+        } else {
+            0
+        }
+    }
+
     #[inline(always)]
     fn forward_impl<T: Scalar, const F: bool>(
         &self,
@@ -806,7 +879,6 @@ impl Mlp {
         n: usize,
         ws: &mut Workspace<T>,
     ) {
-        assert_eq!(params.len(), self.param_count, "parameter count");
         assert_eq!(
             inputs.len(),
             n * self.input,
@@ -814,37 +886,8 @@ impl Mlp {
         );
         ws.check(self);
         ws.prepare(n);
-        ws.input.copy_from_slice(inputs);
-        let nh = self.hidden.len();
-        let Workspace {
-            input, z, a, out, ..
-        } = ws;
-        for l in 0..nh {
-            let li = &self.layers[l];
-            let (prev, rest) = a.split_at_mut(l);
-            let x: &[T] = if l == 0 { input } else { &prev[l - 1] };
-            linear_forward::<T, F>(
-                li.weight(params),
-                li.bias(params),
-                x,
-                &mut z[l],
-                li.in_dim,
-                li.out_dim,
-            );
-            self.activation.apply_slice::<T, F>(&z[l], &mut rest[0]);
-        }
-        let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
-        for (k, y) in out.iter_mut().enumerate() {
-            let li = &self.layers[nh + k];
-            linear_forward::<T, F>(
-                li.weight(params),
-                li.bias(params),
-                x,
-                y,
-                li.in_dim,
-                li.out_dim,
-            );
-        }
+        // The batch is rows 0..n: row for row the same code, so the same numbers, as acting.
+        self.forward_rows_impl::<T, F>(params, inputs, 0, n, ws);
     }
 
     /// Output of head `head` from the last forward pass, `[n][head_dim]`.
@@ -881,30 +924,75 @@ impl Mlp {
         let Workspace {
             input, z, a, delta, ..
         } = ws;
-        if nh > 0 {
-            delta[nh - 1].fill(T::zero());
-        }
-        for (k, &d) in d_heads.iter().enumerate() {
-            let li = &self.layers[nh + k];
-            assert_eq!(d.len(), n * li.out_dim, "gradient of head {}", li.name);
-            let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
-            let (gw, gb) = li.weight_bias_mut(grads);
-            linear_backward_params::<T, F>(gw, gb, x, d, li.in_dim, li.out_dim);
-            if nh > 0 {
-                linear_backward_input::<T, F>(
-                    li.weight(params),
-                    d,
-                    &mut delta[nh - 1],
-                    li.in_dim,
-                    li.out_dim,
+        // The fma level fuses the heads' backward pass with the last hidden layer's delta.
+        let fused = if F { self.fused_heads() } else { 0 };
+        if fused > 0 {
+            let l = nh - 1;
+            let h = self.hidden[l];
+            let (g_heads, hw) = (&mut grads[self.layers[nh].weight_offset..], |k: usize| {
+                self.layers[nh + k].weight(params)
+            });
+            for (k, d) in d_heads.iter().enumerate() {
+                assert_eq!(d.len(), n, "gradient of head {}", self.layers[nh + k].name);
+            }
+            // Head k's weight and bias are `h + 1` values, the heads one after the other.
+            let act = self.activation;
+            if fused == 1 {
+                let (gw0, gb0) = g_heads[..h + 1].split_at_mut(h);
+                gb0[0] = gb0[0] + sum_in_order(d_heads[0]);
+                fused_backward_heads::<T, 1>(
+                    [gw0],
+                    [hw(0)],
+                    [d_heads[0]],
+                    &a[l],
+                    &z[l],
+                    &mut delta[l],
+                    act,
                 );
+            } else {
+                let (g0, g1) = g_heads[..2 * (h + 1)].split_at_mut(h + 1);
+                let (gw0, gb0) = g0.split_at_mut(h);
+                let (gw1, gb1) = g1.split_at_mut(h);
+                gb0[0] = gb0[0] + sum_in_order(d_heads[0]);
+                gb1[0] = gb1[0] + sum_in_order(d_heads[1]);
+                fused_backward_heads::<T, 2>(
+                    [gw0, gw1],
+                    [hw(0), hw(1)],
+                    [d_heads[0], d_heads[1]],
+                    &a[l],
+                    &z[l],
+                    &mut delta[l],
+                    act,
+                );
+            }
+        } else {
+            if nh > 0 {
+                delta[nh - 1].fill(T::zero());
+            }
+            for (k, &d) in d_heads.iter().enumerate() {
+                let li = &self.layers[nh + k];
+                assert_eq!(d.len(), n * li.out_dim, "gradient of head {}", li.name);
+                let x: &[T] = if nh == 0 { input } else { &a[nh - 1] };
+                let (gw, gb) = li.weight_bias_mut(grads);
+                linear_backward_params::<T, F>(gw, gb, x, d, li.in_dim, li.out_dim);
+                if nh > 0 {
+                    linear_backward_input::<T, F>(
+                        li.weight(params),
+                        d,
+                        &mut delta[nh - 1],
+                        li.in_dim,
+                        li.out_dim,
+                    );
+                }
             }
         }
         for l in (0..nh).rev() {
             let li = &self.layers[l];
             let (lo, hi) = delta.split_at_mut(l);
             let d = &mut hi[0];
-            self.activation.mul_derivative_slice(&z[l], &a[l], d);
+            if !(fused > 0 && l == nh - 1) {
+                self.activation.mul_derivative_slice(&z[l], &a[l], d);
+            }
             let x: &[T] = if l == 0 { input } else { &a[l - 1] };
             let (gw, gb) = li.weight_bias_mut(grads);
             linear_backward_params::<T, F>(gw, gb, x, d, li.in_dim, li.out_dim);
@@ -1208,6 +1296,19 @@ fn linear_backward_params<T: Scalar, const F: bool>(
         }
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if F {
+        if let (Some(gw), Some(gb), Some(x), Some(d)) = (
+            T::as_f32_mut(gw),
+            T::as_f32_mut(gb),
+            T::as_f32(x),
+            T::as_f32(d),
+        ) {
+            // SAFETY: `F` is set at the `fma` level only, on a CPU with AVX2 + FMA.
+            unsafe { fused::backward_params(gw, gb, x, d, in_dim, out_dim) };
+            return;
+        }
+    }
     let mut o = 0;
     while o + BLOCK <= out_dim {
         backward_params_block::<T, F, BLOCK>(gw, gb, x, d, in_dim, o, out_dim);
@@ -1243,6 +1344,281 @@ fn linear_backward_input<T: Scalar, const F: bool>(
         for (dxr, dr) in dx.chunks_exact_mut(in_dim).zip(d.chunks_exact(out_dim)) {
             for (dxi, wr) in dxr.iter_mut().zip(w.chunks_exact(out_dim)) {
                 *dxi = *dxi + dot::<T, F>(wr, dr);
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Fused kernels of the `fma` level, for the shape of the pendulum's networks: the last hidden
+// layer followed by one or two heads of one output each (`Mlp::fused_heads`). Each output sees
+// its terms in the same order as the unfused kernels above (so the numbers are the `fma` level's
+// as before); what changes is that a block of hidden units is used while it is in registers.
+
+/// The activations the fused intrinsics cover (tanh runs the generic code).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn fused_relu(act: Activation) -> Option<fused::Relu> {
+    match act {
+        Activation::Relu6 => Some(fused::Relu::Six),
+        Activation::Relu => Some(fused::Relu::Plain),
+        Activation::Tanh => None,
+    }
+}
+
+/// Lanes of a head accumulator: one AVX2 register of `f32` (the order of `dot`'s 8 sums).
+const LANES: usize = 8;
+
+/// Σ v in order from zero (a head's bias gradient, as `linear_backward_params` sums it).
+#[inline(always)]
+fn sum_in_order<T: Scalar>(v: &[T]) -> T {
+    let mut s = T::zero();
+    for &x in v {
+        s = s + x;
+    }
+    s
+}
+
+/// Rows of x (`[m][in]`) through the last hidden layer (W `[in][h]`, b), writing z and
+/// a = f(z) (`[m][h]`), and the K one-output heads' dot products Σ_o a[o]·hw[k][o] per row,
+/// handed to `store(row, dots)` (the caller adds the biases).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused_rows<T: Scalar, const K: usize>(
+    w: &[T],
+    b: &[T],
+    x: &[T],
+    z: &mut [T],
+    a: &mut [T],
+    hw: [&[T]; K],
+    act: Activation,
+    mut store: impl FnMut(usize, [T; K]),
+) {
+    let h = b.len();
+    let in_dim = w.len() / h;
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(r), Some(w), Some(b), Some(x), Some(z), Some(a)) = (
+        fused_relu(act),
+        T::as_f32(w),
+        T::as_f32(b),
+        T::as_f32(x),
+        T::as_f32_mut(z),
+        T::as_f32_mut(a),
+    ) {
+        let hw: [&[f32]; K] = std::array::from_fn(|k| T::as_f32(hw[k]).expect("f32"));
+        let rows = x
+            .chunks_exact(in_dim)
+            .zip(z.chunks_exact_mut(h))
+            .zip(a.chunks_exact_mut(h));
+        for (row, ((xr, zr), ar)) in rows.enumerate() {
+            // SAFETY: the fused kernels run at the `fma` level only, on a CPU with AVX2 + FMA.
+            let dots = unsafe { fused::forward_row::<K>(w, b, xr, zr, ar, &hw, r) };
+            store(row, dots.map(|v| T::from_f64(v as f64)));
+        }
+        return;
+    }
+    let rows = x
+        .chunks_exact(in_dim)
+        .zip(z.chunks_exact_mut(h))
+        .zip(a.chunks_exact_mut(h));
+    for (r, ((xr, zr), ar)) in rows.enumerate() {
+        let dots = match act {
+            Activation::Relu6 => fused_row::<T, K>(w, b, xr, zr, ar, &hw, relu6),
+            Activation::Relu => fused_row::<T, K>(w, b, xr, zr, ar, &hw, relu),
+            Activation::Tanh => fused_row::<T, K>(w, b, xr, zr, ar, &hw, T::tanh_fast),
+        };
+        store(r, dots);
+    }
+}
+
+/// One row of [`fused_rows`]: units by blocks of `BLOCK`, then `LANES`, then one.
+#[inline(always)]
+fn fused_row<T: Scalar, const K: usize>(
+    w: &[T],
+    b: &[T],
+    x: &[T],
+    z: &mut [T],
+    a: &mut [T],
+    hw: &[&[T]; K],
+    f: impl Fn(T) -> T + Copy,
+) -> [T; K] {
+    let h = b.len();
+    let mut acc = [[T::zero(); LANES]; K];
+    let mut o = 0;
+    while o + BLOCK <= h {
+        fused_block::<T, K, BLOCK>(w, b, x, z, a, hw, f, o, &mut acc);
+        o += BLOCK;
+    }
+    while o + LANES <= h {
+        fused_block::<T, K, LANES>(w, b, x, z, a, hw, f, o, &mut acc);
+        o += LANES;
+    }
+    let mut tail = [T::zero(); K];
+    while o < h {
+        let mut zv = b[o];
+        for (&xi, wr) in x.iter().zip(w.chunks_exact(h)) {
+            zv = madd::<T, true>(zv, xi, wr[o]);
+        }
+        z[o] = zv;
+        let av = f(zv);
+        a[o] = av;
+        for k in 0..K {
+            tail[k] = madd::<T, true>(tail[k], av, hw[k][o]);
+        }
+        o += 1;
+    }
+    let mut dots = [T::zero(); K];
+    for k in 0..K {
+        let s = &acc[k];
+        dots[k] = ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + tail[k];
+    }
+    dots
+}
+
+/// Units `o..o + B` (B a multiple of `LANES`) of [`fused_row`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused_block<T: Scalar, const K: usize, const B: usize>(
+    w: &[T],
+    b: &[T],
+    x: &[T],
+    z: &mut [T],
+    a: &mut [T],
+    hw: &[&[T]; K],
+    f: impl Fn(T) -> T,
+    o: usize,
+    acc: &mut [[T; LANES]; K],
+) {
+    let h = b.len();
+    let mut zb = [T::zero(); B];
+    zb.copy_from_slice(&b[o..o + B]);
+    for (&xi, wr) in x.iter().zip(w.chunks_exact(h)) {
+        let wr = &wr[o..o + B];
+        for j in 0..B {
+            zb[j] = madd::<T, true>(zb[j], xi, wr[j]);
+        }
+    }
+    z[o..o + B].copy_from_slice(&zb);
+    let mut ab = [T::zero(); B];
+    for j in 0..B {
+        ab[j] = f(zb[j]);
+    }
+    a[o..o + B].copy_from_slice(&ab);
+    for k in 0..K {
+        let wk = &hw[k][o..o + B];
+        for c in 0..B / LANES {
+            for j in 0..LANES {
+                acc[k][j] = madd::<T, true>(acc[k][j], ab[c * LANES + j], wk[c * LANES + j]);
+            }
+        }
+    }
+}
+
+/// The backward pass of K one-output heads on the last hidden layer (a, z `[n][h]`), fused:
+/// gw[k][o] += Σ_s d[k][s]·a[s][o] (the heads' weight gradients), and the layer's delta
+/// delta[s][o] = (Σ_k d[k][s]·hw[k][o])·f'(z[s][o]), *assigned* (no zero-fill first).
+#[inline(always)]
+fn fused_backward_heads<T: Scalar, const K: usize>(
+    mut gw: [&mut [T]; K],
+    hw: [&[T]; K],
+    d: [&[T]; K],
+    a: &[T],
+    z: &[T],
+    delta: &mut [T],
+    act: Activation,
+) {
+    let h = hw[0].len();
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(r), Some(a), Some(z), Some(delta)) = (
+        fused_relu(act),
+        T::as_f32(a),
+        T::as_f32(z),
+        T::as_f32_mut(delta),
+    ) {
+        let mut gw: [&mut [f32]; K] = gw.map(|g| T::as_f32_mut(g).expect("f32"));
+        let hw: [&[f32]; K] = hw.map(|v| T::as_f32(v).expect("f32"));
+        let d: [&[f32]; K] = d.map(|v| T::as_f32(v).expect("f32"));
+        // SAFETY: the fused kernels run at the `fma` level only, on a CPU with AVX2 + FMA.
+        unsafe { fused::backward_heads::<K>(&mut gw, &hw, &d, a, z, delta, r) };
+        return;
+    }
+    let mut o = 0;
+    while o + BACK_BLOCK <= h {
+        fused_backward_block::<T, K, BACK_BLOCK>(&mut gw, &hw, &d, a, z, delta, act, o, h);
+        o += BACK_BLOCK;
+    }
+    while o + LANES <= h {
+        fused_backward_block::<T, K, LANES>(&mut gw, &hw, &d, a, z, delta, act, o, h);
+        o += LANES;
+    }
+    while o < h {
+        fused_backward_block::<T, K, 1>(&mut gw, &hw, &d, a, z, delta, act, o, h);
+        o += 1;
+    }
+}
+
+/// Units of the fused backward pass per block: two AVX2 registers of `f32`.
+const BACK_BLOCK: usize = 16;
+
+/// Units `o..o + B` of [`fused_backward_heads`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused_backward_block<T: Scalar, const K: usize, const B: usize>(
+    gw: &mut [&mut [T]; K],
+    hw: &[&[T]; K],
+    d: &[&[T]; K],
+    a: &[T],
+    z: &[T],
+    delta: &mut [T],
+    act: Activation,
+    o: usize,
+    h: usize,
+) {
+    for k in 0..K {
+        let mut acc = [T::zero(); B];
+        acc.copy_from_slice(&gw[k][o..o + B]);
+        for (ar, &dv) in a.chunks_exact(h).zip(d[k]) {
+            let ar = &ar[o..o + B];
+            for j in 0..B {
+                acc[j] = madd::<T, true>(acc[j], dv, ar[j]);
+            }
+        }
+        gw[k][o..o + B].copy_from_slice(&acc);
+    }
+    let mut wk = [[T::zero(); B]; K];
+    for k in 0..K {
+        wk[k].copy_from_slice(&hw[k][o..o + B]);
+    }
+    let rows = delta
+        .chunks_exact_mut(h)
+        .zip(z.chunks_exact(h))
+        .zip(a.chunks_exact(h));
+    for (s, ((dr, zr), ar)) in rows.enumerate() {
+        let mut dl = [T::zero(); B];
+        for k in 0..K {
+            let dv = d[k][s];
+            for j in 0..B {
+                dl[j] = madd::<T, true>(dl[j], dv, wk[k][j]);
+            }
+        }
+        let (zr, ar) = (&zr[o..o + B], &ar[o..o + B]);
+        let dr = &mut dr[o..o + B];
+        match act {
+            Activation::Relu6 => {
+                let six: T = c(6.0);
+                for j in 0..B {
+                    dr[j] = dl[j].keep_or_zero(zr[j] > T::zero() && zr[j] < six);
+                }
+            }
+            Activation::Relu => {
+                for j in 0..B {
+                    dr[j] = dl[j].keep_or_zero(zr[j] > T::zero());
+                }
+            }
+            Activation::Tanh => {
+                for j in 0..B {
+                    dr[j] = dl[j] * (T::one() - ar[j] * ar[j]);
+                }
             }
         }
     }

@@ -1,0 +1,389 @@
+//! AVX2 + FMA intrinsics for the fused kernels of the `fma` level (`f32` only; see
+//! `fused_rows` and `fused_backward_heads` in `mod.rs`, whose generic code they replace for
+//! `f32` and whose order of operations they keep, term for term: the same bits).
+//!
+//! # Why intrinsics
+//!
+//! The generic kernels are written on `[T; B]` blocks and left to LLVM's vectorisers. For the
+//! fused kernels that did not work: the activation's select and the ReLU6 mask stayed scalar
+//! (callgrind: the acting pass took 2300 instructions instead of 1300, the backward pass 3×).
+//! Here every vector operation is spelled out, so what runs is what is written.
+//!
+//! # Safety
+//!
+//! Every function needs AVX2 and FMA (`#[target_feature]`); the callers run only at the `fma`
+//! level, which `Kernels::available` allows only on such a CPU. Slices are checked up front
+//! (`assert!`), after which the loops read and write through raw pointers within those bounds.
+
+#![cfg(target_arch = "x86_64")]
+
+use std::arch::x86_64::*;
+
+/// The activation of the fused kernels: the two the intrinsics cover (tanh stays generic).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(super) enum Relu {
+    /// min(max(z, 0), 6).
+    Six,
+    /// max(z, 0).
+    Plain,
+}
+
+/// `relu6` / `relu` of `mod.rs` on 8 lanes. `max_ps(z, 0)` is `z > 0 ? z : 0` and
+/// `min_ps(z, 6)` is `z < 6 ? z : 6`, lane for lane (NaN and −0 included): the scalar selects.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn activate(z: __m256, act: Relu) -> __m256 {
+    let z = _mm256_max_ps(z, _mm256_setzero_ps());
+    match act {
+        Relu::Six => _mm256_min_ps(z, _mm256_set1_ps(6.0)),
+        Relu::Plain => z,
+    }
+}
+
+/// d·1 where f'(z) = 1, d·0 elsewhere (`Scalar::keep_or_zero`: a product, not a select).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn mask(d: __m256, z: __m256, act: Relu) -> __m256 {
+    let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(z, _mm256_setzero_ps());
+    let keep = match act {
+        Relu::Six => _mm256_and_ps(keep, _mm256_cmp_ps::<_CMP_LT_OQ>(z, _mm256_set1_ps(6.0))),
+        Relu::Plain => keep,
+    };
+    _mm256_mul_ps(d, _mm256_and_ps(keep, _mm256_set1_ps(1.0)))
+}
+
+/// Lanes `0..r` set (r in 1..8): the mask of a block's last, partial vector.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn first_lanes(r: usize) -> __m256i {
+    _mm256_cmpgt_epi32(
+        _mm256_set1_epi32(r as i32),
+        _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+    )
+}
+
+/// Stores lanes `0..r` of `v` at `p` (no masked store: `vmaskmovps` stores are slow).
+///
+/// # Safety
+/// `p..p + r` must be writable.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn store_first(p: *mut f32, v: __m256, r: usize) {
+    let mut t = [0.0f32; 8];
+    _mm256_storeu_ps(t.as_mut_ptr(), v);
+    std::ptr::copy_nonoverlapping(t.as_ptr(), p, r);
+}
+
+/// ((s0 + s4) + (s1 + s5)) + ((s2 + s6) + (s3 + s7)): `dot`'s reduction of its 8 sums.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn reduce(v: __m256) -> f32 {
+    let mut s = [0.0f32; 8];
+    // SAFETY: `s` holds 8 floats.
+    unsafe { _mm256_storeu_ps(s.as_mut_ptr(), v) };
+    ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7]))
+}
+
+/// One row through the last hidden layer (W `[in][h]`, b) into z and a = f(z), returning the K
+/// heads' dot products Σ_o a[o]·hw[k][o]. Hidden units by blocks of 32 (four registers), then 8,
+/// then one; each head's 8 sums see the units in order, as `dot`'s do.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn forward_row<const K: usize>(
+    w: &[f32],
+    b: &[f32],
+    x: &[f32],
+    z: &mut [f32],
+    a: &mut [f32],
+    hw: &[&[f32]; K],
+    act: Relu,
+) -> [f32; K] {
+    let h = b.len();
+    let n_in = x.len();
+    assert!(w.len() >= n_in * h && z.len() >= h && a.len() >= h);
+    assert!(hw.iter().all(|v| v.len() >= h));
+    let (wp, bp, zp, ap) = (w.as_ptr(), b.as_ptr(), z.as_mut_ptr(), a.as_mut_ptr());
+    let hp: [*const f32; K] = std::array::from_fn(|k| hw[k].as_ptr());
+    let mut acc = [_mm256_setzero_ps(); K];
+    let mut o = 0;
+    // SAFETY (all pointer accesses below): o + 32 ≤ h (then o + 8 ≤ h) and i < n_in, within the
+    // lengths asserted above.
+    unsafe {
+        while o + 32 <= h {
+            let mut v = [
+                _mm256_loadu_ps(bp.add(o)),
+                _mm256_loadu_ps(bp.add(o + 8)),
+                _mm256_loadu_ps(bp.add(o + 16)),
+                _mm256_loadu_ps(bp.add(o + 24)),
+            ];
+            for (i, &xi) in x.iter().enumerate() {
+                let xi = _mm256_set1_ps(xi);
+                let wr = wp.add(i * h + o);
+                for (c, v) in v.iter_mut().enumerate() {
+                    *v = _mm256_fmadd_ps(xi, _mm256_loadu_ps(wr.add(8 * c)), *v);
+                }
+            }
+            for (c, &v) in v.iter().enumerate() {
+                _mm256_storeu_ps(zp.add(o + 8 * c), v);
+                let av = activate(v, act);
+                _mm256_storeu_ps(ap.add(o + 8 * c), av);
+                for k in 0..K {
+                    acc[k] = _mm256_fmadd_ps(av, _mm256_loadu_ps(hp[k].add(o + 8 * c)), acc[k]);
+                }
+            }
+            o += 32;
+        }
+        while o + 8 <= h {
+            let mut v = _mm256_loadu_ps(bp.add(o));
+            for (i, &xi) in x.iter().enumerate() {
+                v = _mm256_fmadd_ps(_mm256_set1_ps(xi), _mm256_loadu_ps(wp.add(i * h + o)), v);
+            }
+            _mm256_storeu_ps(zp.add(o), v);
+            let av = activate(v, act);
+            _mm256_storeu_ps(ap.add(o), av);
+            for k in 0..K {
+                acc[k] = _mm256_fmadd_ps(av, _mm256_loadu_ps(hp[k].add(o)), acc[k]);
+            }
+            o += 8;
+        }
+    }
+    // The last h mod 8 units as one partial vector (the same operations lane for lane as
+    // the scalar loop they replace); their head terms summed one by one, as `dot`'s tail.
+    let mut tail = [0.0f32; K];
+    if o < h {
+        let r = h - o;
+        // SAFETY: lanes o..h only: masked loads, `store_first` of r lanes.
+        unsafe {
+            let m = first_lanes(r);
+            let mut v = _mm256_maskload_ps(bp.add(o), m);
+            for (i, &xi) in x.iter().enumerate() {
+                let wv = _mm256_maskload_ps(wp.add(i * h + o), m);
+                v = _mm256_fmadd_ps(_mm256_set1_ps(xi), wv, v);
+            }
+            store_first(zp.add(o), v, r);
+            let av = activate(v, act);
+            store_first(ap.add(o), av, r);
+            let mut at = [0.0f32; 8];
+            _mm256_storeu_ps(at.as_mut_ptr(), av);
+            for k in 0..K {
+                for (j, &av) in at[..r].iter().enumerate() {
+                    tail[k] = av.mul_add(hw[k][o + j], tail[k]);
+                }
+            }
+        }
+    }
+    std::array::from_fn(|k| reduce(acc[k]) + tail[k])
+}
+
+/// The backward pass of K one-output heads on the last hidden layer (a, z `[n][h]`):
+/// gw[k][o] += Σ_s d[k][s]·a[s][o] (sample order), and delta[s][o] =
+/// (Σ_k d[k][s]·hw[k][o])·f'(z[s][o]), assigned, the sum starting from +0 as the unfused
+/// kernel's zero-filled delta did. Units by blocks of 16 (two registers), then 8, then one.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn backward_heads<const K: usize>(
+    gw: &mut [&mut [f32]; K],
+    hw: &[&[f32]; K],
+    d: &[&[f32]; K],
+    a: &[f32],
+    z: &[f32],
+    delta: &mut [f32],
+    act: Relu,
+) {
+    let h = hw[0].len();
+    let n = d[0].len();
+    assert!(a.len() == n * h && z.len() == n * h && delta.len() == n * h);
+    assert!((0..K).all(|k| hw[k].len() == h && gw[k].len() == h && d[k].len() == n));
+    let (app, zp, dp) = (a.as_ptr(), z.as_ptr(), delta.as_mut_ptr());
+    let zero = _mm256_setzero_ps();
+    let mut o = 0;
+    // SAFETY (all pointer accesses below): o + 16 ≤ h (then o + 8 ≤ h) and s < n, within the
+    // lengths asserted above.
+    unsafe {
+        while o + 16 <= h {
+            for k in 0..K {
+                let g = gw[k].as_mut_ptr().add(o);
+                let (mut g0, mut g1) = (_mm256_loadu_ps(g), _mm256_loadu_ps(g.add(8)));
+                for (s, &dv) in d[k].iter().enumerate() {
+                    let dv = _mm256_set1_ps(dv);
+                    let ar = app.add(s * h + o);
+                    g0 = _mm256_fmadd_ps(dv, _mm256_loadu_ps(ar), g0);
+                    g1 = _mm256_fmadd_ps(dv, _mm256_loadu_ps(ar.add(8)), g1);
+                }
+                _mm256_storeu_ps(g, g0);
+                _mm256_storeu_ps(g.add(8), g1);
+            }
+            let wk: [[__m256; 2]; K] = std::array::from_fn(|k| {
+                let p = hw[k].as_ptr().add(o);
+                [_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8))]
+            });
+            for s in 0..n {
+                let (mut l0, mut l1) = (zero, zero);
+                for k in 0..K {
+                    let dv = _mm256_set1_ps(*d[k].get_unchecked(s));
+                    l0 = _mm256_fmadd_ps(dv, wk[k][0], l0);
+                    l1 = _mm256_fmadd_ps(dv, wk[k][1], l1);
+                }
+                let r = s * h + o;
+                let l0 = mask(l0, _mm256_loadu_ps(zp.add(r)), act);
+                let l1 = mask(l1, _mm256_loadu_ps(zp.add(r + 8)), act);
+                _mm256_storeu_ps(dp.add(r), l0);
+                _mm256_storeu_ps(dp.add(r + 8), l1);
+            }
+            o += 16;
+        }
+        while o + 8 <= h {
+            for k in 0..K {
+                let g = gw[k].as_mut_ptr().add(o);
+                let mut g0 = _mm256_loadu_ps(g);
+                for (s, &dv) in d[k].iter().enumerate() {
+                    g0 = _mm256_fmadd_ps(
+                        _mm256_set1_ps(dv),
+                        _mm256_loadu_ps(app.add(s * h + o)),
+                        g0,
+                    );
+                }
+                _mm256_storeu_ps(g, g0);
+            }
+            let wk: [__m256; K] = std::array::from_fn(|k| _mm256_loadu_ps(hw[k].as_ptr().add(o)));
+            for s in 0..n {
+                let mut l0 = zero;
+                for k in 0..K {
+                    l0 = _mm256_fmadd_ps(_mm256_set1_ps(*d[k].get_unchecked(s)), wk[k], l0);
+                }
+                let r = s * h + o;
+                _mm256_storeu_ps(dp.add(r), mask(l0, _mm256_loadu_ps(zp.add(r)), act));
+            }
+            o += 8;
+        }
+    }
+    if o < h {
+        // The last h mod 8 units as one partial vector, lane for lane the scalar loop's
+        // operations. SAFETY: lanes o..h only: masked loads, `store_first` of r lanes.
+        let r = h - o;
+        unsafe {
+            let m = first_lanes(r);
+            for k in 0..K {
+                let g = gw[k].as_mut_ptr().add(o);
+                let mut g0 = _mm256_maskload_ps(g, m);
+                for (s, &dv) in d[k].iter().enumerate() {
+                    let av = _mm256_maskload_ps(app.add(s * h + o), m);
+                    g0 = _mm256_fmadd_ps(_mm256_set1_ps(dv), av, g0);
+                }
+                store_first(g, g0, r);
+            }
+            let wk: [__m256; K] =
+                std::array::from_fn(|k| _mm256_maskload_ps(hw[k].as_ptr().add(o), m));
+            for s in 0..n {
+                let mut l0 = zero;
+                for k in 0..K {
+                    l0 = _mm256_fmadd_ps(_mm256_set1_ps(*d[k].get_unchecked(s)), wk[k], l0);
+                }
+                let r0 = s * h + o;
+                let zv = _mm256_maskload_ps(zp.add(r0), m);
+                store_first(dp.add(r0), mask(l0, zv, act), r);
+            }
+        }
+    }
+}
+
+/// gW[i][o] += Σ_s x[s][i]·d[s][o] and gb[o] += Σ_s d[s][o], sums in sample order from the
+/// old values (`linear_backward_params` of `mod.rs` for `out_dim` > 1, term for term). Outputs
+/// by blocks of 32 (four registers), then 8, then one; the block's bias gradient, then each
+/// input's weight gradients, each summed over the samples in registers and stored once.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn backward_params(
+    gw: &mut [f32],
+    gb: &mut [f32],
+    x: &[f32],
+    d: &[f32],
+    in_dim: usize,
+    out_dim: usize,
+) {
+    let n = d.len() / out_dim;
+    assert!(gw.len() == in_dim * out_dim && gb.len() == out_dim);
+    assert!(x.len() == n * in_dim && d.len() == n * out_dim);
+    let (gwp, gbp, xp, dp) = (gw.as_mut_ptr(), gb.as_mut_ptr(), x.as_ptr(), d.as_ptr());
+    let mut o = 0;
+    // SAFETY (all pointer accesses below): o + 32 ≤ out_dim (then o + 8 ≤ out_dim), i < in_dim
+    // and s < n, within the lengths asserted above.
+    unsafe {
+        while o + 32 <= out_dim {
+            let load4 = |p: *const f32| {
+                [
+                    _mm256_loadu_ps(p),
+                    _mm256_loadu_ps(p.add(8)),
+                    _mm256_loadu_ps(p.add(16)),
+                    _mm256_loadu_ps(p.add(24)),
+                ]
+            };
+            let store4 = |p: *mut f32, v: [__m256; 4]| {
+                for (c, v) in v.into_iter().enumerate() {
+                    _mm256_storeu_ps(p.add(8 * c), v);
+                }
+            };
+            let mut acc = load4(gbp.add(o));
+            for s in 0..n {
+                let dr = load4(dp.add(s * out_dim + o));
+                for c in 0..4 {
+                    acc[c] = _mm256_add_ps(acc[c], dr[c]);
+                }
+            }
+            store4(gbp.add(o), acc);
+            for i in 0..in_dim {
+                let g = gwp.add(i * out_dim + o);
+                let mut acc = load4(g);
+                for s in 0..n {
+                    let xi = _mm256_set1_ps(*xp.add(s * in_dim + i));
+                    let dr = dp.add(s * out_dim + o);
+                    for (c, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_fmadd_ps(xi, _mm256_loadu_ps(dr.add(8 * c)), *a);
+                    }
+                }
+                store4(g, acc);
+            }
+            o += 32;
+        }
+        while o + 8 <= out_dim {
+            let mut acc = _mm256_loadu_ps(gbp.add(o));
+            for s in 0..n {
+                acc = _mm256_add_ps(acc, _mm256_loadu_ps(dp.add(s * out_dim + o)));
+            }
+            _mm256_storeu_ps(gbp.add(o), acc);
+            for i in 0..in_dim {
+                let g = gwp.add(i * out_dim + o);
+                let mut acc = _mm256_loadu_ps(g);
+                for s in 0..n {
+                    let xi = _mm256_set1_ps(*xp.add(s * in_dim + i));
+                    acc = _mm256_fmadd_ps(xi, _mm256_loadu_ps(dp.add(s * out_dim + o)), acc);
+                }
+                _mm256_storeu_ps(g, acc);
+            }
+            o += 8;
+        }
+    }
+    if o < out_dim {
+        // The last out_dim mod 8 outputs as one partial vector, lane for lane the scalar
+        // loop's operations. SAFETY: lanes o..out_dim only: masked loads, `store_first`.
+        let r = out_dim - o;
+        unsafe {
+            let m = first_lanes(r);
+            let mut acc = _mm256_maskload_ps(gbp.add(o), m);
+            for s in 0..n {
+                acc = _mm256_add_ps(acc, _mm256_maskload_ps(dp.add(s * out_dim + o), m));
+            }
+            store_first(gbp.add(o), acc, r);
+            for i in 0..in_dim {
+                let g = gwp.add(i * out_dim + o);
+                let mut acc = _mm256_maskload_ps(g, m);
+                for s in 0..n {
+                    let xi = _mm256_set1_ps(*xp.add(s * in_dim + i));
+                    let dv = _mm256_maskload_ps(dp.add(s * out_dim + o), m);
+                    acc = _mm256_fmadd_ps(xi, dv, acc);
+                }
+                store_first(g, acc, r);
+            }
+        }
+    }
+}
