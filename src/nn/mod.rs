@@ -1412,7 +1412,15 @@ fn fused_rows<T: Scalar, const K: usize>(
             .zip(a.chunks_exact_mut(h));
         for (row, ((xr, zr), ar)) in rows.enumerate() {
             // SAFETY: the fused kernels run at the `fma` level only, on a CPU with AVX2 + FMA.
-            let dots = unsafe { fused::forward_row::<K>(w, b, xr, zr, ar, &hw, r) };
+            let dots = unsafe {
+                match in_dim {
+                    3 => fused::forward_row::<K, 3>(w, b, xr, zr, ar, &hw, r),
+                    1 => fused::forward_row::<K, 1>(w, b, xr, zr, ar, &hw, r),
+                    2 => fused::forward_row::<K, 2>(w, b, xr, zr, ar, &hw, r),
+                    4 => fused::forward_row::<K, 4>(w, b, xr, zr, ar, &hw, r),
+                    _ => fused::forward_row::<K, 0>(w, b, xr, zr, ar, &hw, r),
+                }
+            };
             store(row, dots.map(|v| T::from_f64(v as f64)));
         }
         return;
