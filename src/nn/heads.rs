@@ -183,8 +183,21 @@ impl GaussianActor {
         self.loss_terms(ws, actions, advantages, n, beta, None).loss
     }
 
-    /// Loss and (optionally) d loss / d(head pre-outputs) from the cached forward pass.
-    fn loss_terms<T: Scalar>(
+    kernel_dispatch! {
+        /// Loss and (optionally) d loss / d(head pre-outputs) from the cached forward pass.
+        /// Built once per kernel level like the kernels: the code uses no `mul_add`, so the
+        /// AVX2 builds give the portable numbers (at the `fma` level: with its head functions).
+        fn loss_terms / loss_terms_avx2 / loss_terms_fma / loss_terms_impl <T: Scalar>
+            (&self, ws: &Workspace<T>, actions: &[T], advantages: &[T], n: usize, beta: T,
+             grads: Option<(&mut [T], &mut [T])>) -> ActorStats<T>
+    }
+
+    /// [`GaussianActor::loss_terms`], by chunks of [`CHUNK`] samples: first the head transform
+    /// of the chunk (straight-line code, no calls at the `fma` level: it vectorises), then the
+    /// rest sample by sample (`ln σ` is a libm call). Each number is computed as before.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn loss_terms_impl<T: Scalar, const F: bool>(
         &self,
         ws: &Workspace<T>,
         actions: &[T],
@@ -196,25 +209,36 @@ impl GaussianActor {
         let ad = self.action_dim;
         assert_eq!(actions.len(), n * ad, "actions must be [n][action_dim]");
         assert_eq!(advantages.len(), n, "one advantage per sample");
+        assert!(ws.out[0].len() >= n * ad && ws.out[1].len() >= n * ad);
+        if let Some((dmu, dsig)) = grads.as_ref() {
+            assert!(dmu.len() >= n * ad && dsig.len() >= n * ad);
+        }
         let bound: T = c(self.bound);
-        let fast = kernels() == Kernels::Fma;
         let half_ln_2pi: T = c(HALF_LN_2PI);
         let half: T = c(0.5);
         let inv_n = T::one() / c(n as f64);
         let one = T::one();
-        let zmu = &ws.out[0];
-        let zsig = &ws.out[1];
+        let zmu = &ws.out[0][..n * ad];
+        let zsig = &ws.out[1][..n * ad];
         let mut loss = T::zero();
         let mut ent = T::zero();
-        for (s, &adv) in advantages.iter().enumerate() {
-            for j in s * ad..(s + 1) * ad {
-                let zs = zsig[j];
-                let GaussianHead {
-                    mu,
-                    sigma,
-                    tanh: t,
-                    exp_neg_abs: e,
-                } = GaussianHead::of(bound, zmu[j], zs, fast);
+        let mut heads = [[T::zero(); CHUNK]; 4];
+        for j0 in (0..n * ad).step_by(CHUNK) {
+            let len = CHUNK.min(n * ad - j0);
+            let (mut zm, mut zs) = ([T::zero(); CHUNK], [T::zero(); CHUNK]);
+            zm[..len].copy_from_slice(&zmu[j0..j0 + len]);
+            zs[..len].copy_from_slice(&zsig[j0..j0 + len]);
+            for q in 0..CHUNK {
+                let h = GaussianHead::of(bound, zm[q], zs[q], F);
+                heads[0][q] = h.mu;
+                heads[1][q] = h.sigma;
+                heads[2][q] = h.tanh;
+                heads[3][q] = h.exp_neg_abs;
+            }
+            for q in 0..len {
+                let j = j0 + q;
+                let adv = advantages[j / ad];
+                let (mu, sigma, t, e) = (heads[0][q], heads[1][q], heads[2][q], heads[3][q]);
                 let ln_sigma = sigma.ln();
                 let inv_sigma = one / sigma;
                 let u = (actions[j] - mu) * inv_sigma;
@@ -225,7 +249,7 @@ impl GaussianActor {
                 if let Some((dmu, dsig)) = grads.as_mut() {
                     // d logp/dμ = u/σ; d logp/dσ = (u²−1)/σ; dH/dσ = 1/σ.
                     dmu[j] = -(adv * u * inv_sigma) * inv_n * bound * (one - t * t);
-                    let sig = if zs >= T::zero() {
+                    let sig = if zs[q] >= T::zero() {
                         one / (one + e)
                     } else {
                         e / (one + e)
@@ -240,6 +264,9 @@ impl GaussianActor {
         }
     }
 }
+
+/// Samples per chunk of [`GaussianActor::loss_terms`]: one AVX2 register of `f32`.
+const CHUNK: usize = 8;
 
 /// The actor's output transform, written once for acting, the batch path and the gradient
 /// (at the `fma` level with the polynomial functions of [`fast`](super::fast), within their bound):

@@ -205,19 +205,20 @@ pub fn use_avx2() -> bool {
 /// parameter tells the kernels whether to fuse ([`madd`]).
 macro_rules! kernel_dispatch {
     ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $fma:ident / $imp:ident
-        $(<$T:ident: $bound:path>)? (&mut $s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
+        $(<$T:ident: $bound:path>)? (&mut $s:ident $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
         kernel_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $fma $imp [$($T: $bound)?] [$($T)?]
-            [&mut $s] $s [$($arg: $ty),*]);
+            [&mut $s] $s [$($arg: $ty),*] [$($ret)?]);
     };
     ($(#[$doc:meta])* $vis:vis fn $name:ident / $avx:ident / $fma:ident / $imp:ident
-        $(<$T:ident: $bound:path>)? (&$s:ident $(, $arg:ident: $ty:ty)* $(,)?)) => {
+        $(<$T:ident: $bound:path>)? (&$s:ident $(, $arg:ident: $ty:ty)* $(,)?) $(-> $ret:ty)?) => {
         kernel_dispatch!(@emit [$(#[$doc])*] [$vis] $name $avx $fma $imp [$($T: $bound)?] [$($T)?]
-            [&$s] $s [$($arg: $ty),*]);
+            [&$s] $s [$($arg: $ty),*] [$($ret)?]);
     };
     (@emit [$($doc:tt)*] [$($vis:tt)*] $name:ident $avx:ident $fma:ident $imp:ident
-        [$($gen:tt)*] [$($garg:ident)?] [$($recv:tt)*] $s:ident [$($arg:ident: $ty:ty),*]) => {
+        [$($gen:tt)*] [$($garg:ident)?] [$($recv:tt)*] $s:ident [$($arg:ident: $ty:ty),*]
+        [$($ret:ty)?]) => {
         $($doc)*
-        $($vis)* fn $name <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+        $($vis)* fn $name <$($gen)*> ($($recv)* $(, $arg: $ty)*) $(-> $ret)? {
             match $crate::nn::kernels() {
                 #[cfg(target_arch = "x86_64")]
                 // SAFETY: the level is only ever one the CPU runs (`Kernels::available`, checked
@@ -232,13 +233,13 @@ macro_rules! kernel_dispatch {
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
-        unsafe fn $avx <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+        unsafe fn $avx <$($gen)*> ($($recv)* $(, $arg: $ty)*) $(-> $ret)? {
             $s.$imp::<$($garg,)? false>($($arg),*)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn $fma <$($gen)*> ($($recv)* $(, $arg: $ty)*) {
+        unsafe fn $fma <$($gen)*> ($($recv)* $(, $arg: $ty)*) $(-> $ret)? {
             $s.$imp::<$($garg,)? true>($($arg),*)
         }
     };
