@@ -127,13 +127,10 @@ impl GaussianActor {
     ) {
         self.mlp.forward_rows(params, obs, first, m, ws);
         let a = self.action_dim;
-        for (i, (mu, sigma)) in mu
-            .chunks_exact_mut(a)
-            .zip(sigma.chunks_exact_mut(a))
-            .take(m)
-            .enumerate()
-        {
-            self.mu_sigma_from_ws(ws, first + i, mu, sigma);
+        // Index ranges, not zipped `chunks_exact_mut` (which divide for their length).
+        for i in 0..m {
+            let r = i * a..(i + 1) * a;
+            self.mu_sigma_from_ws(ws, first + i, &mut mu[r.clone()], &mut sigma[r]);
         }
     }
 
@@ -237,7 +234,8 @@ impl GaussianActor {
             }
             for q in 0..len {
                 let j = j0 + q;
-                let adv = advantages[j / ad];
+                // (No division for one action dimension: it costs tens of cycles.)
+                let adv = advantages[if ad == 1 { j } else { j / ad }];
                 let (mu, sigma, t, e) = (heads[0][q], heads[1][q], heads[2][q], heads[3][q]);
                 let ln_sigma = sigma.ln();
                 let inv_sigma = one / sigma;

@@ -825,7 +825,7 @@ impl Mlp {
                 (1, act) => {
                     let (w0, b0) = head(0);
                     let y0 = &mut out[0][first..first + m];
-                    fused_rows::<T, 1>(w, b, x, zl, al, [w0], act, |r, d| {
+                    fused_rows::<T, 1>(w, b, x, li.in_dim, m, zl, al, [w0], act, |r, d| {
                         y0[r] = b0 + d[0];
                     });
                 }
@@ -833,7 +833,7 @@ impl Mlp {
                     let ((w0, b0), (w1, b1)) = (head(0), head(1));
                     let (o0, o1) = out.split_at_mut(1);
                     let (y0, y1) = (&mut o0[0][first..first + m], &mut o1[0][first..first + m]);
-                    fused_rows::<T, 2>(w, b, x, zl, al, [w0, w1], act, |r, d| {
+                    fused_rows::<T, 2>(w, b, x, li.in_dim, m, zl, al, [w0, w1], act, |r, d| {
                         y0[r] = b0 + d[0];
                         y1[r] = b1 + d[1];
                     });
@@ -1389,14 +1389,18 @@ fn fused_rows<T: Scalar, const K: usize>(
     w: &[T],
     b: &[T],
     x: &[T],
+    in_dim: usize,
+    m: usize,
     z: &mut [T],
     a: &mut [T],
     hw: [&[T]; K],
     act: Activation,
     mut store: impl FnMut(usize, [T; K]),
 ) {
+    // Sizes from the row count, not from divisions: an integer division (and `chunks_exact`
+    // zipped, which divides for its length) costs tens of cycles on the acting path.
     let h = b.len();
-    let in_dim = w.len() / h;
+    assert!(x.len() == m * in_dim && z.len() == m * h && a.len() == m * h);
     #[cfg(target_arch = "x86_64")]
     if let (Some(r), Some(w), Some(b), Some(x), Some(z), Some(a)) = (
         fused_relu(act),
@@ -1407,11 +1411,10 @@ fn fused_rows<T: Scalar, const K: usize>(
         T::as_f32_mut(a),
     ) {
         let hw: [&[f32]; K] = std::array::from_fn(|k| T::as_f32(hw[k]).expect("f32"));
-        let rows = x
-            .chunks_exact(in_dim)
-            .zip(z.chunks_exact_mut(h))
-            .zip(a.chunks_exact_mut(h));
-        for (row, ((xr, zr), ar)) in rows.enumerate() {
+        for row in 0..m {
+            let xr = &x[row * in_dim..(row + 1) * in_dim];
+            let zr = &mut z[row * h..(row + 1) * h];
+            let ar = &mut a[row * h..(row + 1) * h];
             // SAFETY: the fused kernels run at the `fma` level only, on a CPU with AVX2 + FMA.
             let dots = unsafe {
                 match in_dim {
