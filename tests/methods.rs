@@ -319,7 +319,7 @@ fn defaults_leave_every_method_off() {
 }
 
 #[test]
-fn presets_paper_is_what_reproduce_trains_and_robust_is_the_adaptive_curriculum() {
+fn presets_paper_is_what_reproduce_trains_and_robust_is_what_the_study_measured() {
     let paper = presets::preset("paper").unwrap();
     assert_eq!(
         paper,
@@ -331,10 +331,19 @@ fn presets_paper_is_what_reproduce_trains_and_robust_is_the_adaptive_curriculum(
             robust.algo,
             robust.curriculum,
             robust.difficulty_start,
-            robust.difficulty
+            robust.difficulty,
+            robust.planned_adversary
         ),
-        (Algo::ArA3c, Curriculum::Adaptive, 0.0, 0.8)
+        (Algo::ArA3c, Curriculum::Adaptive, 0.0, 0.8, 0.25)
     );
+    // The default is exactly what the robustness study measured as `adaptive+planned`.
+    use ara3c::experiments::reproduce::study::{method_config, StudySettings, METHODS};
+    let study = StudySettings::full(std::env::temp_dir(), 8);
+    let method = METHODS
+        .iter()
+        .find(|m| m.name == "adaptive+planned")
+        .unwrap();
+    assert_eq!(robust, method_config(&study, method, 0).unwrap());
 }
 
 #[test]
@@ -419,6 +428,31 @@ fn the_command_line_takes_presets_and_the_method_flags() {
     let (_, stdout, _) = run(&["train", "--print-config"]);
     let default = TrainConfig::from_toml_str(&stdout).unwrap();
     assert_eq!(default, cfg);
+    // Where the preset's planned adversary cannot play, the default still trains, without
+    // it (its config says so); asked for there explicitly, it is refused naming the field.
+    for args in [
+        &["train", "--env", "point-mass", "--print-config"][..],
+        &["train", "--envs-per-worker", "2", "--print-config"][..],
+    ] {
+        let (code, stdout, stderr) = run(args);
+        assert_eq!(code, Some(0), "{args:?}: {stderr}");
+        let cfg = TrainConfig::from_toml_str(&stdout).unwrap();
+        assert_eq!(cfg.planned_adversary, 0.0, "{args:?}");
+        assert_eq!(cfg.curriculum, Curriculum::Adaptive, "{args:?}");
+    }
+    let (code, _, stderr) = run(&[
+        "train",
+        "--env",
+        "point-mass",
+        "--planned-adversary",
+        "0.5",
+        "--print-config",
+    ]);
+    assert_eq!(code, Some(1));
+    assert!(
+        stderr.contains("planned_adversary") && stderr.lines().count() == 1,
+        "{stderr}"
+    );
     let (_, stdout, _) = run(&[
         "train",
         "--preset",

@@ -94,8 +94,12 @@ fn event_files_hold_the_runs_curves() {
     let tmp = tempfile::tempdir().unwrap();
     let (run, tb) = (tmp.path().join("run"), tmp.path().join("tb"));
     // Two workers: episodes finish out of order; the default adaptive curriculum moves D.
+    // Without the preset's planned adversary, so that the learned adversary learns (and
+    // logs its losses) in every episode.
     ok(&[
         "train",
+        "--planned-adversary",
+        "0",
         "--out",
         run.to_str().unwrap(),
         "--episodes",

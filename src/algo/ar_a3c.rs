@@ -106,8 +106,11 @@ struct Ledger {
 /// loop's side), and one per episode was ~7 % of a one-worker run's profile. A burst wakes
 /// the receiver once. The progress output lags by at most this much.
 const SEND_RECORDS_EVERY: std::time::Duration = std::time::Duration::from_millis(20);
-/// ... or when this many are waiting, whichever comes first.
-const MAX_PENDING_RECORDS: usize = 256;
+/// ... or when this many are waiting, whichever comes first. Small, because an observer that
+/// stops the run (a Python callback returning False, a divergence check) sees an episode only
+/// when its burst arrives: the run stops within about this many episodes of the one that
+/// asked. 16 keeps the wakes 16 times fewer than one per episode.
+const MAX_PENDING_RECORDS: usize = 16;
 
 /// The first multiple of `eval_every` above `episode` (`usize::MAX` when evaluation is off).
 fn next_eval_after(cfg: &TrainConfig, episode: usize) -> usize {

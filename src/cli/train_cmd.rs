@@ -18,7 +18,7 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the robustness study's winner) or paper (the paper's settings, as `reproduce` uses them); --config and flags override it.
+    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty and the planned adversary, the robustness study's winner) or paper (the paper's settings, as `reproduce` uses them); --config and flags override it.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes, --tensorboard and --max-env-failures may change) [default: none: a new run].

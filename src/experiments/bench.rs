@@ -19,7 +19,8 @@ pub const SOLVE_EPISODES: usize = 10;
 pub const SOLVED_RETURN: f64 = -200.0;
 
 /// What is trained: plain A3C, AR-A3C at the defaults (constant D), or the robust default
-/// preset (`ara3c train`'s default: AR-A3C with the adaptive difficulty).
+/// preset (`ara3c train`'s default: AR-A3C with the adaptive difficulty and the planned
+/// adversary).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BenchCase {
     A3c,
@@ -75,13 +76,18 @@ pub fn bench_config(case: BenchCase, s: &BenchSettings) -> Result<TrainConfig> {
         BenchCase::ArA3c => TrainConfig::default(),
         BenchCase::Robust => presets::preset(presets::DEFAULT_PRESET)?,
     };
-    let cfg = TrainConfig {
+    let mut cfg = TrainConfig {
         workers: s.workers,
         envs_per_worker: s.envs_per_worker,
         episodes: s.episodes,
         checkpoint_every: s.snapshot_every,
         ..base
     };
+    // As `ara3c train` does with the preset: its planned adversary is left out where it
+    // cannot play (several environments per worker).
+    if case == BenchCase::Robust && presets::planned_adversary_unavailable(&cfg).is_some() {
+        cfg.planned_adversary = 0.0;
+    }
     cfg.validate()?;
     Ok(cfg)
 }
@@ -284,6 +290,8 @@ mod tests {
         assert_eq!(robust, {
             let mut p = presets::preset("robust").unwrap();
             (p.workers, p.envs_per_worker, p.episodes, p.checkpoint_every) = (2, 4, 100, 10);
+            // Four environments per worker: the planned adversary cannot play.
+            p.planned_adversary = 0.0;
             p
         });
         assert_eq!(

@@ -4,12 +4,15 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`, 9 methods × 8 seeds
-//!   at equal steps): AR-A3C with the adaptive difficulty, D kept between 0 and 0.8 so that the
-//!   protagonist's moving-average return stays in [−400, −200]. It had the best clean return and
-//!   card score of all methods, better than A3C and than domain randomisation with 95 % paired
-//!   intervals excluding zero. It is what `ara3c train` trains when no preset, config file or
-//!   `--algo a3c` is given.
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`, 11 methods × 8
+//!   seeds at equal steps, then a confirmation on 8 fresh seeds): AR-A3C with the adaptive
+//!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
+//!   [−400, −200]) and, in a quarter of the episodes, the planned adversary at D = 0.2 instead
+//!   of the learned one (the study's `adaptive+planned`). Against A3C, paired by seed in both
+//!   rounds, its card score is better and the planned attacker takes about half as much; the
+//!   adaptive curriculum alone had the better worst case but lost more to the planned attacker
+//!   than A3C. It is what `ara3c train` trains when no preset, config file or `--algo a3c` is
+//!   given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
@@ -43,13 +46,13 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]): the robustness study's winner, and the default of `ara3c train`",
-        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nlr_schedule = \"constant\"\n",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]) and the planned adversary (D = 0.2) in a quarter of the episodes: the robustness study's winner, and the default of `ara3c train`",
+        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 500\nlr_schedule = \"constant\"\n",
     },
     Preset {
         name: "rig-finetune",
         description: "the original code's rig fine-tuning: rig-v0, 300 episodes, gamma 0.6, D = 0.2, adversary off for 100 episodes, only the protagonist learns (the default of --init-from)",
-        toml: "env = \"rig-v0\"\nepisodes = 300\ngamma = 0.6\ndifficulty = 0.2\ncurriculum = \"constant\"\nadversary_start = 100\nfreeze_adversary = true\nlr_schedule = \"constant\"\n",
+        toml: "env = \"rig-v0\"\nepisodes = 300\ngamma = 0.6\ndifficulty = 0.2\ncurriculum = \"constant\"\nadversary_start = 100\nfreeze_adversary = true\nplanned_adversary = 0.0\nlr_schedule = \"constant\"\n",
     },
 ];
 
@@ -123,8 +126,57 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         (None, None, Some(p)) => p,
         (None, None, None) => TrainConfig::default(),
     };
+    let user_set_planned = overrides.contains_key("planned_adversary")
+        || source
+            .config
+            .map(|path| file_sets(path, "planned_adversary"))
+            .unwrap_or(false);
     // The fields given replace the base's values; serde checks them as it checks a file.
-    base.with_overrides(overrides)
+    let mut cfg = base.with_overrides(overrides)?;
+    // A preset's planned adversary where it cannot play (an environment the oracle cannot
+    // plan, several environments per worker, action-robust training) is left out, so the
+    // default trains everywhere (the run's config.toml records it off); asked for explicitly,
+    // it is validated as it is, and refused in one line where it cannot play.
+    if preset_name.is_some()
+        && source.resume.is_none()
+        && !user_set_planned
+        && cfg.planned_adversary > 0.0
+        && planned_adversary_unavailable(&cfg).is_some()
+    {
+        cfg.planned_adversary = 0.0;
+    }
+    Ok(cfg)
+}
+
+/// Why the planned adversary cannot play in `cfg`, if it cannot.
+pub fn planned_adversary_unavailable(cfg: &TrainConfig) -> Option<String> {
+    if !crate::experiments::oracle::Oracle::can_plan(&cfg.env, &cfg.physics) {
+        Some(format!(
+            "it plans local pendulums (pendulum-v1, pendulum-v0), not {}",
+            cfg.env
+        ))
+    } else if cfg.envs_per_worker != 1 {
+        Some(format!(
+            "it needs envs_per_worker = 1, not {}",
+            cfg.envs_per_worker
+        ))
+    } else if cfg.action_robust != crate::run::config::ActionRobust::None {
+        Some(format!(
+            "action_robust = {} replaces the adversary's torque it pushes through",
+            cfg.action_robust
+        ))
+    } else {
+        None
+    }
+}
+
+/// Whether the TOML file at `path` sets `key` at its top level (unreadable: no; reading it
+/// for the config reports the error).
+fn file_sets(path: &Path, key: &str) -> bool {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.contains_key(key))
 }
 
 #[cfg(test)]

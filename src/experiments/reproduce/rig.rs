@@ -46,7 +46,7 @@ pub const RIG_METHODS: &[RigMethod] = &[
     },
     RigMethod {
         name: "robust",
-        about: "the robust default of `ara3c train` (AR-A3C, adaptive D in [0, 0.8])",
+        about: "the robust default of `ara3c train` (AR-A3C, adaptive D in [0, 0.8], the planned adversary in a quarter of the episodes)",
         sim: |seed, episodes| {
             Ok(TrainConfig {
                 seed,
