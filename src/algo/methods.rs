@@ -39,9 +39,9 @@ use super::global::SharedAgent;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
 use crate::env::{registry, Env, EnvError, EnvSpec};
-use crate::experiments::oracle::{Oracle, PlanValues, Protagonist};
+use crate::experiments::oracle::{Oracle, PlanValues};
 use crate::run::config::{ActionRobust, TrainConfig};
-use crate::run::policy::{Actor, StoredAgent};
+use crate::run::policy::StoredAgent;
 use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -270,16 +270,16 @@ impl PlannedAdversary {
             let (at, values) = match cache.as_ref() {
                 Some((at, values)) if *at >= index => (*at, Arc::clone(values)),
                 _ => {
-                    let mut actor = Actor::new(StoredAgent {
+                    let agent = StoredAgent {
                         nets: nets.clone(),
                         params: protagonist.params()?,
                         obs_history: cfg.obs_history,
-                    });
-                    let plan = Oracle::plan_game(
+                    };
+                    let plan = Oracle::plan_against(
                         &cfg.env,
                         &cfg.physics,
                         cfg.planned_difficulty,
-                        Protagonist::Fixed(&mut actor),
+                        agent,
                     )?;
                     *cache = Some((index, plan.values()));
                     (index, plan.values())

@@ -7,7 +7,7 @@
 use crate::algo::{self, agents::PROTAGONIST};
 use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::experiments::oracle::{Oracle, Protagonist};
+use crate::experiments::oracle::Oracle;
 use crate::experiments::stats::Stats;
 use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor, StoredAgent};
@@ -225,12 +225,11 @@ pub fn planned_attack(protagonist: &StoredAgent, settings: &EvalSettings) -> Res
     if !Oracle::can_plan(&settings.env, &settings.physics) {
         return Ok(None);
     }
-    let mut reader = Actor::new(protagonist.clone());
-    let plan = Oracle::plan_game(
+    let plan = Oracle::plan_against(
         &settings.env,
         &settings.physics,
         settings.difficulty,
-        Protagonist::Fixed(&mut reader),
+        protagonist.clone(),
     )?;
     let mut actor = Actor::new(protagonist.clone());
     let mut opp = Opponent::Planned(Box::new(plan));

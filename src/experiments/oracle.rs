@@ -26,7 +26,7 @@ use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::{registry, Env};
 use crate::experiments::eval::Controller;
-use crate::run::policy::Actor;
+use crate::run::policy::{Actor, StoredAgent};
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
@@ -163,6 +163,18 @@ impl Oracle {
         }
         oracle.values = Arc::new(plan);
         Ok(oracle)
+    }
+
+    /// The planned best response to the trained policy `agent` at `difficulty`: the
+    /// adversary's plan against the policy's mean action ([`Protagonist::Fixed`]).
+    pub fn plan_against(
+        env: &str,
+        physics: &EnvParams,
+        difficulty: f64,
+        agent: StoredAgent,
+    ) -> Result<Oracle> {
+        let mut policy = Actor::new(agent);
+        Self::plan_game(env, physics, difficulty, Protagonist::Fixed(&mut policy))
     }
 
     /// Another player of the plan `values` (from [`Oracle::values`] of a plan of the same
