@@ -264,9 +264,21 @@ impl PlannedAdversary {
         }
         let index = episode / cfg.plan_every;
         if self.plan.as_ref().is_none_or(|(i, _)| *i < index) {
-            let mut cache = plans
-                .lock()
-                .map_err(|_| anyhow::anyhow!("another worker failed while planning"))?;
+            // Another worker planning now: play the plan this worker has (one block older)
+            // rather than wait for the new one. With one worker nothing contends, so the
+            // run stays the same bit for bit.
+            let mut cache = match plans.try_lock() {
+                Ok(cache) => cache,
+                Err(std::sync::TryLockError::WouldBlock) if self.plan.is_some() => {
+                    if let Some((_, plan)) = self.plan.as_mut() {
+                        plan.restart();
+                    }
+                    return Ok(true);
+                }
+                Err(_) => plans
+                    .lock()
+                    .map_err(|_| anyhow::anyhow!("another worker failed while planning"))?,
+            };
             let (at, values) = match cache.as_ref() {
                 Some((at, values)) if *at >= index => (*at, Arc::clone(values)),
                 _ => {

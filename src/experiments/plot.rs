@@ -51,7 +51,8 @@ const FONT_PATHS: &[&str] = &[
 /// The font family every text element uses; the loaded font is registered under this name.
 const FAMILY: &str = "sans-serif";
 
-/// Distinct colours (matplotlib's "tab10"), cycled over the series of a chart.
+/// Distinct colours, cycled over the series of a chart: matplotlib's "tab10", then six dark
+/// ones, so that a card of 11 methods and the oracle repeats no colour.
 const PALETTE: &[RGBColor] = &[
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
@@ -63,6 +64,12 @@ const PALETTE: &[RGBColor] = &[
     RGBColor(127, 127, 127),
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
+    RGBColor(0, 0, 0),
+    RGBColor(128, 0, 0),
+    RGBColor(0, 0, 128),
+    RGBColor(128, 128, 0),
+    RGBColor(0, 128, 128),
+    RGBColor(255, 215, 0),
 ];
 
 /// One curve of a chart.

@@ -8,8 +8,9 @@
 //!   seeds at equal steps, then a confirmation on 8 fresh seeds): AR-A3C with the adaptive
 //!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
 //!   [−400, −200]) and, in a quarter of the episodes, the planned adversary at D = 0.2 instead
-//!   of the learned one (the study's `adaptive+planned`). Against A3C, paired by seed in both
-//!   rounds, its card score is better and the planned attacker takes about half as much; the
+//!   of the learned one (the study's `adaptive+planned`). Against A3C, paired by seed, the
+//!   planned attacker takes about half as much or less in every round, and its card score is
+//!   better in the study and on the fresh seeds; the
 //!   adaptive curriculum alone had the better worst case but lost more to the planned attacker
 //!   than A3C. It is what `ara3c train` trains when no preset, config file or `--algo a3c` is
 //!   given.
