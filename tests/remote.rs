@@ -17,7 +17,8 @@ use ara3c::remote::{tensors, uid, RemoteEnv, ServeConfig, ServerHandle};
 use ara3c::run::{config::TrainConfig, policy};
 use common::server::Server;
 use common::train::{
-    progress_episodes, train_in_background, train_watched, wait_for_episodes, Lines,
+    assert_every_episode_booked_once, kill_ten_times, progress_episodes, train_in_background,
+    train_watched, wait_for_episodes, Lines,
 };
 use rand::{Rng, SeedableRng};
 use std::collections::HashMap;
@@ -478,23 +479,11 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
         ],
         lines.clone(),
     );
-    // Kill the server and start it again on the same port at once; once the run has noticed
-    // (a warning) and booked a few more episodes (so it is connected to the new one), again.
-    let warned = || common::train::count(&lines, "reconnecting in");
-    wait_for_episodes(&run, 5, &mut train);
-    for _ in 0..10 {
-        let seen = warned();
+    // Kill the server and start it again on the same port at once, ten times.
+    kill_ten_times(&run, &mut train, &lines, episodes, 5, || {
         server.kill();
         server = spawn_server(port);
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while warned() == seen {
-            assert!(train.try_wait().unwrap().is_none(), "training ended early");
-            assert!(Instant::now() < deadline, "the run never noticed the kill");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let booked = progress_episodes(&run).len();
-        wait_for_episodes(&run, booked + 5, &mut train);
-    }
+    });
     let status = train.wait().unwrap();
     let stderr = stderr.join().unwrap();
     assert!(status.success(), "{stderr}");
@@ -508,15 +497,7 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
         .lines()
         .filter(|l| l.contains("reconnecting in"))
         .all(|l| l.starts_with("warning: worker ") && l.contains(&format!("127.0.0.1:{port}"))));
-    // Every episode booked once and complete; the discarded ones nowhere.
-    let mut booked = progress_episodes(&run);
-    booked.sort();
-    assert_eq!(booked, (0..episodes).collect::<Vec<_>>());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["episodes_finished"], episodes);
-    assert_eq!(summary["global_steps"], episodes * 50);
-    assert_eq!(summary["interrupted"], false);
+    let summary = assert_every_episode_booked_once(&run, episodes, 50);
     assert_eq!(summary["discarded_episodes"], warnings);
     let (_, state) = checkpoint_of(&run);
     assert_eq!(

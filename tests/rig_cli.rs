@@ -6,11 +6,12 @@
 mod common;
 
 use common::server::Server;
-use common::train::{count, progress_episodes, train_watched, wait_for_episodes, Lines};
+use common::train::{
+    assert_every_episode_booked_once, count, kill_ten_times, train_watched, Lines,
+};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::{Duration, Instant};
 
 const PI: &str = "3.141592653589793";
 
@@ -320,34 +321,14 @@ fn training_survives_its_twin_killed_and_restarted_ten_times() {
         ],
         lines.clone(),
     );
-    let warned = || count(&lines, "reconnecting in");
-    // Kill the twin mid-run and start it again on the same port; once the run has noticed (a
-    // warning) and booked a few more episodes on the new one, again.
-    wait_for_episodes(&run, 3, &mut train);
-    for _ in 0..10 {
-        let seen = warned();
+    // Kill the twin mid-run and start it again on the same port, ten times.
+    kill_ten_times(&run, &mut train, &lines, episodes, 3, || {
         twin_proc.kill();
         twin_proc = Server::lockstep_twin("pendulum-v0", port, &[]);
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while warned() == seen {
-            assert!(train.try_wait().unwrap().is_none(), "training ended early");
-            assert!(Instant::now() < deadline, "the run never noticed the kill");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let booked = progress_episodes(&run).len();
-        wait_for_episodes(&run, (booked + 3).min(episodes), &mut train);
-    }
+    });
     let status = train.wait().unwrap();
     let all = stderr.join().unwrap();
     assert!(status.success() && !all.contains("panicked"), "{all}");
-    assert!(warned() >= 10, "{all}");
-    // Every episode booked once and complete (200 steps); the discarded ones nowhere.
-    let mut booked = progress_episodes(&run);
-    booked.sort();
-    assert_eq!(booked, (0..episodes).collect::<Vec<_>>());
-    let summary: Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(summary["episodes_finished"], episodes);
-    assert_eq!(summary["global_steps"], episodes * 200);
-    assert_eq!(summary["interrupted"], false);
+    assert!(count(&lines, "reconnecting in") >= 10, "{all}");
+    assert_every_episode_booked_once(&run, episodes, 200);
 }

@@ -75,3 +75,49 @@ pub fn count(lines: &Lines, needle: &str) -> usize {
         .filter(|l| l.contains(needle))
         .count()
 }
+
+/// Kills the environment under the run in `dir` ten times: after the run has booked `ahead`
+/// episodes, `restart` kills the environment and starts it again on the same port; then this
+/// waits until the run has noticed (a `reconnecting in` warning in `lines`) and booked `ahead`
+/// more episodes (so it is connected to the new one), and again.
+pub fn kill_ten_times(
+    dir: &Path,
+    child: &mut Child,
+    lines: &Lines,
+    episodes: usize,
+    ahead: usize,
+    mut restart: impl FnMut(),
+) {
+    let warned = || count(lines, "reconnecting in");
+    wait_for_episodes(dir, ahead, child);
+    for _ in 0..10 {
+        let seen = warned();
+        restart();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while warned() == seen {
+            assert!(child.try_wait().unwrap().is_none(), "training ended early");
+            assert!(Instant::now() < deadline, "the run never noticed the kill");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let booked = progress_episodes(dir).len();
+        wait_for_episodes(dir, (booked + ahead).min(episodes), child);
+    }
+}
+
+/// Asserts that the finished run in `dir` booked every one of its `episodes` once and
+/// complete (`steps` each; the discarded ones nowhere); returns its summary.json.
+pub fn assert_every_episode_booked_once(
+    dir: &Path,
+    episodes: usize,
+    steps: usize,
+) -> serde_json::Value {
+    let mut booked = progress_episodes(dir);
+    booked.sort();
+    assert_eq!(booked, (0..episodes).collect::<Vec<_>>());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["episodes_finished"], episodes);
+    assert_eq!(summary["global_steps"], episodes * steps);
+    assert_eq!(summary["interrupted"], false);
+    summary
+}
