@@ -247,8 +247,7 @@ pub(super) struct PlannedAdversary {
 impl PlannedAdversary {
     /// Whether `episode` is played against the planned adversary: a coin of probability
     /// `planned_adversary` from the episode's stream (nothing is drawn when it is 0). A planned
-    /// episode whose plan is stale takes the workers' plan from `plans` when it is as new, or
-    /// else re-plans, against the global protagonist's weights now, for every worker. The
+    /// episode whose plan is stale refreshes it first ([`PlannedAdversary::refresh`]); the
     /// plan's clock restarts.
     pub(super) fn begin(
         &mut self,
@@ -264,48 +263,52 @@ impl PlannedAdversary {
         }
         let index = episode / cfg.plan_every;
         if self.plan.as_ref().is_none_or(|(i, _)| *i < index) {
-            // Another worker planning now: play the plan this worker has (one block older)
-            // rather than wait for the new one. With one worker nothing contends, so the
-            // run stays the same bit for bit.
-            let mut cache = match plans.try_lock() {
-                Ok(cache) => cache,
-                Err(std::sync::TryLockError::WouldBlock) if self.plan.is_some() => {
-                    if let Some((_, plan)) = self.plan.as_mut() {
-                        plan.restart();
-                    }
-                    return Ok(true);
-                }
-                Err(_) => plans
-                    .lock()
-                    .map_err(|_| anyhow::anyhow!("another worker failed while planning"))?,
-            };
-            let (at, values) = match cache.as_ref() {
-                Some((at, values)) if *at >= index => (*at, Arc::clone(values)),
-                _ => {
-                    let agent = StoredAgent {
-                        nets: nets.clone(),
-                        params: protagonist.params()?,
-                        obs_history: cfg.obs_history,
-                    };
-                    let plan = Oracle::plan_against(
-                        &cfg.env,
-                        &cfg.physics,
-                        cfg.planned_difficulty,
-                        agent,
-                    )?;
-                    *cache = Some((index, plan.values()));
-                    (index, plan.values())
-                }
-            };
-            drop(cache);
-            let player =
-                Oracle::with_values(&cfg.env, &cfg.physics, cfg.planned_difficulty, values)?;
-            self.plan = Some((at, player));
+            self.refresh(cfg, index, protagonist, nets, plans)?;
         }
         if let Some((_, plan)) = self.plan.as_mut() {
             plan.restart();
         }
         Ok(true)
+    }
+
+    /// Brings this worker's plan up to `index`: the workers' plan in `plans` when it is as
+    /// new, or else a new plan against the global protagonist's weights now, left in `plans`
+    /// for every worker. While another worker is planning, this one keeps the plan it has (one
+    /// block older) rather than wait; with one worker nothing contends, so the run stays the
+    /// same bit for bit.
+    fn refresh(
+        &mut self,
+        cfg: &TrainConfig,
+        index: usize,
+        protagonist: &SharedAgent,
+        nets: &AgentNets,
+        plans: &PlanCache,
+    ) -> Result<()> {
+        let mut cache = match plans.try_lock() {
+            Ok(cache) => cache,
+            Err(std::sync::TryLockError::WouldBlock) if self.plan.is_some() => return Ok(()),
+            Err(_) => plans
+                .lock()
+                .map_err(|_| anyhow::anyhow!("another worker failed while planning"))?,
+        };
+        let (env, physics, d) = (&cfg.env, &cfg.physics, cfg.planned_difficulty);
+        self.plan = Some(match cache.as_ref() {
+            Some((at, values)) if *at >= index => (
+                *at,
+                Oracle::with_values(env, physics, d, Arc::clone(values))?,
+            ),
+            _ => {
+                let agent = StoredAgent {
+                    nets: nets.clone(),
+                    params: protagonist.params()?,
+                    obs_history: cfg.obs_history,
+                };
+                let plan = Oracle::plan_against(env, physics, d, agent)?;
+                *cache = Some((index, plan.values()));
+                (index, plan)
+            }
+        });
+        Ok(())
     }
 
     /// The push against the protagonist's `torque` from the environment's true `state`.

@@ -610,7 +610,8 @@ fn game_reference(env: &str, s: &CardSettings) -> Result<Option<GameReference>> 
     )?
     .stats
     .mean;
-    let adversary = Oracle::plan_game(env, &physics, d, Protagonist::Planned)?;
+    // The game's adversary plays the same plan (its min is the planner's look-ahead).
+    let adversary = Oracle::with_values(env, &physics, d, player.values())?;
     let attacked = eval::evaluate(
         &mut player,
         &mut Opponent::Planned(Box::new(adversary)),
