@@ -584,15 +584,11 @@ pub struct GameReference {
 /// The settings of the card's exploitability tests: the nominal world at `difficulty`, the
 /// card's episodes and start states.
 fn attack_settings(env: &str, s: &CardSettings, difficulty: f64) -> EvalSettings {
-    EvalSettings {
-        env: env.to_string(),
-        physics: EnvParams::new(),
-        perturb: Perturbations::default(),
+    let nominal = Condition {
         difficulty,
-        episodes: s.episodes,
-        seed: s.seed,
-        stochastic: false,
-    }
+        ..clean_condition()
+    };
+    settings_for(env, &nominal, s)
 }
 
 /// The game's reference at the attack's difficulty (None where the oracle cannot plan).
