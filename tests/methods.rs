@@ -167,6 +167,32 @@ fn the_planned_adversary_is_exact_pushes_at_its_own_d_and_costs_return() {
         difficulties(&dir).iter().all(|&d| d == 0.2),
         "planned episodes push at planned_difficulty"
     );
+    // A plan is made for the nominal world, so planned episodes are played there even under
+    // domain randomisation: with every episode planned, `[randomize]` changes nothing.
+    let nominal = tmp.path().join("planned-randomized");
+    train(
+        &small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 10\n[randomize]\ndamping = [0.5, 1.0]\nm = [0.5, 2.0]"),
+        &nominal,
+    );
+    assert!(
+        policy_bytes(&nominal) == policy_bytes(&dir),
+        "a planned episode under [randomize] is played in the nominal world"
+    );
+    // ... while with half of them planned, the other half are randomised.
+    let half = |randomize: &str, name: &str| {
+        let d = tmp.path().join(name);
+        train(
+            &small(&format!(
+                "algo = \"a3c\"\nplanned_adversary = 0.5\nplan_every = 10\n{randomize}"
+            )),
+            &d,
+        );
+        progress_without_wall(&d)
+    };
+    assert_ne!(
+        half("[randomize]\ndamping = [0.5, 1.0]", "half-randomized"),
+        half("", "half-nominal")
+    );
     // The same seeds without it: its pushes cost the protagonist return.
     let plain = tmp.path().join("plain");
     train(&small("algo = \"a3c\""), &plain);
@@ -341,7 +367,7 @@ fn presets_paper_is_what_reproduce_trains_and_robust_is_what_the_study_measured(
     let study = StudySettings::full(std::env::temp_dir(), 8);
     let method = METHODS
         .iter()
-        .find(|m| m.name == "adaptive+planned")
+        .find(|m| m.name == "adaptive+planned+dr")
         .unwrap();
     assert_eq!(robust, method_config(&study, method, 0).unwrap());
 }
@@ -440,6 +466,43 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         assert_eq!(cfg.planned_adversary, 0.0, "{args:?}");
         assert_eq!(cfg.curriculum, Curriculum::Adaptive, "{args:?}");
     }
+    // Likewise its damping randomisation: the pendulum has it, the point mass has no damping
+    // to draw, and a damping the user sets is theirs, not drawn (the rest of the preset stays).
+    assert_eq!(
+        default.randomize.0.get("damping"),
+        Some(&vec![0.0, 0.15]),
+        "{stdout}"
+    );
+    let config_of = |args: &[&str]| {
+        let (code, stdout, stderr) = run(args);
+        assert_eq!(code, Some(0), "{args:?}: {stderr}");
+        TrainConfig::from_toml_str(&stdout).unwrap()
+    };
+    assert!(
+        config_of(&["train", "--env", "point-mass", "--print-config"])
+            .randomize
+            .is_empty()
+    );
+    let damped = config_of(&["train", "--damping", "0.1", "--print-config"]);
+    assert!(damped.randomize.is_empty());
+    assert_eq!(
+        damped.physics.0.get("damping"),
+        Some(&toml::Value::Float(0.1))
+    );
+    assert_eq!(damped.planned_adversary, 0.25);
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("physics.toml");
+    std::fs::write(&file, "[physics]\ndamping = 0.05\n").unwrap();
+    let file = file.to_str().unwrap();
+    let from_file = config_of(&[
+        "train",
+        "--preset",
+        "robust",
+        "--config",
+        file,
+        "--print-config",
+    ]);
+    assert!(from_file.randomize.is_empty());
     let (code, _, stderr) = run(&[
         "train",
         "--env",

@@ -817,7 +817,6 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                         .env
                         .insert(env_call!('batch, TrainingEnv::new(cfg, make))),
                 };
-                let env = env_call!('batch, envs.for_episode(cfg, &mut slot.ep_rng));
                 slot.planned = planned.begin(
                     cfg,
                     episode,
@@ -826,6 +825,12 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                     &global.protagonist_nets,
                     &shared.plans,
                 )?;
+                // A plan is made for the nominal world, so a planned episode is played there:
+                // the same pushes in a randomised world would be no best response.
+                let env = env_call!(
+                    'batch,
+                    envs.for_episode(cfg, &mut slot.ep_rng, !slot.planned)
+                );
                 if slot.planned {
                     // It pushes at its own D; the learned adversary sits the episode out.
                     slot.difficulty = cfg.planned_difficulty;

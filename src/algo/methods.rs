@@ -145,11 +145,22 @@ impl<'a> TrainingEnv<'a> {
     }
 
     /// The environment of the next episode: the same one, or under `[randomize]` a new one
-    /// with parameters drawn from `rng` (the episode stream).
-    pub fn for_episode(&mut self, cfg: &TrainConfig, rng: &mut ChaCha8Rng) -> Result<&mut dyn Env> {
+    /// with parameters drawn from `rng` (the episode stream). With `randomize` false (a planned
+    /// episode) it is the nominal world, `[physics]`, and nothing is drawn.
+    pub fn for_episode(
+        &mut self,
+        cfg: &TrainConfig,
+        rng: &mut ChaCha8Rng,
+        randomize: bool,
+    ) -> Result<&mut dyn Env> {
         if !cfg.randomize.is_empty() {
-            cfg.randomize.draw(&cfg.physics, rng, &mut self.params);
-            self.env = build(cfg, &self.params, self.make)?;
+            if randomize {
+                cfg.randomize.draw(&cfg.physics, rng, &mut self.params);
+                self.env = build(cfg, &self.params, self.make)?;
+            } else if self.params != cfg.physics {
+                self.params = cfg.physics.clone();
+                self.env = build(cfg, &self.params, self.make)?;
+            }
         }
         Ok(self.env.as_mut())
     }

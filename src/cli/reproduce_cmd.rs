@@ -40,8 +40,8 @@ pub struct ReproduceCmd {
     /// episodes than the paper's, so its verdicts are indicative only.
     #[arg(long)]
     quick: bool,
-    /// Training episodes per run (default 10000, or 3000 with --quick; 1000 for the quick
-    /// robustness study).
+    /// Training episodes per run (default 10000, or 3000 with --quick; for the robustness
+    /// study the default preset's 20000, or 1000 with --quick).
     #[arg(long, value_parser = at_least_one)]
     episodes: Option<usize>,
     /// TOML changes to the paper's training settings, for both algorithms (algo, seed and

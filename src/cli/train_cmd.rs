@@ -69,7 +69,14 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         config: cmd.config.as_deref(),
         resume: cmd.resume.as_deref(),
     };
-    let mut cfg = presets::train_config(source, cmd.fields.0.clone())?;
+    // The physics flags go in with the fields, so that the preset knows which parameters
+    // the user set (a damping given is not drawn by the preset's randomisation).
+    let mut fields = cmd.fields.0.clone();
+    if let Some(physics) = cmd.physics.0.get("physics").and_then(|p| p.as_table()) {
+        let physics = toml::Table::from_iter([("physics".to_string(), physics.clone().into())]);
+        ara3c::fields::merge(&mut fields, physics);
+    }
+    let mut cfg = presets::train_config(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;
     if cfg.has_adversary() && cfg.difficulty > 1.0 {

@@ -151,15 +151,45 @@ pub fn grid_charts(path: &std::path::Path, charts: &[Chart], columns: usize) -> 
     let ranges = charts.iter().map(validate).collect::<Result<Vec<_>>>()?;
     ensure_font()?;
     let columns = columns.clamp(1, charts.len());
-    let rows = charts.len().div_ceil(columns);
+    // Many series with the same labels in every panel: one legend in a cell of its own, since
+    // a dozen entries inside each panel cover a third of its data.
+    let labels = |c: &Chart| c.series.iter().map(|s| s.label.clone()).collect::<Vec<_>>();
+    let shared = columns > 1
+        && charts[0].series.len() > SHARED_LEGEND_FROM
+        && charts.iter().all(|c| labels(c) == labels(&charts[0]));
+    let cells = charts.len() + usize::from(shared);
+    let rows = cells.div_ceil(columns);
     let (w, h) = (GRID_PANEL.0 * columns as u32, GRID_PANEL.1 * rows as u32);
     let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
     let panels = root.split_evenly((rows, columns));
     for ((panel, chart), r) in panels.iter().zip(charts).zip(ranges) {
-        draw_chart(panel, chart, r).map_err(|e| plot_err(path, e))?;
+        draw_chart_with(panel, chart, r, !shared).map_err(|e| plot_err(path, e))?;
+    }
+    if shared {
+        draw_legend(&panels[charts.len()], &labels(&charts[0])).map_err(|e| plot_err(path, e))?;
     }
     root.present().map_err(|e| plot_err(path, e))
+}
+
+/// From how many series a [`grid_charts`] figure draws one shared legend.
+const SHARED_LEGEND_FROM: usize = 4;
+
+/// A legend alone in `area`: one line of each series' colour and its label, in series order.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    labels: &[String],
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let (_, h) = area.dim_in_pixel();
+    let step = ((h as i32 - 30) / labels.len().max(1) as i32).clamp(12, 24);
+    let font = (FAMILY, (step - 4).min(18));
+    for (k, label) in labels.iter().enumerate() {
+        let y = 20 + step * k as i32;
+        let line = PALETTE[k % PALETTE.len()].stroke_width(3);
+        area.draw(&PathElement::new(vec![(40, y), (80, y)], line))?;
+        area.draw(&Text::new(label.as_str(), (92, y - step / 2 + 2), font))?;
+    }
+    Ok(())
 }
 
 /// Pixel size of a [`stacked_charts`] image with `n` panels.
@@ -396,7 +426,17 @@ fn legend_corner(chart: &Chart, ((x0, x1), (y0, y1)): (Range, Range)) -> SeriesL
 fn draw_chart<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     chart: &Chart,
+    ranges: (Range, Range),
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    draw_chart_with(area, chart, ranges, true)
+}
+
+/// [`draw_chart`], with its legend (`legend`, when it has more than one series) or without.
+fn draw_chart_with<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    chart: &Chart,
     ((x0, x1), (y0, y1)): (Range, Range),
+    legend: bool,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let mut builder = ChartBuilder::on(area);
     builder
@@ -462,7 +502,7 @@ fn draw_chart<DB: DrawingBackend>(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], line));
     }
 
-    if chart.series.len() > 1 {
+    if legend && chart.series.len() > 1 {
         ctx.configure_series_labels()
             .position(legend_corner(chart, ((x0, x1), (y0, y1))))
             .label_font((FAMILY, 14))
@@ -476,6 +516,36 @@ fn draw_chart<DB: DrawingBackend>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grid_of_many_series_draws_one_legend_in_a_cell_of_its_own() {
+        let chart = |n: usize| Chart {
+            title: "t".into(),
+            x_label: "x".into(),
+            y_label: "y".into(),
+            series: (0..n)
+                .map(|k| Series {
+                    label: format!("series {k}"),
+                    x: vec![0.0, 1.0],
+                    y: vec![k as f64, 1.0],
+                    band: None,
+                })
+                .collect(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        // The PNG's size, from its IHDR chunk.
+        let size = |series: usize| {
+            let path = dir.path().join(format!("grid{series}.png"));
+            grid_charts(&path, &vec![chart(series); 6], 3).unwrap();
+            let b = std::fs::read(&path).unwrap();
+            let be = |i: usize| u32::from_be_bytes(b[i..i + 4].try_into().unwrap());
+            (be(16), be(20))
+        };
+        // Few series: a legend in each panel, two full rows. Many: a third row holds the one
+        // legend.
+        assert_eq!(size(3), (3 * GRID_PANEL.0, 2 * GRID_PANEL.1));
+        assert_eq!(size(8), (3 * GRID_PANEL.0, 3 * GRID_PANEL.1));
+    }
 
     #[test]
     fn long_titles_shrink_to_fit_instead_of_being_cut() {

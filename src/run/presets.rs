@@ -4,16 +4,18 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`, 11 methods × 8
-//!   seeds at equal steps, then a confirmation on 8 fresh seeds): AR-A3C with the adaptive
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: 13 methods × 8
+//!   seeds at equal steps, then 16 more seeds in two rounds): AR-A3C with the adaptive
 //!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
-//!   [−400, −200]) and, in a quarter of the episodes, the planned adversary at D = 0.2 instead
-//!   of the learned one (the study's `adaptive+planned`). Against A3C, paired by seed, the
-//!   planned attacker takes about half as much or less in every round, and its card score is
-//!   better in the study and on the fresh seeds; the
-//!   adaptive curriculum alone had the better worst case but lost more to the planned attacker
-//!   than A3C. It is what `ara3c train` trains when no preset, config file or `--algo a3c` is
-//!   given.
+//!   [−400, −200]); in a quarter of the episodes the planned adversary at D = 0.2 instead of
+//!   the learned one, played in the nominal world its plan is made for; in the others the
+//!   damping drawn from [0, 0.15]; 20 000 episodes (the study's `adaptive+planned+dr`).
+//!   Pooled over 24 seeds against A3C, paired: clean +36, card score +59, worst gap −77, and
+//!   0.45× A3C's exploitability, each interval excluding zero. Where a part cannot apply (the
+//!   planned adversary outside a local pendulum or with several environments per worker, the
+//!   damping in an environment without one, or a damping the user sets), that part is left out
+//!   and the rest trains. It is what `ara3c train` trains when no preset, config file or
+//!   `--algo a3c` is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
@@ -47,8 +49,8 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]) and the planned adversary (D = 0.2) in a quarter of the episodes: the robustness study's winner, and the default of `ara3c train`",
-        toml: "algo = \"ar-a3c\"\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 500\nlr_schedule = \"constant\"\n",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]), the planned adversary (D = 0.2) in a quarter of the episodes, damping drawn from [0, 0.15] in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
+        toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 500\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\n",
     },
     Preset {
         name: "rig-finetune",
@@ -127,11 +129,24 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         (None, None, Some(p)) => p,
         (None, None, None) => TrainConfig::default(),
     };
-    let user_set_planned = overrides.contains_key("planned_adversary")
-        || source
-            .config
-            .map(|path| file_sets(path, "planned_adversary"))
-            .unwrap_or(false);
+    let user_sets = |key: &str| {
+        overrides.contains_key(key)
+            || source
+                .config
+                .map(|path| file_sets(path, key))
+                .unwrap_or(false)
+    };
+    let user_set_planned = user_sets("planned_adversary");
+    let user_set_randomize = user_sets("randomize");
+    // The physics parameters the user gives (flags or the file's `[physics]`).
+    let mut user_physics: Vec<String> = overrides
+        .get("physics")
+        .and_then(|v| v.as_table())
+        .map(|t| t.keys().cloned().collect())
+        .unwrap_or_default();
+    if let Some(t) = source.config.and_then(|path| file_table(path, "physics")) {
+        user_physics.extend(t.keys().cloned());
+    }
     // The fields given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(overrides)?;
     // A preset's planned adversary where it cannot play (an environment the oracle cannot
@@ -145,6 +160,17 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         && planned_adversary_unavailable(&cfg).is_some()
     {
         cfg.planned_adversary = 0.0;
+    }
+    // Likewise a preset's domain randomisation: a parameter the user sets in `[physics]` is
+    // theirs, not drawn; an environment without the parameters trains without it. A
+    // `[randomize]` the user gives is merged over the preset's and validated as it is.
+    if preset_name.is_some() && source.resume.is_none() && !user_set_randomize {
+        cfg.randomize
+            .0
+            .retain(|name, _| !user_physics.contains(name));
+        if cfg.randomize.validate(&cfg.env, &cfg.physics).is_err() {
+            cfg.randomize = Default::default();
+        }
     }
     Ok(cfg)
 }
@@ -178,6 +204,18 @@ fn file_sets(path: &Path, key: &str) -> bool {
         .ok()
         .and_then(|t| t.parse::<toml::Table>().ok())
         .is_some_and(|t| t.contains_key(key))
+}
+
+/// The table `key` of the TOML file at `path`, if it has one (unreadable: none).
+fn file_table(path: &Path, key: &str) -> Option<toml::Table> {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|mut t| t.remove(key))
+        .and_then(|v| match v {
+            toml::Value::Table(t) => Some(t),
+            _ => None,
+        })
 }
 
 #[cfg(test)]

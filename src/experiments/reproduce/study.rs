@@ -124,6 +124,27 @@ planned_adversary = 0.25
 plan_every = 500"#,
         about: "the adaptive curriculum, with the planned adversary in a quarter of the episodes instead of the learned one",
     },
+    Method {
+        name: "dr-damping",
+        overlay: r#"algo = "a3c"
+[randomize]
+damping = [0.0, 0.15]"#,
+        about: "domain randomisation of the damping alone, drawn from [0, 0.15] per episode (half the card's largest), no adversary: what `adaptive+planned+dr` randomises, without the rest",
+    },
+    Method {
+        name: "adaptive+planned+dr",
+        overlay: r#"algo = "ar-a3c"
+curriculum = "adaptive"
+difficulty_start = 0.0
+difficulty = 0.8
+adaptive_band = [-400.0, -200.0]
+adaptive_step = 0.005
+planned_adversary = 0.25
+plan_every = 500
+[randomize]
+damping = [0.0, 0.15]"#,
+        about: "`adaptive+planned` with the damping drawn from [0, 0.15] in the episodes the planned adversary does not play (it plays the nominal world its plan is made for)",
+    },
 ];
 
 /// The two baselines of the report's paired intervals.
@@ -148,7 +169,10 @@ impl StudySettings {
         StudySettings {
             out,
             seeds,
-            episodes: TrainConfig::default().episodes,
+            // At the default's budget: `ara3c train`'s preset and the study train as long.
+            episodes: crate::run::presets::preset(crate::run::presets::DEFAULT_PRESET)
+                .map(|p| p.episodes)
+                .unwrap_or(TrainConfig::default().episodes),
             card: CardSettings::default(),
             base: TrainConfig {
                 lr_schedule: crate::run::config::LrSchedule::Constant,
