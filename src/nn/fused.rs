@@ -179,6 +179,229 @@ pub(super) fn forward_row<const K: usize, const NI: usize>(
     std::array::from_fn(|k| reduce(acc[k]) + tail[k])
 }
 
+/// [`forward_row`] on `R` rows at once (x `[R][NI]`, z and a `[R][h]`), returning each row's K
+/// heads' dot products: each block of 8 units' bias, weights and head weights are loaded once
+/// for the R rows, and the R·K head sums are independent chains (one row's K sums are each one
+/// chain of h/8 FMAs, the acting pass's latency bound). Row for row the same operations in the
+/// same order as [`forward_row`], so the same bits. `NI` is the input size (1–4); `SIX` picks
+/// relu6 (else relu).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn forward_rows<const K: usize, const NI: usize, const R: usize, const SIX: bool>(
+    w: &[f32],
+    b: &[f32],
+    x: &[f32],
+    z: &mut [f32],
+    a: &mut [f32],
+    hw: &[&[f32]; K],
+) -> [[f32; K]; R] {
+    // The activation a constant (`SIX`: relu6, else relu): a run-time one is a branch in the
+    // loop, which LLVM no longer moves out of it once the registers are all in use.
+    let act = if SIX { Relu::Six } else { Relu::Plain };
+    let h = b.len();
+    assert!(NI > 0 && x.len() == R * NI);
+    assert!(w.len() >= NI * h && z.len() >= R * h && a.len() >= R * h);
+    assert!(hw.iter().all(|v| v.len() >= h));
+    let (wp, bp, zp, ap) = (w.as_ptr(), b.as_ptr(), z.as_mut_ptr(), a.as_mut_ptr());
+    let hp: [*const f32; K] = std::array::from_fn(|k| hw[k].as_ptr());
+    let mut acc = [[_mm256_setzero_ps(); K]; R];
+    let mut o = 0;
+    // SAFETY (all pointer accesses below): o + 8 ≤ h, i < NI and r < R, within the lengths
+    // asserted above.
+    unsafe {
+        while o + 8 <= h {
+            let bv = _mm256_loadu_ps(bp.add(o));
+            let wv: [__m256; NI] = std::array::from_fn(|i| _mm256_loadu_ps(wp.add(i * h + o)));
+            let hv: [__m256; K] = std::array::from_fn(|k| _mm256_loadu_ps(hp[k].add(o)));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let mut v = bv;
+                for (i, &wv) in wv.iter().enumerate() {
+                    v = _mm256_fmadd_ps(_mm256_set1_ps(*x.get_unchecked(r * NI + i)), wv, v);
+                }
+                _mm256_storeu_ps(zp.add(r * h + o), v);
+                let av = activate(v, act);
+                _mm256_storeu_ps(ap.add(r * h + o), av);
+                for k in 0..K {
+                    acc[k] = _mm256_fmadd_ps(av, hv[k], acc[k]);
+                }
+            }
+            o += 8;
+        }
+    }
+    let mut tail = [[0.0f32; K]; R];
+    if o < h {
+        let rl = h - o;
+        // SAFETY: lanes o..h only: masked loads, `store_first` of rl lanes.
+        unsafe {
+            let m = first_lanes(rl);
+            let bv = _mm256_maskload_ps(bp.add(o), m);
+            let wv: [__m256; NI] =
+                std::array::from_fn(|i| _mm256_maskload_ps(wp.add(i * h + o), m));
+            for (r, tail) in tail.iter_mut().enumerate() {
+                let mut v = bv;
+                for (i, &wv) in wv.iter().enumerate() {
+                    v = _mm256_fmadd_ps(_mm256_set1_ps(*x.get_unchecked(r * NI + i)), wv, v);
+                }
+                store_first(zp.add(r * h + o), v, rl);
+                let av = activate(v, act);
+                store_first(ap.add(r * h + o), av, rl);
+                let mut at = [0.0f32; 8];
+                _mm256_storeu_ps(at.as_mut_ptr(), av);
+                for k in 0..K {
+                    for (j, &av) in at[..rl].iter().enumerate() {
+                        tail[k] = av.mul_add(hw[k][o + j], tail[k]);
+                    }
+                }
+            }
+        }
+    }
+    std::array::from_fn(|r| std::array::from_fn(|k| reduce(acc[r][k]) + tail[r][k]))
+}
+
+/// Units `o..o + 8·C` of [`backward_one_layer`] (C vectors per block).
+///
+/// # Safety
+/// `o + 8·C ≤ h`, and the pointers as [`backward_one_layer`] checked them.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn backward_block<const K: usize, const NI: usize, const SIX: bool, const C: usize>(
+    o: usize,
+    h: usize,
+    n: usize,
+    hw: &[&[f32]; K],
+    ghp: &[*mut f32; K],
+    dp: &[*const f32; K],
+    app: *const f32,
+    zp: *const f32,
+    xp: *const f32,
+    gwp: *mut f32,
+    gbp: *mut f32,
+) {
+    let act = if SIX { Relu::Six } else { Relu::Plain };
+    let ld = |p: *const f32| -> [__m256; C] { std::array::from_fn(|c| _mm256_loadu_ps(p.add(8 * c))) };
+    let hv: [[__m256; C]; K] = std::array::from_fn(|k| ld(hw[k].as_ptr().add(o)));
+    let mut gh: [[__m256; C]; K] = std::array::from_fn(|k| ld(ghp[k].add(o)));
+    let mut bacc = ld(gbp.add(o));
+    let mut wacc: [[__m256; C]; NI] = std::array::from_fn(|i| ld(gwp.add(i * h + o)));
+    for s in 0..n {
+        let av = ld(app.add(s * h + o));
+        let zv = ld(zp.add(s * h + o));
+        let mut l = [_mm256_setzero_ps(); C];
+        for k in 0..K {
+            let dv = _mm256_set1_ps(*dp[k].add(s));
+            for c in 0..C {
+                gh[k][c] = _mm256_fmadd_ps(dv, av[c], gh[k][c]);
+                l[c] = _mm256_fmadd_ps(dv, hv[k][c], l[c]);
+            }
+        }
+        for c in 0..C {
+            l[c] = mask(l[c], zv[c], act);
+            bacc[c] = _mm256_add_ps(bacc[c], l[c]);
+        }
+        for (i, wa) in wacc.iter_mut().enumerate() {
+            let xv = _mm256_set1_ps(*xp.add(s * NI + i));
+            for c in 0..C {
+                wa[c] = _mm256_fmadd_ps(xv, l[c], wa[c]);
+            }
+        }
+    }
+    let st = |p: *mut f32, v: [__m256; C]| {
+        for (c, v) in v.into_iter().enumerate() {
+            _mm256_storeu_ps(p.add(8 * c), v);
+        }
+    };
+    for k in 0..K {
+        st(ghp[k].add(o), gh[k]);
+    }
+    st(gbp.add(o), bacc);
+    for (i, &wa) in wacc.iter().enumerate() {
+        st(gwp.add(i * h + o), wa);
+    }
+}
+
+/// The whole backward pass of a network with one hidden layer (x `[n][NI]` → h units → K
+/// one-output heads), in one pass over the units by blocks of 8: the heads' weight gradients
+/// gwh[k][o] += Σ_s d[k][s]·a[s][o], the hidden delta (Σ_k d[k][s]·hw[k][o])·f′(z[s][o]) kept
+/// in registers (never stored), and from it the hidden layer's gradients gb[o] += Σ_s delta and
+/// gw[i][o] += Σ_s x[s][i]·delta. Every sum in sample order from the old value, the delta's from
+/// +0: term for term [`backward_heads`] then [`backward_params`], so the same bits, without the
+/// `[n][h]` delta's stores and loads, and with 2·(K + 1 + NI) independent chains per block of 16
+/// units instead of 2 or 4. `h` > 1 (a one-unit layer sums its bias gradient in another order).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn backward_one_layer<const K: usize, const NI: usize, const SIX: bool>(
+    gwh: &mut [&mut [f32]; K],
+    hw: &[&[f32]; K],
+    d: &[&[f32]; K],
+    x: &[f32],
+    z: &[f32],
+    a: &[f32],
+    gw: &mut [f32],
+    gb: &mut [f32],
+) {
+    // The activation a constant, as in `forward_rows`.
+    let act = if SIX { Relu::Six } else { Relu::Plain };
+    let h = hw[0].len();
+    let n = d[0].len();
+    assert!(NI > 0 && h > 1 && x.len() == n * NI);
+    assert!(a.len() == n * h && z.len() == n * h && gw.len() == NI * h && gb.len() == h);
+    assert!((0..K).all(|k| hw[k].len() == h && gwh[k].len() == h && d[k].len() == n));
+    let (app, zp, xp) = (a.as_ptr(), z.as_ptr(), x.as_ptr());
+    let (gwp, gbp) = (gw.as_mut_ptr(), gb.as_mut_ptr());
+    let ghp: [*mut f32; K] = std::array::from_fn(|k| gwh[k].as_mut_ptr());
+    let dp: [*const f32; K] = std::array::from_fn(|k| d[k].as_ptr());
+    let zero = _mm256_setzero_ps();
+    let mut o = 0;
+    // SAFETY (all pointer accesses below): o + 8 ≤ h, s < n, i < NI and k < K, within the
+    // lengths asserted above.
+    unsafe {
+        // Blocks of 16 units (two vectors: each broadcast of d and x serves both), then 8.
+        while o + 16 <= h {
+            backward_block::<K, NI, SIX, 2>(o, h, n, hw, &ghp, &dp, app, zp, xp, gwp, gbp);
+            o += 16;
+        }
+        while o + 8 <= h {
+            backward_block::<K, NI, SIX, 1>(o, h, n, hw, &ghp, &dp, app, zp, xp, gwp, gbp);
+            o += 8;
+        }
+        if o < h {
+            // The last h mod 8 units as one partial vector, lane for lane the same operations:
+            // masked loads, `store_first` of r lanes.
+            let r = h - o;
+            let m = first_lanes(r);
+            let hv: [__m256; K] =
+                std::array::from_fn(|k| _mm256_maskload_ps(hw[k].as_ptr().add(o), m));
+            let mut gh: [__m256; K] = std::array::from_fn(|k| _mm256_maskload_ps(ghp[k].add(o), m));
+            let mut bacc = _mm256_maskload_ps(gbp.add(o), m);
+            let mut wacc: [__m256; NI] =
+                std::array::from_fn(|i| _mm256_maskload_ps(gwp.add(i * h + o), m));
+            for s in 0..n {
+                let av = _mm256_maskload_ps(app.add(s * h + o), m);
+                let mut l = zero;
+                for k in 0..K {
+                    let dv = _mm256_set1_ps(*dp[k].add(s));
+                    gh[k] = _mm256_fmadd_ps(dv, av, gh[k]);
+                    l = _mm256_fmadd_ps(dv, hv[k], l);
+                }
+                let l = mask(l, _mm256_maskload_ps(zp.add(s * h + o), m), act);
+                bacc = _mm256_add_ps(bacc, l);
+                for (i, wa) in wacc.iter_mut().enumerate() {
+                    *wa = _mm256_fmadd_ps(_mm256_set1_ps(*xp.add(s * NI + i)), l, *wa);
+                }
+            }
+            for k in 0..K {
+                store_first(ghp[k].add(o), gh[k], r);
+            }
+            store_first(gbp.add(o), bacc, r);
+            for (i, &wa) in wacc.iter().enumerate() {
+                store_first(gwp.add(i * h + o), wa, r);
+            }
+        }
+    }
+}
+
 /// The backward pass of K one-output heads on the last hidden layer (a, z `[n][h]`):
 /// gw[k][o] += Σ_s d[k][s]·a[s][o] (sample order), and delta[s][o] =
 /// (Σ_k d[k][s]·hw[k][o])·f'(z[s][o]), assigned, the sum starting from +0 as the unfused
@@ -514,6 +737,123 @@ mod tests {
                     assert_eq!(bits(&gw0), bits(&want_gw(&g0, &d0)), "head 0, {what}");
                     assert_eq!(bits(&gw1), bits(&want_gw(&g1, &d1)), "head 1, {what}");
                     assert_eq!(bits(&delta), bits(&want_delta), "delta, {what}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn forward_rows_equal_forward_row_row_for_row() {
+        if !cpu_has_fma() {
+            return;
+        }
+        fn check<const K: usize, const NI: usize, const R: usize>(h: usize, act: Relu) {
+            let w = values(NI * h, (h * 7 + NI) as u64);
+            let b = values(h, h as u64 + 3);
+            let x: Vec<f32> = values(R * NI, (R * 5 + NI) as u64)
+                .iter()
+                .map(|v| 3.0 * v)
+                .collect();
+            let heads: Vec<Vec<f32>> = (0..K).map(|k| values(h, 20 + k as u64)).collect();
+            let hw: [&[f32]; K] = std::array::from_fn(|k| &heads[k][..]);
+            let (mut z, mut a) = (vec![f32::NAN; R * h], vec![f32::NAN; R * h]);
+            // SAFETY: the CPU has AVX2 and FMA (checked by the caller).
+            let got = unsafe {
+                match act {
+                    Relu::Six => forward_rows::<K, NI, R, true>(&w, &b, &x, &mut z, &mut a, &hw),
+                    Relu::Plain => forward_rows::<K, NI, R, false>(&w, &b, &x, &mut z, &mut a, &hw),
+                }
+            };
+            for r in 0..R {
+                let (mut zr, mut ar) = (vec![0.0; h], vec![0.0; h]);
+                // SAFETY: as above.
+                let want = unsafe {
+                    forward_row::<K, NI>(&w, &b, &x[r * NI..(r + 1) * NI], &mut zr, &mut ar, &hw, act)
+                };
+                let what = format!("h {h}, inputs {NI}, row {r} of {R}");
+                assert_eq!(bits(&z[r * h..(r + 1) * h]), bits(&zr), "z, {what}");
+                assert_eq!(bits(&a[r * h..(r + 1) * h]), bits(&ar), "a, {what}");
+                assert_eq!(bits(&got[r]), bits(&want), "head dots, {what}");
+            }
+        }
+        for h in [1, 5, 8, 13, 16, 37, 100, 200] {
+            for act in [Relu::Six, Relu::Plain] {
+                check::<2, 3, 2>(h, act);
+                check::<1, 3, 4>(h, act);
+                check::<2, 1, 3>(h, act);
+                check::<1, 4, 2>(h, act);
+                check::<2, 2, 1>(h, act);
+            }
+        }
+    }
+
+    #[test]
+    fn backward_one_layer_equals_backward_heads_then_backward_params() {
+        if !cpu_has_fma() {
+            return;
+        }
+        fn check<const K: usize, const NI: usize>(h: usize, n: usize, act: Relu) {
+            let x = values(n * NI, (n + NI) as u64);
+            let z: Vec<f32> = values(n * h, h as u64 + 1)
+                .iter()
+                .map(|v| 4.0 * v)
+                .collect();
+            let a: Vec<f32> = z
+                .iter()
+                .map(|&v| if act == Relu::Six { relu6(v) } else { relu(v) })
+                .collect();
+            let heads: Vec<Vec<f32>> = (0..K).map(|k| values(h, 5 + k as u64)).collect();
+            let hw: [&[f32]; K] = std::array::from_fn(|k| &heads[k][..]);
+            let ds: Vec<Vec<f32>> = (0..K).map(|k| values(n, 8 + k as u64)).collect();
+            let d: [&[f32]; K] = std::array::from_fn(|k| &ds[k][..]);
+            let gh0: Vec<Vec<f32>> = (0..K).map(|k| values(h, 10 + k as u64)).collect();
+            let (gw0, gb0) = (values(NI * h, 14), values(h, 15));
+            // The new kernel.
+            let mut gh = gh0.clone();
+            let (mut gw, mut gb) = (gw0.clone(), gb0.clone());
+            {
+                let mut ghr: Vec<&mut [f32]> = gh.iter_mut().map(|v| &mut v[..]).collect();
+                let mut ghr: [&mut [f32]; K] = std::array::from_fn(|_| ghr.remove(0));
+                // SAFETY: the CPU has AVX2 and FMA (checked by the caller).
+                unsafe {
+                    match act {
+                        Relu::Six => backward_one_layer::<K, NI, true>(
+                            &mut ghr, &hw, &d, &x, &z, &a, &mut gw, &mut gb,
+                        ),
+                        Relu::Plain => backward_one_layer::<K, NI, false>(
+                            &mut ghr, &hw, &d, &x, &z, &a, &mut gw, &mut gb,
+                        ),
+                    }
+                };
+            }
+            // The two kernels it replaces.
+            let mut want_gh = gh0.clone();
+            let (mut want_gw, mut want_gb) = (gw0.clone(), gb0.clone());
+            let mut delta = vec![f32::NAN; n * h];
+            {
+                let mut ghr: Vec<&mut [f32]> = want_gh.iter_mut().map(|v| &mut v[..]).collect();
+                let mut ghr: [&mut [f32]; K] = std::array::from_fn(|_| ghr.remove(0));
+                // SAFETY: as above.
+                unsafe {
+                    backward_heads::<K>(&mut ghr, &hw, &d, &a, &z, &mut delta, act);
+                    backward_params(&mut want_gw, &mut want_gb, &x, &delta, NI, h);
+                }
+            }
+            let what = format!("h {h}, n {n}, inputs {NI}, heads {K}");
+            for k in 0..K {
+                assert_eq!(bits(&gh[k]), bits(&want_gh[k]), "head {k}, {what}");
+            }
+            assert_eq!(bits(&gb), bits(&want_gb), "bias, {what}");
+            assert_eq!(bits(&gw), bits(&want_gw), "weights, {what}");
+        }
+        for h in [2, 5, 8, 13, 16, 37, 100, 200] {
+            for n in [1, 3, 10, 80] {
+                for act in [Relu::Six, Relu::Plain] {
+                    check::<2, 3>(h, n, act);
+                    check::<1, 3>(h, n, act);
+                    check::<2, 1>(h, n, act);
+                    check::<1, 4>(h, n, act);
+                    check::<2, 2>(h, n, act);
                 }
             }
         }

@@ -126,11 +126,52 @@ impl GaussianActor {
         sigma: &mut [T],
     ) {
         self.mlp.forward_rows(params, obs, first, m, ws);
+        if m == 1 {
+            let a = self.action_dim;
+            self.mu_sigma_from_ws(ws, first, &mut mu[..a], &mut sigma[..a]);
+        } else {
+            self.mu_sigma_rows(ws, first, m, mu, sigma);
+        }
+    }
+
+    kernel_dispatch! {
+        /// [`GaussianActor::mu_sigma_from_ws`] of rows `first..first + m`, written to the first
+        /// `m·action_dim` values of `mu` and `sigma`. Built per kernel level, by chunks of
+        /// [`CHUNK`] values like [`GaussianActor::loss_terms`], so that at the `fma` level the
+        /// head functions of a worker's environments vectorise; each value is computed as
+        /// `mu_sigma_from_ws` computes it (the same function, so the same bits).
+        fn mu_sigma_rows / mu_sigma_rows_avx2 / mu_sigma_rows_fma / mu_sigma_rows_impl
+            <T: Scalar> (&self, ws: &Workspace<T>, first: usize, m: usize, mu: &mut [T],
+             sigma: &mut [T])
+    }
+
+    #[inline(always)]
+    fn mu_sigma_rows_impl<T: Scalar, const F: bool>(
+        &self,
+        ws: &Workspace<T>,
+        first: usize,
+        m: usize,
+        mu: &mut [T],
+        sigma: &mut [T],
+    ) {
         let a = self.action_dim;
-        // Index ranges, not zipped `chunks_exact_mut` (which divide for their length).
-        for i in 0..m {
-            let r = i * a..(i + 1) * a;
-            self.mu_sigma_from_ws(ws, first + i, &mut mu[r.clone()], &mut sigma[r]);
+        let n = m * a;
+        let bound: T = c(self.bound);
+        let zmu = &ws.out[0][first * a..first * a + n];
+        let zsig = &ws.out[1][first * a..first * a + n];
+        let (mu, sigma) = (&mut mu[..n], &mut sigma[..n]);
+        for j0 in (0..n).step_by(CHUNK) {
+            let len = CHUNK.min(n - j0);
+            let (mut zm, mut zs) = ([T::zero(); CHUNK], [T::zero(); CHUNK]);
+            zm[..len].copy_from_slice(&zmu[j0..j0 + len]);
+            zs[..len].copy_from_slice(&zsig[j0..j0 + len]);
+            let (mut hm, mut hs) = ([T::zero(); CHUNK], [T::zero(); CHUNK]);
+            for q in 0..CHUNK {
+                let h = GaussianHead::of(bound, zm[q], zs[q], F);
+                (hm[q], hs[q]) = (h.mu, h.sigma);
+            }
+            mu[j0..j0 + len].copy_from_slice(&hm[..len]);
+            sigma[j0..j0 + len].copy_from_slice(&hs[..len]);
         }
     }
 

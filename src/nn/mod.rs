@@ -930,14 +930,23 @@ impl Mlp {
         if fused > 0 {
             let l = nh - 1;
             let h = self.hidden[l];
-            let (g_heads, hw) = (&mut grads[self.layers[nh].weight_offset..], |k: usize| {
-                self.layers[nh + k].weight(params)
-            });
             for (k, d) in d_heads.iter().enumerate() {
                 assert_eq!(d.len(), n, "gradient of head {}", self.layers[nh + k].name);
             }
-            // Head k's weight and bias are `h + 1` values, the heads one after the other.
+            let hw = |k: usize| self.layers[nh + k].weight(params);
             let act = self.activation;
+            // One hidden layer (the pendulum's networks): the whole pass in one kernel.
+            if nh == 1 {
+                let (g_hidden, g_heads) = grads.split_at_mut(self.layers[nh].weight_offset);
+                if fused_backward_one_layer(
+                    self.input, h, fused, g_hidden, g_heads, hw, d_heads, input, &z[0], &a[0],
+                    act,
+                ) {
+                    return;
+                }
+            }
+            // Head k's weight and bias are `h + 1` values, the heads one after the other.
+            let g_heads = &mut grads[self.layers[nh].weight_offset..];
             if fused == 1 {
                 let (gw0, gb0) = g_heads[..h + 1].split_at_mut(h);
                 gb0[0] = gb0[0] + sum_in_order(d_heads[0]);
@@ -1411,7 +1420,51 @@ fn fused_rows<T: Scalar, const K: usize>(
         T::as_f32_mut(a),
     ) {
         let hw: [&[f32]; K] = std::array::from_fn(|k| T::as_f32(hw[k]).expect("f32"));
-        for row in 0..m {
+        // Several rows (a worker's environments, a batch): blocks of rows share each block of
+        // units' loads, and their head sums are independent chains (same numbers row for row).
+        let mut row = 0;
+        macro_rules! row_blocks {
+            ($ni:literal, $r:expr) => {
+                while row + $r <= m {
+                    let (xr, zr, ar) = (
+                        &x[row * $ni..(row + $r) * $ni],
+                        &mut z[row * h..(row + $r) * h],
+                        &mut a[row * h..(row + $r) * h],
+                    );
+                    // SAFETY: the fused kernels run at the `fma` level only (AVX2 + FMA).
+                    let dots = unsafe {
+                        match r {
+                            fused::Relu::Six => {
+                                fused::forward_rows::<K, $ni, $r, true>(w, b, xr, zr, ar, &hw)
+                            }
+                            fused::Relu::Plain => {
+                                fused::forward_rows::<K, $ni, $r, false>(w, b, xr, zr, ar, &hw)
+                            }
+                        }
+                    };
+                    for (j, d) in dots.into_iter().enumerate() {
+                        store(row + j, d.map(|v| T::from_f64(v as f64)));
+                    }
+                    row += $r;
+                }
+            };
+        }
+        if m > 1 {
+            // Rows per block: enough chains in flight, few enough registers (the critic's one
+            // head: 4 rows; the actor's two: 2).
+            match (in_dim, K) {
+                (3, 1) => row_blocks!(3, 4),
+                (3, _) => row_blocks!(3, 2),
+                (1, 1) => row_blocks!(1, 4),
+                (1, _) => row_blocks!(1, 2),
+                (2, 1) => row_blocks!(2, 4),
+                (2, _) => row_blocks!(2, 2),
+                (4, 1) => row_blocks!(4, 4),
+                (4, _) => row_blocks!(4, 2),
+                _ => {}
+            }
+        }
+        for row in row..m {
             let xr = &x[row * in_dim..(row + 1) * in_dim];
             let zr = &mut z[row * h..(row + 1) * h];
             let ar = &mut a[row * h..(row + 1) * h];
@@ -1567,6 +1620,77 @@ fn fused_backward_heads<T: Scalar, const K: usize>(
         fused_backward_block::<T, K, 1>(&mut gw, &hw, &d, a, z, delta, act, o, h);
         o += 1;
     }
+}
+
+/// The backward pass of a one-hidden-layer network (input `[n][in_dim]` → `h` units → `heads`
+/// one-output heads) as one intrinsics kernel ([`fused::backward_one_layer`]): the heads' and
+/// the hidden layer's gradients, added into `g_hidden` (the layer's weight then bias) and
+/// `g_heads` (each head's weight then bias), without storing the hidden delta. The same numbers
+/// as [`fused_backward_heads`] then `linear_backward_params`. Returns false, doing nothing,
+/// where it does not apply: not `f32`, tanh, one hidden unit, or more than 4 inputs.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn fused_backward_one_layer<'p, T: Scalar>(
+    in_dim: usize,
+    h: usize,
+    heads: usize,
+    g_hidden: &mut [T],
+    g_heads: &mut [T],
+    hw: impl Fn(usize) -> &'p [T],
+    d: &[&[T]],
+    x: &[T],
+    z: &[T],
+    a: &[T],
+    act: Activation,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(r), Some(gh), Some(gx), Some(x), Some(z), Some(a), true) = (
+        fused_relu(act),
+        T::as_f32_mut(g_hidden),
+        T::as_f32_mut(g_heads),
+        T::as_f32(x),
+        T::as_f32(z),
+        T::as_f32(a),
+        h > 1 && (1..=4).contains(&in_dim),
+    ) {
+        let (gw, gb) = gh[..(in_dim + 1) * h].split_at_mut(in_dim * h);
+        let hwf = |k: usize| T::as_f32(hw(k)).expect("f32");
+        let df = |k: usize| T::as_f32(d[k]).expect("f32");
+        macro_rules! run {
+            ($k:literal, $gwh:expr, $hw:expr, $d:expr) => {
+                // SAFETY: the fused kernels run at the `fma` level only (AVX2 + FMA).
+                unsafe {
+                    use fused::{backward_one_layer as one, Relu::Six};
+                    let (g, w, d) = ($gwh, $hw, $d);
+                    match (in_dim, r == Six) {
+                        (3, true) => one::<$k, 3, true>(g, w, d, x, z, a, gw, gb),
+                        (3, false) => one::<$k, 3, false>(g, w, d, x, z, a, gw, gb),
+                        (1, true) => one::<$k, 1, true>(g, w, d, x, z, a, gw, gb),
+                        (1, false) => one::<$k, 1, false>(g, w, d, x, z, a, gw, gb),
+                        (2, true) => one::<$k, 2, true>(g, w, d, x, z, a, gw, gb),
+                        (2, false) => one::<$k, 2, false>(g, w, d, x, z, a, gw, gb),
+                        (_, true) => one::<$k, 4, true>(g, w, d, x, z, a, gw, gb),
+                        (_, false) => one::<$k, 4, false>(g, w, d, x, z, a, gw, gb),
+                    }
+                }
+            };
+        }
+        // Head k's weight and bias are `h + 1` values, the heads one after the other.
+        if heads == 1 {
+            let (gw0, gb0) = gx[..h + 1].split_at_mut(h);
+            gb0[0] += sum_in_order(df(0));
+            run!(1, &mut [gw0], &[hwf(0)], &[df(0)]);
+        } else {
+            let (g0, g1) = gx[..2 * (h + 1)].split_at_mut(h + 1);
+            let (gw0, gb0) = g0.split_at_mut(h);
+            let (gw1, gb1) = g1.split_at_mut(h);
+            gb0[0] += sum_in_order(df(0));
+            gb1[0] += sum_in_order(df(1));
+            run!(2, &mut [gw0, gw1], &[hwf(0), hwf(1)], &[df(0), df(1)]);
+        }
+        return true;
+    }
+    false
 }
 
 /// Units of the fused backward pass per block: two AVX2 registers of `f32`.
