@@ -321,12 +321,12 @@ unsafe fn backward_block<const K: usize, const NI: usize, const SIX: bool, const
 }
 
 /// The whole backward pass of a network with one hidden layer (x `[n][NI]` → h units → K
-/// one-output heads), in one pass over the units by blocks of 8: the heads' weight gradients
+/// one-output heads), in one pass over the units by blocks of 8 or 16: the heads' weight gradients
 /// gwh[k][o] += Σ_s d[k][s]·a[s][o], the hidden delta (Σ_k d[k][s]·hw[k][o])·f′(z[s][o]) kept
 /// in registers (never stored), and from it the hidden layer's gradients gb[o] += Σ_s delta and
 /// gw[i][o] += Σ_s x[s][i]·delta. Every sum in sample order from the old value, the delta's from
 /// +0: term for term [`backward_heads`] then [`backward_params`], so the same bits, without the
-/// `[n][h]` delta's stores and loads, and with 2·(K + 1 + NI) independent chains per block of 16
+/// `[n][h]` delta's stores and loads, and with K + 1 + NI independent chains per vector of
 /// units instead of 2 or 4. `h` > 1 (a one-unit layer sums its bias gradient in another order).
 #[allow(clippy::too_many_arguments)]
 #[inline]
@@ -357,8 +357,11 @@ pub(super) fn backward_one_layer<const K: usize, const NI: usize, const SIX: boo
     // SAFETY (all pointer accesses below): o + 8 ≤ h, s < n, i < NI and k < K, within the
     // lengths asserted above.
     unsafe {
-        // Blocks of 16 units (two vectors: each broadcast of d and x serves both), then 8.
-        while o + 16 <= h {
+        // One head (the critic): blocks of 16 units (two vectors: each broadcast of d and x
+        // serves both), then 8. Two heads: 8 (at 16 the 2·(2 + 1 + 3) accumulators and the
+        // heads' weights do not fit in the 16 registers; callgrind: 55 instructions per 16
+        // units and sample, with spills, against 2 × 25).
+        while K == 1 && o + 16 <= h {
             backward_block::<K, NI, SIX, 2>(o, h, n, hw, &ghp, &dp, app, zp, xp, gwp, gbp);
             o += 16;
         }
