@@ -137,8 +137,11 @@ struct Learner {
     /// The batch's rows: filled while acting, reused by the update (same weights).
     actor_ws: Workspace<f32>,
     critic_ws: Workspace<f32>,
-    /// V(s') of the bootstrap, one row (kept apart so the batch workspace never resizes).
+    /// V(s') of the bootstraps, one row per environment (kept apart so the batch workspace
+    /// never resizes).
     bootstrap_ws: Workspace<f32>,
+    /// The observations s' of the environments whose returns are bootstrapped, `[j][obs_dim]`.
+    bootstrap_obs: Vec<f32>,
     /// Rows of the current batch.
     rows: usize,
     /// Rows of a full batch: t_max steps of each of the worker's environments.
@@ -174,6 +177,7 @@ impl Learner {
             },
             critic_ws: Workspace::new(&nets.critic.mlp),
             bootstrap_ws: Workspace::new(&nets.critic.mlp),
+            bootstrap_obs: Vec::with_capacity(k * nets.critic.mlp.input_dim()),
             rows: 0,
             full,
             actor_grads: vec![0.0; global.params.actor.len()],
@@ -318,12 +322,29 @@ impl Learner {
         let gamma = cfg.gamma as f32;
         self.returns.clear();
         self.returns.resize(n, 0.0);
+        // V(s') of every bootstrapped environment in one forward pass (row for row the numbers
+        // of one pass each).
+        self.bootstrap_obs.clear();
+        for i in (0..m).filter(|&i| batch.bootstrap[i]) {
+            self.bootstrap_obs
+                .extend_from_slice(&batch.next_obs[i * obs_dim..(i + 1) * obs_dim]);
+        }
+        let n_boot = self.bootstrap_obs.len() / obs_dim;
+        let boot_values = if n_boot > 0 {
+            self.nets.critic.values(
+                &self.local.critic,
+                &self.bootstrap_obs,
+                n_boot,
+                &mut self.bootstrap_ws,
+            )
+        } else {
+            &[]
+        };
+        let mut next_boot = 0;
         for i in 0..m {
             let mut ret = if batch.bootstrap[i] {
-                let next = &batch.next_obs[i * obs_dim..(i + 1) * obs_dim];
-                self.nets
-                    .critic
-                    .value(&self.local.critic, next, &mut self.bootstrap_ws)
+                next_boot += 1;
+                boot_values[next_boot - 1]
             } else {
                 0.0
             };

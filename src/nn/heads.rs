@@ -363,6 +363,19 @@ impl Critic {
         ws.out[0][0]
     }
 
+    /// V(s) of `n` observations (`[n][obs_dim]`), in one forward pass (row for row the numbers
+    /// of [`Critic::value`]).
+    pub fn values<'w, T: Scalar>(
+        &self,
+        params: &[T],
+        obs: &[T],
+        n: usize,
+        ws: &'w mut Workspace<T>,
+    ) -> &'w [T] {
+        self.mlp.forward(params, obs, n, ws);
+        &ws.out[0][..n]
+    }
+
     /// loss = mean over samples of (R − V(s))²; ACCUMULATES d loss/d params
     /// into `grads`; writes V(s_i) into `values_out` (length `n`). Returns the loss.
     #[allow(clippy::too_many_arguments)]

@@ -1454,7 +1454,7 @@ fn fused_rows<T: Scalar, const K: usize>(
             // head: 4 rows; the actor's two: 2).
             match (in_dim, K) {
                 (3, 1) => row_blocks!(3, 4),
-                (3, _) => row_blocks!(3, 2),
+                (3, _) => row_blocks!(3, 4),
                 (1, 1) => row_blocks!(1, 4),
                 (1, _) => row_blocks!(1, 2),
                 (2, 1) => row_blocks!(2, 4),
