@@ -284,27 +284,41 @@ unsafe fn backward_block<const K: usize, const NI: usize, const SIX: bool, const
     let mut gh: [[__m256; C]; K] = std::array::from_fn(|k| ld(ghp[k].add(o)));
     let mut bacc = ld(gbp.add(o));
     let mut wacc: [[__m256; C]; NI] = std::array::from_fn(|i| ld(gwp.add(i * h + o)));
-    for s in 0..n {
-        let av = ld(app.add(s * h + o));
-        let zv = ld(zp.add(s * h + o));
-        let mut l = [_mm256_setzero_ps(); C];
-        for k in 0..K {
-            let dv = _mm256_set1_ps(*dp[k].add(s));
-            for c in 0..C {
-                gh[k][c] = _mm256_fmadd_ps(dv, av[c], gh[k][c]);
-                l[c] = _mm256_fmadd_ps(dv, hv[k][c], l[c]);
+    // One sample's terms, added to every accumulator (the samples in order).
+    macro_rules! sample {
+        ($s:expr) => {{
+            let s = $s;
+            let av = ld(app.add(s * h + o));
+            let zv = ld(zp.add(s * h + o));
+            let mut l = [_mm256_setzero_ps(); C];
+            for k in 0..K {
+                let dv = _mm256_set1_ps(*dp[k].add(s));
+                for c in 0..C {
+                    gh[k][c] = _mm256_fmadd_ps(dv, av[c], gh[k][c]);
+                    l[c] = _mm256_fmadd_ps(dv, hv[k][c], l[c]);
+                }
             }
-        }
-        for c in 0..C {
-            l[c] = mask(l[c], zv[c], act);
-            bacc[c] = _mm256_add_ps(bacc[c], l[c]);
-        }
-        for (i, wa) in wacc.iter_mut().enumerate() {
-            let xv = _mm256_set1_ps(*xp.add(s * NI + i));
             for c in 0..C {
-                wa[c] = _mm256_fmadd_ps(xv, l[c], wa[c]);
+                l[c] = mask(l[c], zv[c], act);
+                bacc[c] = _mm256_add_ps(bacc[c], l[c]);
             }
-        }
+            for (i, wa) in wacc.iter_mut().enumerate() {
+                let xv = _mm256_set1_ps(*xp.add(s * NI + i));
+                for c in 0..C {
+                    wa[c] = _mm256_fmadd_ps(xv, l[c], wa[c]);
+                }
+            }
+        }};
+    }
+    // Two samples per trip (the loop's own instructions were a fifth of the body).
+    let mut s = 0;
+    while s + 2 <= n {
+        sample!(s);
+        sample!(s + 1);
+        s += 2;
+    }
+    if s < n {
+        sample!(s);
     }
     let st = |p: *mut f32, v: [__m256; C]| {
         for (c, v) in v.into_iter().enumerate() {
