@@ -279,7 +279,8 @@ unsafe fn backward_block<const K: usize, const NI: usize, const SIX: bool, const
     gbp: *mut f32,
 ) {
     let act = if SIX { Relu::Six } else { Relu::Plain };
-    let ld = |p: *const f32| -> [__m256; C] { std::array::from_fn(|c| _mm256_loadu_ps(p.add(8 * c))) };
+    let ld =
+        |p: *const f32| -> [__m256; C] { std::array::from_fn(|c| _mm256_loadu_ps(p.add(8 * c))) };
     let hv: [[__m256; C]; K] = std::array::from_fn(|k| ld(hw[k].as_ptr().add(o)));
     let mut gh: [[__m256; C]; K] = std::array::from_fn(|k| ld(ghp[k].add(o)));
     let mut bacc = ld(gbp.add(o));
@@ -785,7 +786,15 @@ mod tests {
                 let (mut zr, mut ar) = (vec![0.0; h], vec![0.0; h]);
                 // SAFETY: as above.
                 let want = unsafe {
-                    forward_row::<K, NI>(&w, &b, &x[r * NI..(r + 1) * NI], &mut zr, &mut ar, &hw, act)
+                    forward_row::<K, NI>(
+                        &w,
+                        &b,
+                        &x[r * NI..(r + 1) * NI],
+                        &mut zr,
+                        &mut ar,
+                        &hw,
+                        act,
+                    )
                 };
                 let what = format!("h {h}, inputs {NI}, row {r} of {R}");
                 assert_eq!(bits(&z[r * h..(r + 1) * h]), bits(&zr), "z, {what}");

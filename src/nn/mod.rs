@@ -939,8 +939,7 @@ impl Mlp {
             if nh == 1 {
                 let (g_hidden, g_heads) = grads.split_at_mut(self.layers[nh].weight_offset);
                 if fused_backward_one_layer(
-                    self.input, h, fused, g_hidden, g_heads, hw, d_heads, input, &z[0], &a[0],
-                    act,
+                    self.input, h, fused, g_hidden, g_heads, hw, d_heads, input, &z[0], &a[0], act,
                 ) {
                     return;
                 }
