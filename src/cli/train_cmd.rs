@@ -118,6 +118,21 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             };
             format!("{d}{from}{frozen}")
         };
+        // The robust methods layered on top, so a user sees what the default trains.
+        let mut extras = Vec::new();
+        if cfg.planned_adversary > 0.0 {
+            extras.push(format!(
+                ", planned adversary in {}% of episodes (D = {})",
+                100.0 * cfg.planned_adversary,
+                cfg.planned_difficulty
+            ));
+        }
+        for (name, range) in &cfg.randomize.0 {
+            if let [lo, hi] = range[..] {
+                extras.push(format!(", {name} drawn from [{lo}, {hi}]"));
+            }
+        }
+        let adversary = adversary + &extras.concat();
         let workers = match (cfg.workers, cfg.envs_per_worker) {
             (1, 1) => "worker".to_string(),
             (_, 1) => "workers".to_string(),
