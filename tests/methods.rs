@@ -158,10 +158,11 @@ fn action_robust_pr_and_nr_are_exact_and_use_alpha_not_d() {
 
 #[test]
 fn the_planned_adversary_is_exact_pushes_at_its_own_d_and_costs_return() {
-    // Every episode planned, re-planned every 10 episodes (the resume at 20 is a re-plan's
-    // boundary, so it is exact too).
+    // Every episode planned, re-planned every 15 episodes: the resume at 20 falls inside the
+    // block planned at 15, so it is exact only because the checkpoint keeps the weights that
+    // block's plan was made against.
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 10");
+    let cfg = small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 15");
     let dir = deterministic_and_resumable(&cfg, tmp.path());
     assert!(
         difficulties(&dir).iter().all(|&d| d == 0.2),
@@ -171,7 +172,7 @@ fn the_planned_adversary_is_exact_pushes_at_its_own_d_and_costs_return() {
     // domain randomisation: with every episode planned, `[randomize]` changes nothing.
     let nominal = tmp.path().join("planned-randomized");
     train(
-        &small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 10\n[randomize]\ndamping = [0.5, 1.0]\nm = [0.5, 2.0]"),
+        &small("algo = \"a3c\"\nplanned_adversary = 1.0\nplan_every = 15\n[randomize]\ndamping = [0.5, 1.0]\nm = [0.5, 2.0]"),
         &nominal,
     );
     assert!(
@@ -503,6 +504,23 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         "--print-config",
     ]);
     assert!(from_file.randomize.is_empty());
+    // A range the user gives and a fixed value of the same parameter: refused, naming both.
+    let ranged = tmp.path().join("ranged.toml");
+    std::fs::write(&ranged, "[randomize]\ndamping = [0.0, 0.3]\n").unwrap();
+    let ranged = ranged.to_str().unwrap();
+    let (code, _, stderr) = run(&[
+        "train",
+        "--config",
+        ranged,
+        "--damping",
+        "0.1",
+        "--print-config",
+    ]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(
+        stderr.contains("randomize") && stderr.contains("damping") && stderr.lines().count() == 1,
+        "{stderr}"
+    );
     let (code, _, stderr) = run(&[
         "train",
         "--env",

@@ -80,6 +80,7 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
         moving_average: None,
         difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
         wall_seconds: 0.0,
+        plan: None,
     }
 }
 
@@ -473,6 +474,9 @@ impl Shared<'_> {
             moving_average,
             difficulty: is_adaptive(self.cfg).then_some(difficulty),
             wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
+            plan: lock(&self.plans)?
+                .as_ref()
+                .map(|c| (c.index, c.against.clone())),
         })
     }
 
@@ -1169,6 +1173,7 @@ fn train_with(
     cfg.validate()?;
     let spec = training_spec(cfg, &registry::spec(&cfg.env, &cfg.physics)?);
     let (protagonist, adversaries) = split_agents(cfg, &spec, state.agents)?;
+    let plans = super::methods::restored_plans(cfg, &protagonist.nets, state.plan.as_ref())?;
     let shared = Shared {
         cfg,
         global: Global {
@@ -1197,7 +1202,7 @@ fn train_with(
         events,
         started: Instant::now(),
         wall_before: state.wall_seconds,
-        plans: PlanCache::default(),
+        plans,
     };
     let results: Vec<Result<()>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..cfg.workers)

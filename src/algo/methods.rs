@@ -34,7 +34,7 @@
 //! planned adversary's coin (when p > 0), then one coin per step under PR. Streams 0–2 (reset, protagonist, adversary) are untouched, so with
 //! every option at its default a run is the same as before these options existed.
 
-use super::agents::AgentNets;
+use super::agents::{AgentNets, AgentParams};
 use super::global::SharedAgent;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
@@ -243,9 +243,45 @@ mod tests {
     }
 }
 
-/// The workers' latest plan of the planned adversary: its index (`episode / plan_every`) and
-/// values. One worker plans, under this lock, and the others play the same plan.
-pub(super) type PlanCache = Mutex<Option<(usize, PlanValues)>>;
+/// The workers' latest plan of the planned adversary: its index (`episode / plan_every`), its
+/// values, and the protagonist's weights it was planned against (what a checkpoint keeps).
+/// One worker plans, under this lock, and the others play the same plan.
+pub(super) type PlanCache = Mutex<Option<CachedPlan>>;
+
+/// One entry of the [`PlanCache`].
+pub(super) struct CachedPlan {
+    pub index: usize,
+    pub values: PlanValues,
+    pub against: AgentParams,
+}
+
+/// The plan cache of a run that starts from `state`: empty, or on a resume the plan the
+/// checkpoint names, planned again from the weights it was planned against (the same values:
+/// planning is deterministic), so the rest of its block plays the same pushes.
+pub(super) fn restored_plans(
+    cfg: &TrainConfig,
+    nets: &AgentNets,
+    plan: Option<&(usize, AgentParams)>,
+) -> Result<PlanCache> {
+    let cached = match plan {
+        Some((index, against)) if cfg.planned_adversary > 0.0 => {
+            let agent = StoredAgent {
+                nets: nets.clone(),
+                params: against.clone(),
+                obs_history: cfg.obs_history,
+            };
+            let (env, physics, d) = (&cfg.env, &cfg.physics, cfg.planned_difficulty);
+            let plan = Oracle::plan_against(env, physics, d, agent)?;
+            Some(CachedPlan {
+                index: *index,
+                values: plan.values(),
+                against: against.clone(),
+            })
+        }
+        _ => None,
+    };
+    Ok(Mutex::new(cached))
+}
 
 /// A worker's planned adversary (`planned_adversary > 0`): its player of the latest plan
 /// against the protagonist.
@@ -304,18 +340,23 @@ impl PlannedAdversary {
         };
         let (env, physics, d) = (&cfg.env, &cfg.physics, cfg.planned_difficulty);
         self.plan = Some(match cache.as_ref() {
-            Some((at, values)) if *at >= index => (
-                *at,
-                Oracle::with_values(env, physics, d, Arc::clone(values))?,
+            Some(c) if c.index >= index => (
+                c.index,
+                Oracle::with_values(env, physics, d, Arc::clone(&c.values))?,
             ),
             _ => {
+                let against = protagonist.params()?;
                 let agent = StoredAgent {
                     nets: nets.clone(),
-                    params: protagonist.params()?,
+                    params: against.clone(),
                     obs_history: cfg.obs_history,
                 };
                 let plan = Oracle::plan_against(env, physics, d, agent)?;
-                *cache = Some((index, plan.values()));
+                *cache = Some(CachedPlan {
+                    index,
+                    values: plan.values(),
+                    against,
+                });
                 (index, plan)
             }
         });

@@ -44,6 +44,11 @@ pub struct TrainState {
     pub difficulty: Option<f64>,
     /// Wall seconds spent training, over all sessions of the run.
     pub wall_seconds: f64,
+    /// The planned adversary's current plan, as the block of episodes it was made for and the
+    /// protagonist's weights it was planned against (`None`: no plan yet, or no planned
+    /// adversary). A plan is a pure function of those weights, so a resume re-plans from them
+    /// and plays the same pushes as the run that never stopped.
+    pub plan: Option<(usize, AgentParams)>,
 }
 
 impl TrainState {

@@ -247,7 +247,8 @@ fn run_study(cmd: ReproduceCmd, stop: &AtomicBool) -> Result<ExitCode> {
 #[derive(Args)]
 pub struct BenchCmd {
     /// a3c, ar-a3c (both agents learning, constant D) or robust (the default preset of `ara3c
-    /// train`: AR-A3C with adaptive difficulty) [default: all three].
+    /// train`: AR-A3C with adaptive difficulty, the planned adversary and the damping
+    /// randomised, at the bench's episode count) [default: all three].
     #[arg(long, value_name = "CASE")]
     algo: Option<BenchCase>,
     /// Worker threads of each run.
@@ -256,7 +257,8 @@ pub struct BenchCmd {
     /// Environments each worker steps at once (the config's envs_per_worker).
     #[arg(long, default_value_t = 1, value_parser = at_least_one)]
     envs_per_worker: usize,
-    /// Episodes per run: the default config's 10 000, which reach −200 reliably.
+    /// Episodes per run: the default config's 10 000, which reach −200 reliably (the robust
+    /// preset trains 20 000; the bench keeps one count for every case).
     #[arg(long, default_value_t = 10_000, value_parser = at_least_one)]
     episodes: usize,
     /// Repetitions; the best and the median are printed.

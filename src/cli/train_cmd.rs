@@ -18,7 +18,7 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty and the planned adversary, the robustness study's winner) or paper (the paper's settings, as `reproduce` uses them); --config and flags override it.
+    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the planned adversary in a quarter of the episodes, the damping drawn from [0, 0.15] in the others, 20 000 episodes: the robustness study's winner; `--print-config` shows it all), paper (the paper's settings, as `reproduce` uses them) or rig-finetune (the original code's rig fine-tuning); --config and flags override it.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes, --tensorboard and --max-env-failures may change) [default: none: a new run].
@@ -100,7 +100,11 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     let quiet = cmd.quiet || cmd.log_json;
     if !quiet {
         let adversary = if !cfg.has_adversary() {
-            "no adversary".to_string()
+            if cfg.planned_adversary > 0.0 {
+                "no learned adversary".to_string()
+            } else {
+                "no adversary".to_string()
+            }
         } else {
             let d = match cfg.curriculum {
                 ara3c::run::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),

@@ -151,8 +151,8 @@ pub fn grid_charts(path: &std::path::Path, charts: &[Chart], columns: usize) -> 
     let ranges = charts.iter().map(validate).collect::<Result<Vec<_>>>()?;
     ensure_font()?;
     let columns = columns.clamp(1, charts.len());
-    // Many series with the same labels in every panel: one legend in a cell of its own, since
-    // a dozen entries inside each panel cover a third of its data.
+    // Several series with the same labels in every panel: one legend in a cell of its own, since
+    // a legend inside each panel covers some of its data (a dozen entries, a third of it).
     let labels = |c: &Chart| c.series.iter().map(|s| s.label.clone()).collect::<Vec<_>>();
     let shared = columns > 1
         && charts[0].series.len() > SHARED_LEGEND_FROM
@@ -172,8 +172,9 @@ pub fn grid_charts(path: &std::path::Path, charts: &[Chart], columns: usize) -> 
     root.present().map_err(|e| plot_err(path, e))
 }
 
-/// From how many series a [`grid_charts`] figure draws one shared legend.
-const SHARED_LEGEND_FROM: usize = 4;
+/// From how many series a [`grid_charts`] figure draws one shared legend: any legend inside
+/// the panels covers some panel's data (the card's joint panel, for one).
+const SHARED_LEGEND_FROM: usize = 1;
 
 /// A legend alone in `area`: one line of each series' colour and its label, in series order.
 fn draw_legend<DB: DrawingBackend>(
@@ -541,10 +542,10 @@ mod tests {
             let be = |i: usize| u32::from_be_bytes(b[i..i + 4].try_into().unwrap());
             (be(16), be(20))
         };
-        // Few series: a legend in each panel, two full rows. Many: a third row holds the one
-        // legend.
-        assert_eq!(size(3), (3 * GRID_PANEL.0, 2 * GRID_PANEL.1));
-        assert_eq!(size(8), (3 * GRID_PANEL.0, 3 * GRID_PANEL.1));
+        // One series: no legend, two full rows. More: a third row holds the one legend.
+        assert_eq!(size(1), (3 * GRID_PANEL.0, 2 * GRID_PANEL.1));
+        assert_eq!(size(2), (3 * GRID_PANEL.0, 3 * GRID_PANEL.1));
+        assert_eq!(size(14), (3 * GRID_PANEL.0, 3 * GRID_PANEL.1));
     }
 
     #[test]

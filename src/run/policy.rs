@@ -573,6 +573,12 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
     })
 }
 
+/// The planned adversary's current plan in a checkpoint: the block of episodes it is for
+/// (metadata) and the protagonist's weights it was planned against (two tensors).
+const PLAN_BLOCK: &str = "plan_block";
+const PLAN_ACTOR: &str = "planned_adversary.against.actor";
+const PLAN_CRITIC: &str = "planned_adversary.against.critic";
+
 fn param_name(agent: &str, net: &str) -> String {
     format!("{agent}.{net}.params")
 }
@@ -594,6 +600,10 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
                 push(opt_name(agent.name, net, name), values);
             }
         }
+    }
+    if let Some((_, against)) = &state.plan {
+        push(PLAN_ACTOR.to_string(), &against.actor);
+        push(PLAN_CRITIC.to_string(), &against.critic);
     }
     let metadata = HashMap::from([
         ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
@@ -625,6 +635,9 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
         ),
     ]);
     let mut metadata = metadata;
+    if let Some((block, _)) = &state.plan {
+        metadata.insert(PLAN_BLOCK.to_string(), block.to_string());
+    }
     if let Some(d) = state.difficulty {
         // The adaptive curriculum's current D: part of the run's state.
         metadata.insert("difficulty".to_string(), format!("{d:?}"));
@@ -717,6 +730,19 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
             }
             expected += 1;
         }
+    }
+    if meta.contains_key(PLAN_BLOCK) {
+        let block = field(PLAN_BLOCK)?
+            .parse()
+            .map_err(|_| anyhow!("metadata `{PLAN_BLOCK}` is not a count"))?;
+        let p = &state.agents[0].global;
+        let (actor_len, critic_len) = (p.params.actor.len(), p.params.critic.len());
+        let against = AgentParams {
+            actor: read(PLAN_ACTOR, actor_len)?,
+            critic: read(PLAN_CRITIC, critic_len)?,
+        };
+        state.plan = Some((block, against));
+        expected += 2;
     }
     if st.len() != expected {
         bail!(

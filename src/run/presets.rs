@@ -164,6 +164,17 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
     // Likewise a preset's domain randomisation: a parameter the user sets in `[physics]` is
     // theirs, not drawn; an environment without the parameters trains without it. A
     // `[randomize]` the user gives is merged over the preset's and validated as it is.
+    if source.resume.is_none() && user_set_randomize {
+        if let Some(name) = user_physics
+            .iter()
+            .find(|name| cfg.randomize.0.contains_key(*name))
+        {
+            anyhow::bail!(
+                "invalid config field `randomize`: `{name}` is both set in [physics] and drawn \
+                 from [randomize] each episode; give one of the two"
+            );
+        }
+    }
     if preset_name.is_some() && source.resume.is_none() && !user_set_randomize {
         cfg.randomize
             .0
