@@ -45,7 +45,7 @@ use crate::run::config::{ActionRobust, TrainConfig, Truncation};
 use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::collections::BTreeSet;
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::Sender;
 use std::sync::Mutex;
@@ -87,9 +87,14 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
 /// Shared bookkeeping, touched once per episode.
 struct Ledger {
     next_to_assign: usize,
-    finished_above_watermark: BTreeSet<usize>,
+    /// The episodes finished above the watermark, with their steps.
+    finished_above_watermark: BTreeMap<usize, u64>,
     watermark: usize,
+    /// Steps of every finished episode (what the records report).
     global_steps: u64,
+    /// The part of `global_steps` above the watermark: a snapshot at the watermark leaves it
+    /// out, since a resume from there plays those episodes again.
+    steps_above_watermark: u64,
     moving_average: Option<f64>,
     /// The adaptive curriculum's D for the next episode claimed (unused otherwise).
     difficulty: f64,
@@ -570,13 +575,16 @@ impl Shared<'_> {
             // The usual case (always so with one worker): no set node to allocate and free.
             l.watermark += 1;
         } else {
-            l.finished_above_watermark.insert(record.episode);
+            l.finished_above_watermark
+                .insert(record.episode, record.steps as u64);
+            l.steps_above_watermark += record.steps as u64;
         }
         loop {
             let w = l.watermark;
-            if !l.finished_above_watermark.remove(&w) {
+            let Some(steps) = l.finished_above_watermark.remove(&w) else {
                 break;
-            }
+            };
+            l.steps_above_watermark -= steps;
             l.watermark += 1;
         }
         l.since_checkpoint += 1;
@@ -599,13 +607,14 @@ impl Shared<'_> {
             // The watermark may pass several multiples at once with many workers: one
             // evaluation, labelled with the watermark it was taken at.
             l.next_eval = next_eval_after(self.cfg, l.watermark);
-            let snap = self.policy_snapshot(l.watermark, l.global_steps)?;
+            let snap =
+                self.policy_snapshot(l.watermark, l.global_steps - l.steps_above_watermark)?;
             let _ = self.events.send(Event::Eval(Box::new(snap)));
         }
         if checkpoint_due {
             l.since_checkpoint = 0;
-            let snap =
-                self.snapshot(l.watermark, l.global_steps, l.moving_average, l.difficulty)?;
+            let steps = l.global_steps - l.steps_above_watermark;
+            let snap = self.snapshot(l.watermark, steps, l.moving_average, l.difficulty)?;
             let _ = self.events.send(Event::Checkpoint(Box::new(snap)));
         }
         Ok(())
@@ -1187,7 +1196,8 @@ fn train_with(
         },
         ledger: Mutex::new(Ledger {
             next_to_assign: state.next_episode,
-            finished_above_watermark: BTreeSet::new(),
+            finished_above_watermark: BTreeMap::new(),
+            steps_above_watermark: 0,
             watermark: state.next_episode,
             global_steps: state.global_steps,
             moving_average: state.moving_average,
@@ -1241,7 +1251,8 @@ fn train_with(
         }
     }
     let l = lock(&shared.ledger)?;
-    let (watermark, steps, ma, d) = (l.watermark, l.global_steps, l.moving_average, l.difficulty);
+    let steps = l.global_steps - l.steps_above_watermark;
+    let (watermark, ma, d) = (l.watermark, l.moving_average, l.difficulty);
     drop(l);
     let state = shared.snapshot(watermark, steps, ma, d)?;
     match gave_up {
