@@ -981,6 +981,24 @@ fn meaningless_zero_counts_are_refused_before_any_work() {
     ] {
         assert_clear_error(&ara3c(args), flag);
     }
+    // A `--compare` that is no ara3c build is refused before this build's first run.
+    for other in ["/nonexistent/ara3c", "/bin/true"] {
+        let o = ara3c(&[
+            "bench",
+            "--episodes",
+            "1",
+            "--repeat",
+            "1",
+            "--compare",
+            other,
+        ]);
+        assert_clear_error(&o, "--compare");
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            !stdout.contains("run 1"),
+            "measured before the error: {stdout}"
+        );
+    }
     let rep = tmp.path().join("rep");
     let rep = rep.to_str().unwrap();
     for flag in ["--episodes", "--seeds"] {

@@ -312,6 +312,23 @@ fn bench_other(bin: &Path, case: BenchCase, cmd: &BenchCmd) -> Result<(BenchRun,
         .ok_or_else(|| anyhow!("{} bench printed no `run 1: …` line", bin.display()))
 }
 
+/// That `bin` is an ara3c build (`bin --version` says so), checked before anything is measured:
+/// otherwise the first of this build's runs would be spent before the error.
+fn check_other_build(bin: &std::path::Path) -> Result<()> {
+    let out = std::process::Command::new(bin)
+        .arg("--version")
+        .output()
+        .map_err(|e| anyhow!("--compare {}: cannot run it ({e})", bin.display()))?;
+    if !out.status.success() || !String::from_utf8_lossy(&out.stdout).starts_with("ara3c") {
+        anyhow::bail!(
+            "--compare {}: not an ara3c build (`{} --version` does not print `ara3c …`)",
+            bin.display(),
+            bin.display()
+        );
+    }
+    Ok(())
+}
+
 /// Training throughput and time-to-solve, best and median of `--repeat` runs, for A3C, AR-A3C
 /// and the robust default ([`ara3c::experiments::bench`]); with `--compare`, the same for
 /// another build, alternating runs so that both see the same machine load.
@@ -322,6 +339,9 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
         None => BenchCase::ALL.to_vec(),
     };
     let repeat = cmd.repeat;
+    if let Some(bin) = &cmd.compare {
+        check_other_build(bin)?;
+    }
     let settings = cmd.settings();
     let cfg0 = bench_config(cases[0], &settings)?;
     println!(
