@@ -255,6 +255,16 @@ pub(super) struct CachedPlan {
     pub against: AgentParams,
 }
 
+/// The planned attacker of `cfg` against the protagonist with weights `against`.
+fn plan_against(cfg: &TrainConfig, nets: &AgentNets, against: &AgentParams) -> Result<Oracle> {
+    let agent = StoredAgent {
+        nets: nets.clone(),
+        params: against.clone(),
+        obs_history: cfg.obs_history,
+    };
+    Oracle::plan_against(&cfg.env, &cfg.physics, cfg.planned_difficulty, agent)
+}
+
 /// The plan cache of a run that starts from `state`: empty, or on a resume the plan the
 /// checkpoint names, planned again from the weights it was planned against (the same values:
 /// planning is deterministic), so the rest of its block plays the same pushes.
@@ -265,13 +275,7 @@ pub(super) fn restored_plans(
 ) -> Result<PlanCache> {
     let cached = match plan {
         Some((index, against)) if cfg.planned_adversary > 0.0 => {
-            let agent = StoredAgent {
-                nets: nets.clone(),
-                params: against.clone(),
-                obs_history: cfg.obs_history,
-            };
-            let (env, physics, d) = (&cfg.env, &cfg.physics, cfg.planned_difficulty);
-            let plan = Oracle::plan_against(env, physics, d, agent)?;
+            let plan = plan_against(cfg, nets, against)?;
             Some(CachedPlan {
                 index: *index,
                 values: plan.values(),
@@ -346,12 +350,7 @@ impl PlannedAdversary {
             ),
             _ => {
                 let against = protagonist.params()?;
-                let agent = StoredAgent {
-                    nets: nets.clone(),
-                    params: against.clone(),
-                    obs_history: cfg.obs_history,
-                };
-                let plan = Oracle::plan_against(env, physics, d, agent)?;
+                let plan = plan_against(cfg, nets, &against)?;
                 *cache = Some(CachedPlan {
                     index,
                     values: plan.values(),
