@@ -85,7 +85,7 @@ pub fn bench_config(case: BenchCase, s: &BenchSettings) -> Result<TrainConfig> {
     };
     // As `ara3c train` does with the preset: its planned adversary is left out where it
     // cannot play (several environments per worker).
-    if case == BenchCase::Robust && presets::planned_adversary_unavailable(&cfg).is_some() {
+    if case == BenchCase::Robust && cfg.planned_adversary_unavailable().is_some() {
         cfg.planned_adversary = 0.0;
     }
     cfg.validate()?;

@@ -533,6 +533,30 @@ impl TrainConfig {
         toml::to_string(self).expect("a TrainConfig always serialises")
     }
 
+    /// Why the planned adversary cannot play in this config, if it cannot: an environment the
+    /// oracle cannot plan, several environments per worker, or action-robust training. What
+    /// [`TrainConfig::validate`] refuses, and where a preset leaves its planned adversary out.
+    pub fn planned_adversary_unavailable(&self) -> Option<String> {
+        if !crate::experiments::oracle::Oracle::can_plan(&self.env, &self.physics) {
+            Some(format!(
+                "the planned adversary plans local pendulums (pendulum-v1, pendulum-v0), not {}",
+                self.env
+            ))
+        } else if self.envs_per_worker != 1 {
+            Some(format!(
+                "needs envs_per_worker = 1, got {}",
+                self.envs_per_worker
+            ))
+        } else if self.action_robust != ActionRobust::None {
+            Some(format!(
+                "pushes through the adversary's torque, which action_robust = {} replaces: use one or the other",
+                self.action_robust
+            ))
+        } else {
+            None
+        }
+    }
+
     /// Checks every field; the error names the first invalid one and says what is allowed.
     pub fn validate(&self) -> Result<()> {
         self.check_seed()?;
@@ -717,29 +741,8 @@ impl TrainConfig {
             ));
         }
         if self.planned_adversary > 0.0 {
-            if !crate::experiments::oracle::Oracle::can_plan(&self.env, &self.physics) {
-                return Err(field_error(
-                    "planned_adversary",
-                    format!(
-                        "the planned adversary plans local pendulums (pendulum-v1, pendulum-v0), not {}",
-                        self.env
-                    ),
-                ));
-            }
-            if self.envs_per_worker != 1 {
-                return Err(field_error(
-                    "planned_adversary",
-                    format!("needs envs_per_worker = 1, got {}", self.envs_per_worker),
-                ));
-            }
-            if self.action_robust != ActionRobust::None {
-                return Err(field_error(
-                    "planned_adversary",
-                    format!(
-                        "pushes through the adversary's torque, which action_robust = {} replaces: use one or the other",
-                        self.action_robust
-                    ),
-                ));
+            if let Some(why) = self.planned_adversary_unavailable() {
+                return Err(field_error("planned_adversary", why));
             }
             if !(self.planned_difficulty.is_finite() && self.planned_difficulty > 0.0) {
                 return Err(field_error(

@@ -157,7 +157,7 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         && source.resume.is_none()
         && !user_set_planned
         && cfg.planned_adversary > 0.0
-        && planned_adversary_unavailable(&cfg).is_some()
+        && cfg.planned_adversary_unavailable().is_some()
     {
         cfg.planned_adversary = 0.0;
     }
@@ -184,28 +184,6 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         }
     }
     Ok(cfg)
-}
-
-/// Why the planned adversary cannot play in `cfg`, if it cannot.
-pub fn planned_adversary_unavailable(cfg: &TrainConfig) -> Option<String> {
-    if !crate::experiments::oracle::Oracle::can_plan(&cfg.env, &cfg.physics) {
-        Some(format!(
-            "it plans local pendulums (pendulum-v1, pendulum-v0), not {}",
-            cfg.env
-        ))
-    } else if cfg.envs_per_worker != 1 {
-        Some(format!(
-            "it needs envs_per_worker = 1, not {}",
-            cfg.envs_per_worker
-        ))
-    } else if cfg.action_robust != crate::run::config::ActionRobust::None {
-        Some(format!(
-            "action_robust = {} replaces the adversary's torque it pushes through",
-            cfg.action_robust
-        ))
-    } else {
-        None
-    }
 }
 
 /// Whether the TOML file at `path` sets `key` at its top level (unreadable: no; reading it
