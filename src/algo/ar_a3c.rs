@@ -107,6 +107,13 @@ struct Ledger {
     last_sent: Instant,
 }
 
+impl Ledger {
+    /// Steps of the episodes below the watermark: what a snapshot taken there counts.
+    fn steps_below_watermark(&self) -> u64 {
+        self.global_steps - self.steps_above_watermark
+    }
+}
+
 /// Episode records are sent in bursts, at most this long after they were booked: each send
 /// to a sleeping receiver is a futex wake (a system call, and a context switch on the run
 /// loop's side), and one per episode was ~7 % of a one-worker run's profile. A burst wakes
@@ -479,10 +486,24 @@ impl Shared<'_> {
             moving_average,
             difficulty: is_adaptive(self.cfg).then_some(difficulty),
             wall_seconds: self.wall_before + self.started.elapsed().as_secs_f64(),
-            plan: lock(&self.plans)?
-                .as_ref()
-                .map(|c| (c.index, c.against.clone())),
+            plan: self.plan_source()?,
         })
+    }
+
+    /// The current plan's block and the weights it was planned against, for a checkpoint. The
+    /// snapshot is taken under the ledger's lock, so it must not wait for a worker that is
+    /// planning (tens of ms, with every other worker then stuck at the ledger): a plan being
+    /// made is left out, and a resume plans its block anew. That happens only with several
+    /// workers, whose resumes are not exact anyway; one worker takes its own snapshots
+    /// between episodes, never while it plans.
+    fn plan_source(&self) -> Result<Option<(usize, AgentParams)>> {
+        match self.plans.try_lock() {
+            Ok(cache) => Ok(cache.as_ref().map(|c| (c.index, c.against.clone()))),
+            Err(std::sync::TryLockError::WouldBlock) => Ok(None),
+            Err(std::sync::TryLockError::Poisoned(_)) => {
+                bail!("another worker failed while planning")
+            }
+        }
     }
 
     /// The agents' current weights, for an evaluation.
@@ -607,13 +628,12 @@ impl Shared<'_> {
             // The watermark may pass several multiples at once with many workers: one
             // evaluation, labelled with the watermark it was taken at.
             l.next_eval = next_eval_after(self.cfg, l.watermark);
-            let snap =
-                self.policy_snapshot(l.watermark, l.global_steps - l.steps_above_watermark)?;
+            let snap = self.policy_snapshot(l.watermark, l.steps_below_watermark())?;
             let _ = self.events.send(Event::Eval(Box::new(snap)));
         }
         if checkpoint_due {
             l.since_checkpoint = 0;
-            let steps = l.global_steps - l.steps_above_watermark;
+            let steps = l.steps_below_watermark();
             let snap = self.snapshot(l.watermark, steps, l.moving_average, l.difficulty)?;
             let _ = self.events.send(Event::Checkpoint(Box::new(snap)));
         }
@@ -901,7 +921,10 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                     let rng = (!cfg.freeze_protagonist).then_some(&mut slots[i].p_rng);
                     protagonist.sample(j, rng, &mut a_p[j * p_dim..(j + 1) * p_dim]);
                 }
-                if let Some(adv) = adversary.as_mut() {
+                // In planned episodes the pushes are the plan's: the learned adversary's actions
+                // would be thrown away, and it does not learn from them (its batch is skipped).
+                let planned_only = active.iter().all(|&i| slots[i].planned);
+                if let (Some(adv), false) = (adversary.as_mut(), planned_only) {
                     adv.forward(&act_obs, m);
                     for (j, &i) in active.iter().enumerate() {
                         let out = &mut a_a[j * adv_dim..(j + 1) * adv_dim];
@@ -1251,8 +1274,12 @@ fn train_with(
         }
     }
     let l = lock(&shared.ledger)?;
-    let steps = l.global_steps - l.steps_above_watermark;
-    let (watermark, ma, d) = (l.watermark, l.moving_average, l.difficulty);
+    let (watermark, steps, ma, d) = (
+        l.watermark,
+        l.steps_below_watermark(),
+        l.moving_average,
+        l.difficulty,
+    );
     drop(l);
     let state = shared.snapshot(watermark, steps, ma, d)?;
     match gave_up {
