@@ -129,13 +129,10 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         (None, None, Some(p)) => p,
         (None, None, None) => TrainConfig::default(),
     };
-    let user_sets = |key: &str| {
-        overrides.contains_key(key)
-            || source
-                .config
-                .map(|path| file_sets(path, key))
-                .unwrap_or(false)
-    };
+    // The file's own table, read once (unreadable: empty; reading it for the config above
+    // reported the error).
+    let file = source.config.and_then(file_toml).unwrap_or_default();
+    let user_sets = |key: &str| overrides.contains_key(key) || file.contains_key(key);
     let user_set_planned = user_sets("planned_adversary");
     let user_set_randomize = user_sets("randomize");
     // The physics parameters the user gives (flags or the file's `[physics]`).
@@ -144,7 +141,7 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         .and_then(|v| v.as_table())
         .map(|t| t.keys().cloned().collect())
         .unwrap_or_default();
-    if let Some(t) = source.config.and_then(|path| file_table(path, "physics")) {
+    if let Some(t) = file.get("physics").and_then(|v| v.as_table()) {
         user_physics.extend(t.keys().cloned());
     }
     // The fields given replace the base's values; serde checks them as it checks a file.
@@ -186,25 +183,11 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
     Ok(cfg)
 }
 
-/// Whether the TOML file at `path` sets `key` at its top level (unreadable: no; reading it
-/// for the config reports the error).
-fn file_sets(path: &Path, key: &str) -> bool {
+/// The TOML file at `path` as a table (unreadable or invalid: none).
+fn file_toml(path: &Path) -> Option<toml::Table> {
     std::fs::read_to_string(path)
         .ok()
         .and_then(|t| t.parse::<toml::Table>().ok())
-        .is_some_and(|t| t.contains_key(key))
-}
-
-/// The table `key` of the TOML file at `path`, if it has one (unreadable: none).
-fn file_table(path: &Path, key: &str) -> Option<toml::Table> {
-    std::fs::read_to_string(path)
-        .ok()
-        .and_then(|t| t.parse::<toml::Table>().ok())
-        .and_then(|mut t| t.remove(key))
-        .and_then(|v| match v {
-            toml::Value::Table(t) => Some(t),
-            _ => None,
-        })
 }
 
 #[cfg(test)]
