@@ -363,7 +363,7 @@ fn presets_paper_is_what_reproduce_trains_and_robust_is_what_the_study_measured(
         ),
         (Algo::ArA3c, Curriculum::Adaptive, 0.0, 0.8, 0.25)
     );
-    // The default is exactly what the robustness study measured as `adaptive+planned`.
+    // The default is exactly what the robustness study measured as `adaptive+planned+dr`.
     use ara3c::experiments::reproduce::study::{method_config, StudySettings, METHODS};
     let study = StudySettings::full(std::env::temp_dir(), 8);
     let method = METHODS
@@ -467,8 +467,10 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         assert_eq!(cfg.planned_adversary, 0.0, "{args:?}");
         assert_eq!(cfg.curriculum, Curriculum::Adaptive, "{args:?}");
     }
-    // Likewise its damping randomisation: the pendulum has it, the point mass has no damping
-    // to draw, and a damping the user sets is theirs, not drawn (the rest of the preset stays).
+    // Likewise its domain randomisation: the pendulum has every drawn parameter, the point
+    // mass none, and a parameter the user sets is theirs, not drawn (the rest stays).
+    let drawn = |cfg: &TrainConfig| cfg.randomize.0.keys().cloned().collect::<Vec<_>>();
+    assert_eq!(drawn(&default), ["damping", "g", "max_speed"], "{stdout}");
     assert_eq!(
         default.randomize.0.get("damping"),
         Some(&vec![0.0, 0.15]),
@@ -479,13 +481,15 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         assert_eq!(code, Some(0), "{args:?}: {stderr}");
         TrainConfig::from_toml_str(&stdout).unwrap()
     };
-    assert!(
-        config_of(&["train", "--env", "point-mass", "--print-config"])
-            .randomize
-            .is_empty()
-    );
+    for env in ["point-mass", "rig-v0"] {
+        // rig-v0 has a g and a speed limit, around other values than the pendulum's.
+        let cfg = config_of(&["train", "--env", env, "--print-config"]);
+        assert!(cfg.randomize.is_empty(), "{env}");
+    }
     let damped = config_of(&["train", "--damping", "0.1", "--print-config"]);
-    assert!(damped.randomize.is_empty());
+    assert_eq!(drawn(&damped), ["g", "max_speed"]);
+    let heavy = config_of(&["train", "--g", "9.81", "--print-config"]);
+    assert_eq!(drawn(&heavy), ["damping", "max_speed"]);
     assert_eq!(
         damped.physics.0.get("damping"),
         Some(&toml::Value::Float(0.1))
@@ -503,7 +507,7 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         file,
         "--print-config",
     ]);
-    assert!(from_file.randomize.is_empty());
+    assert_eq!(drawn(&from_file), ["g", "max_speed"]);
     // A range the user gives and a fixed value of the same parameter: refused, naming both.
     let ranged = tmp.path().join("ranged.toml");
     std::fs::write(&ranged, "[randomize]\ndamping = [0.0, 0.3]\n").unwrap();

@@ -18,7 +18,7 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the planned adversary in a quarter of the episodes, the damping drawn from [0, 0.15] in the others, 20 000 episodes: the robustness study's winner; `--print-config` shows it all), paper (the paper's settings, as `reproduce` uses them) or rig-finetune (the original code's rig fine-tuning); --config and flags override it.
+    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the planned adversary in a quarter of the episodes, damping, gravity and speed limit drawn in the others, 20 000 episodes: the robustness study's winner; `--print-config` shows it all), paper (the paper's settings, as `reproduce` uses them) or rig-finetune (the original code's rig fine-tuning); --config and flags override it.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Continue the run in DIR from its last checkpoint (only --episodes, --tensorboard and --max-env-failures may change) [default: none: a new run].

@@ -4,18 +4,17 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: 13 methods × 8
-//!   seeds at equal steps, then 16 more seeds in two rounds): AR-A3C with the adaptive
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: 14 methods × 8
+//!   seeds at equal steps, then 24 more seeds in two rounds): AR-A3C with the adaptive
 //!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
 //!   [−400, −200]); in a quarter of the episodes the planned adversary at D = 0.2 instead of
 //!   the learned one, played in the nominal world its plan is made for; in the others the
-//!   damping drawn from [0, 0.15]; 20 000 episodes (the study's `adaptive+planned+dr`).
-//!   Pooled over 24 seeds against A3C, paired: clean +36, card score +59, worst gap −77, and
-//!   0.45× A3C's exploitability, each interval excluding zero. Where a part cannot apply (the
-//!   planned adversary outside a local pendulum or with several environments per worker, the
-//!   damping in an environment without one, or a damping the user sets), that part is left out
-//!   and the rest trains. It is what `ara3c train` trains when no preset, config file or
-//!   `--algo a3c` is given.
+//!   physics drawn per episode: damping from [0, 0.15], gravity g from [8, 12.5] (×0.8–1.25)
+//!   and the speed limit from [6.5, 8] rad/s; re-planned every 250 episodes; 20 000 episodes
+//!   (the study's `adaptive+planned+dr`). Where a part cannot apply (the planned adversary
+//!   outside a local pendulum or with several environments per worker, the randomisation
+//!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the rest trains. It is what `ara3c train` trains when no
+//!   preset, config file or `--algo a3c` is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
@@ -26,6 +25,7 @@
 //! `ara3c train --algo a3c` is plain A3C with the defaults (no adversary, no randomisation).
 
 use super::config::TrainConfig;
+use crate::env::randomize::Randomize;
 use anyhow::{anyhow, Result};
 use std::path::Path;
 
@@ -35,6 +35,10 @@ pub struct Preset {
     pub description: &'static str,
     pub toml: &'static str,
 }
+
+/// The environments a preset's `[randomize]` ranges were measured on (the robustness study's
+/// pendulum-v1, and v0 with the same parameters); elsewhere the preset trains without them.
+const RANDOMIZE_MEASURED_ON: &[&str] = &["pendulum-v1", "pendulum-v0"];
 
 /// The preset `ara3c train` uses when given none (and no `--config`, `--resume` or
 /// `--algo a3c`).
@@ -49,8 +53,8 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]), the planned adversary (D = 0.2) in a quarter of the episodes, damping drawn from [0, 0.15] in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
-        toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 500\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\n",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]), the planned adversary (D = 0.2) in a quarter of the episodes, damping [0, 0.15], gravity [8, 12.5] and speed limit [6.5, 8] drawn in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
+        toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 250\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]\n",
     },
     Preset {
         name: "rig-finetune",
@@ -173,12 +177,16 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         }
     }
     if preset_name.is_some() && source.resume.is_none() && !user_set_randomize {
-        cfg.randomize
-            .0
-            .retain(|name, _| !user_physics.contains(name));
-        if cfg.randomize.validate(&cfg.env, &cfg.physics).is_err() {
-            cfg.randomize = Default::default();
-        }
+        // The ranges are the pendulum's (around its g = 10 and speed limit 8, where the study
+        // measured them): another environment, even one with parameters of the same names
+        // (rig-v0's g = 9.81 and speed limit 10), trains without them. Each parameter on its
+        // own: one the user sets, or that a variant cannot take, leaves the others.
+        let (env, physics) = (&cfg.env, &cfg.physics);
+        let measured_on = RANDOMIZE_MEASURED_ON.contains(&env.as_str());
+        cfg.randomize.0.retain(|name, range| {
+            let alone = Randomize([(name.clone(), range.clone())].into());
+            measured_on && !user_physics.contains(name) && alone.validate(env, physics).is_ok()
+        });
     }
     Ok(cfg)
 }

@@ -129,10 +129,10 @@ plan_every = 500"#,
         overlay: r#"algo = "a3c"
 [randomize]
 damping = [0.0, 0.15]"#,
-        about: "domain randomisation of the damping alone, drawn from [0, 0.15] per episode (half the card's largest), no adversary: what `adaptive+planned+dr` randomises, without the rest",
+        about: "domain randomisation of the damping alone, drawn from [0, 0.15] per episode (half the card's largest), no adversary: what `adaptive+planned+damping` randomises, without the rest",
     },
     Method {
-        name: "adaptive+planned+dr",
+        name: "adaptive+planned+damping",
         overlay: r#"algo = "ar-a3c"
 curriculum = "adaptive"
 difficulty_start = 0.0
@@ -143,7 +143,23 @@ planned_adversary = 0.25
 plan_every = 500
 [randomize]
 damping = [0.0, 0.15]"#,
-        about: "`adaptive+planned` with the damping drawn from [0, 0.15] in the episodes the planned adversary does not play (it plays the nominal world its plan is made for)",
+        about: "`adaptive+planned` with the damping drawn from [0, 0.15] in the episodes the planned adversary does not play (it plays the nominal world its plan is made for); the default of card v3's first study",
+    },
+    Method {
+        name: "adaptive+planned+dr",
+        overlay: r#"algo = "ar-a3c"
+curriculum = "adaptive"
+difficulty_start = 0.0
+difficulty = 0.8
+adaptive_band = [-400.0, -200.0]
+adaptive_step = 0.005
+planned_adversary = 0.25
+plan_every = 250
+[randomize]
+damping = [0.0, 0.15]
+g = [8.0, 12.5]
+max_speed = [6.5, 8.0]"#,
+        about: "`adaptive+planned+damping` with gravity ×0.8–1.25 and the speed limit [6.5, 8] rad/s drawn too (worlds where a swing reaches the speed limit before the top; the card never moves the speed limit), re-planned every 250 episodes: the default",
     },
 ];
 
