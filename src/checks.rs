@@ -7,7 +7,7 @@ pub fn first_not_positive(fields: &[(&'static str, f64)]) -> Option<(&'static st
     fields
         .iter()
         .find(|(_, v)| !(v.is_finite() && *v > 0.0))
-        .map(|&(name, v)| (name, format!("must be a positive number, got {v}")))
+        .map(|&(name, v)| (name, format!("must be a finite number above zero, got {v}")))
 }
 
 /// The first field that is not a finite number ≥ 0.
@@ -15,7 +15,12 @@ pub fn first_negative(fields: &[(&'static str, f64)]) -> Option<(&'static str, S
     fields
         .iter()
         .find(|(_, v)| !(v.is_finite() && *v >= 0.0))
-        .map(|&(name, v)| (name, format!("must be zero or positive, got {v}")))
+        .map(|&(name, v)| {
+            (
+                name,
+                format!("must be a finite number, zero or positive, got {v}"),
+            )
+        })
 }
 
 #[cfg(test)]
@@ -27,11 +32,14 @@ mod tests {
         let f = [("a", 1.0), ("b", 0.0), ("c", f64::NAN)];
         assert_eq!(
             first_not_positive(&f),
-            Some(("b", "must be a positive number, got 0".into()))
+            Some(("b", "must be a finite number above zero, got 0".into()))
         );
         assert_eq!(
             first_negative(&f),
-            Some(("c", "must be zero or positive, got NaN".into()))
+            Some((
+                "c",
+                "must be a finite number, zero or positive, got NaN".into()
+            ))
         );
         assert_eq!(first_negative(&[("a", 0.0), ("b", 2.0)]), None);
         assert!(first_negative(&[("d", -0.5)]).is_some());

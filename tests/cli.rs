@@ -694,6 +694,19 @@ fn config_records_resolved_physics_and_resume_names_changed_fields() {
     let err = stderr(&o);
     assert!(err.contains("physics.m: 1.0 -> 2.0"), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
+    // Without --quiet too, a refused command prints its error alone: the start line comes
+    // only once the run is open.
+    for (args, needle) in [
+        (
+            &["--resume", d, "--episodes", "40", "--m", "2"][..],
+            "physics.m",
+        ),
+        (&["--episodes", "20", "--out", d][..], "already holds a run"),
+    ] {
+        let o = ara3c(&[&["train"][..], args].concat());
+        assert_clear_error(&o, needle);
+        assert_eq!(stderr(&o).lines().count(), 1, "{}", stderr(&o));
+    }
 }
 
 /// A run directory is locked while it trains: a second `train` into it is refused with a

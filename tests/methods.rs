@@ -508,6 +508,38 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         "--print-config",
     ]);
     assert_eq!(drawn(&from_file), ["g", "max_speed"]);
+    // A range of the user's own is merged over the preset's, and the preset's still follow
+    // those rules: a parameter the user fixes is not drawn, another environment draws only
+    // the user's (a bandit none, from an empty table).
+    let write = |name: &str, text: &str| {
+        let path = tmp.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let m_range = write("m.toml", "[randomize]\nm = [0.8, 1.2]\n");
+    let with_preset = |extra: &[&str]| {
+        let mut args = vec!["train", "--preset", "robust", "--print-config"];
+        args.extend_from_slice(extra);
+        config_of(&args)
+    };
+    assert_eq!(
+        drawn(&with_preset(&["--g", "9.81", "--config", &m_range])),
+        ["damping", "m", "max_speed"]
+    );
+    let mass_range = write("mass.toml", "[randomize]\nmass = [0.8, 1.2]\n");
+    assert_eq!(
+        drawn(&with_preset(&[
+            "--env",
+            "point-mass",
+            "--config",
+            &mass_range
+        ])),
+        ["mass"]
+    );
+    let empty = write("empty.toml", "[randomize]\n");
+    assert!(with_preset(&["--env", "bandit", "--config", &empty])
+        .randomize
+        .is_empty());
     // A range the user gives and a fixed value of the same parameter: refused, naming both.
     let ranged = tmp.path().join("ranged.toml");
     std::fs::write(&ranged, "[randomize]\ndamping = [0.0, 0.3]\n").unwrap();

@@ -464,7 +464,9 @@ fn training_survives_its_server_killed_and_restarted_ten_times() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let url = format!("dm-env-rpc://127.0.0.1:{port}?time_limit=50");
-    let episodes = 400;
+    // Long enough that the run cannot finish inside the ten kills however fast it goes (each
+    // kill waits for 5 more episodes; a loaded machine can book many more meanwhile).
+    let episodes = 1000;
     let lines = Lines::default();
     let (mut train, stderr) = train_watched(
         &url,

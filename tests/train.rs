@@ -400,12 +400,13 @@ fn hogwild_with_one_worker_is_the_locked_run_bit_for_bit() {
 fn golden_one_worker_runs(flags: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     // The first case is the robust preset as it was when these checksums were recorded (the
-    // adaptive curriculum; the planned adversary and the damping randomisation came later, and
-    // are off here: a damping given is not drawn): the test pins the worker's arithmetic, not
-    // the preset.
+    // adaptive curriculum; the planned adversary and the randomisation of the damping, gravity
+    // and speed limit came later, and are off here: a parameter given is not drawn): the test
+    // pins the worker's arithmetic, not the preset.
+    let nominal = ["--damping", "0", "--g", "10", "--max-speed", "8"];
     let cases: [(&[&str], &str); 2] = [
         (
-            &["--planned-adversary", "0", "--damping", "0"],
+            &[&["--planned-adversary", "0"][..], &nominal[..]].concat(),
             "c557bcad2a1e8137a3c929a5ff6e36fc4b7e83058d0f6be2c12315d9aa626a05",
         ),
         (

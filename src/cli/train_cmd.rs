@@ -27,7 +27,7 @@ pub struct TrainCmd {
     /// Print the resolved configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
-    /// No progress bar.
+    /// No progress output: no start line, progress bar or closing summary (warnings and errors still print).
     #[arg(long)]
     quiet: bool,
     /// Write one JSON object per finished episode (and per evaluation, `"type": "eval"`) to standard output.
@@ -76,6 +76,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         let physics = toml::Table::from_iter([("physics".to_string(), physics.clone().into())]);
         ara3c::fields::merge(&mut fields, physics);
     }
+    let preset = presets::chosen_preset(source, &fields);
     let mut cfg = presets::train_config(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;
@@ -98,6 +99,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         log_json: cmd.log_json,
     };
     let quiet = cmd.quiet || cmd.log_json;
+    let mut start_lines: Vec<String> = Vec::new();
     if !quiet {
         let adversary = if !cfg.has_adversary() {
             if cfg.planned_adversary > 0.0 {
@@ -131,6 +133,16 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
                 cfg.planned_difficulty
             ));
         }
+        // The preset's planned adversary, left out where it cannot play: say why.
+        let preset_plans = preset
+            .as_deref()
+            .and_then(|name| presets::preset(name).ok())
+            .is_some_and(|p| p.planned_adversary > 0.0);
+        if preset_plans && cfg.planned_adversary == 0.0 && !opts.resume {
+            if let Some(why) = cfg.planned_adversary_unavailable() {
+                extras.push(format!(", the preset's planned adversary left out ({why})"));
+            }
+        }
         for (name, range) in &cfg.randomize.0 {
             if let [lo, hi] = range[..] {
                 extras.push(format!(", {name} drawn from [{lo}, {hi}]"));
@@ -144,9 +156,9 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             (_, k) => format!("workers × {k} environments"),
         };
         if !cfg.init_from.is_empty() && !opts.resume {
-            eprintln!("fine-tuning the agents of {}", cfg.init_from);
+            start_lines.push(format!("fine-tuning the agents of {}", cfg.init_from));
         }
-        eprintln!(
+        start_lines.push(format!(
             "training {} on {} ({} episodes, {} {workers}, {adversary}, seed {}) into {}",
             cfg.algo,
             cfg.env,
@@ -154,15 +166,21 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             cfg.workers,
             cfg.seed,
             out.display()
-        );
+        ));
         if !cfg.tensorboard.is_empty() {
-            eprintln!(
+            start_lines.push(format!(
                 "TensorBoard event files into {0} (watch with: tensorboard --logdir {0})",
                 cfg.tensorboard
-            );
+            ));
         }
     }
-    let s = run::train_run(cfg, &opts, stop)?;
+    // Printed once the run is open: a refused command prints only its error.
+    let announce = |_: &ara3c::run::config::TrainConfig| {
+        for line in &start_lines {
+            eprintln!("{line}");
+        }
+    };
+    let s = run::train_run_announced(cfg, &opts, stop, None, Vec::new(), announce)?;
     if s.nothing_to_do {
         eprintln!(
             "nothing to do: {} already finished {} episodes (ask for more with --episodes N); its files are unchanged",

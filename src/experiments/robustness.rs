@@ -1187,8 +1187,8 @@ impl Card {
         );
         let _ = writeln!(
             o,
-            "Returns (higher is better); each category: mean / 10th percentile / worst condition. \
-             Score = mean of the three category means. Worst gap = the largest shortfall against the oracle (a controller that knows \
+            "Returns (higher is better); each category: mean of its conditions / 10th percentile of all its episodes / \
+             worst condition's mean (so the worst can lie above the 10th percentile). Score = mean of the three category means. Worst gap = the largest shortfall against the oracle (a controller that knows \
              each world's physics and state; lower is better), and where. Exploitability = return lost to the learned attacker; \
              planned = return lost to the attacker that plans its pushes against the policy (lower is better).\n"
         );

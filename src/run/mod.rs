@@ -139,6 +139,21 @@ pub fn train_run_with(
     initial: Option<TrainState>,
     extra: Vec<Box<dyn RunObserver>>,
 ) -> Result<Summary> {
+    train_run_announced(cfg, opts, stop, initial, extra, |_| {})
+}
+
+/// [`train_run_with`] that calls `announce` once the run directory is open and training is
+/// about to start: after every refusal (a directory that holds another run, a resume with
+/// changed settings, a corrupt checkpoint), and not at all when a finished run has nothing to
+/// do. `ara3c train` prints its start line there, so a refused command prints only its error.
+pub fn train_run_announced(
+    cfg: TrainConfig,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    initial: Option<TrainState>,
+    extra: Vec<Box<dyn RunObserver>>,
+    announce: impl FnOnce(&TrainConfig),
+) -> Result<Summary> {
     let (mut run, state, csv, evals) = open(cfg, opts, initial)?;
     if opts.resume && state.next_episode >= run.cfg.episodes {
         // Finished: if its policy and summary were written, a resume is a no-op that says so
@@ -151,6 +166,7 @@ pub fn train_run_with(
             return Ok(s);
         }
     }
+    announce(&run.cfg);
     let mut observers: Vec<Box<dyn RunObserver>> = vec![Box::new(csv)];
     if let Some(evals) = evals {
         observers.push(Box::new(evals));
@@ -298,7 +314,7 @@ fn open(
             }
         } else if dir.join(CONFIG_FILE).exists() || ckpt.exists() {
             bail!(
-                "{} already holds a run: continue it with `ara3c train --resume {}` or choose another --out",
+                "{} already holds a run: continue it with `ara3c train --resume {}` (add --episodes N to train past its end) or choose another --out",
                 dir.display(),
                 dir.display()
             );

@@ -100,12 +100,26 @@ pub struct ConfigSource<'a> {
     pub resume: Option<&'a Path>,
 }
 
+/// The preset [`train_config`] starts from: the one named, or with nothing named (no file, no
+/// resume) the [`DEFAULT_PRESET`], except for `algo = "a3c"` alone (plain A3C on the
+/// defaults) and `init_from` alone (the fine-tuning base).
+pub fn chosen_preset(source: ConfigSource<'_>, overrides: &toml::Table) -> Option<String> {
+    let plain_a3c = overrides.get("algo").and_then(|v| v.as_str()) == Some("a3c");
+    let init_from = overrides
+        .get("init_from")
+        .and_then(|v| v.as_str())
+        .is_some_and(|s| !s.is_empty());
+    source.preset.map(str::to_string).or_else(|| {
+        (source.config.is_none() && source.resume.is_none() && !plain_a3c && !init_from)
+            .then(|| DEFAULT_PRESET.to_string())
+    })
+}
+
 /// The config to train: the base `source` names (with nothing named, the
 /// [`DEFAULT_PRESET`], except that `algo = "a3c"` alone stays plain A3C on the defaults) with
 /// `overrides` (a table shaped like the config file, sub-tables such as `physics` merged)
 /// applied over it, checked.
 pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<TrainConfig> {
-    let plain_a3c = overrides.get("algo").and_then(|v| v.as_str()) == Some("a3c");
     // `init_from = RUN` alone fine-tunes RUN with the original code's rig settings; the origin
     // is recorded as an absolute path, so the run can be resumed from anywhere.
     let init_from = overrides
@@ -118,10 +132,7 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         overrides.insert("init_from".into(), abs.display().to_string().into());
     }
     let finetune = init_from.is_some() && source.preset.is_none() && source.config.is_none();
-    let preset_name = source.preset.map(str::to_string).or_else(|| {
-        (source.config.is_none() && source.resume.is_none() && !plain_a3c && init_from.is_none())
-            .then(|| DEFAULT_PRESET.to_string())
-    });
+    let preset_name = chosen_preset(source, &overrides);
     let preset = preset_name.as_deref().map(preset).transpose()?;
     let base = match (source.resume, source.config, preset) {
         (Some(dir), _, _) => super::read_run_config(dir)?,
@@ -138,7 +149,6 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
     let file = source.config.and_then(file_toml).unwrap_or_default();
     let user_sets = |key: &str| overrides.contains_key(key) || file.contains_key(key);
     let user_set_planned = user_sets("planned_adversary");
-    let user_set_randomize = user_sets("randomize");
     // The physics parameters the user gives (flags or the file's `[physics]`).
     let mut user_physics: Vec<String> = overrides
         .get("physics")
@@ -147,6 +157,13 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         .unwrap_or_default();
     if let Some(t) = file.get("physics").and_then(|v| v.as_table()) {
         user_physics.extend(t.keys().cloned());
+    }
+    // The ranges the user gives (the flags' table or the file's `[randomize]`).
+    let mut user_randomize: Vec<String> = Vec::new();
+    for table in [overrides.get("randomize"), file.get("randomize")] {
+        if let Some(t) = table.and_then(|v| v.as_table()) {
+            user_randomize.extend(t.keys().cloned());
+        }
     }
     // The fields given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(overrides)?;
@@ -162,30 +179,32 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
     {
         cfg.planned_adversary = 0.0;
     }
-    // Likewise a preset's domain randomisation: a parameter the user sets in `[physics]` is
-    // theirs, not drawn; an environment without the parameters trains without it. A
-    // `[randomize]` the user gives is merged over the preset's and validated as it is.
-    if source.resume.is_none() && user_set_randomize {
-        if let Some(name) = user_physics
-            .iter()
-            .find(|name| cfg.randomize.0.contains_key(*name))
-        {
+    // Likewise a preset's domain randomisation. A range the user gives (flags' table or the
+    // file's `[randomize]`) is theirs: merged over the preset's, validated as it is, and
+    // refused with a fixed value of the same parameter. The preset's own ranges are left out
+    // where they cannot apply: outside the environments they were measured on, for a
+    // parameter the user fixes, or one the environment refuses.
+    if source.resume.is_none() {
+        if let Some(name) = user_physics.iter().find(|n| user_randomize.contains(n)) {
             anyhow::bail!(
-                "invalid config field `randomize`: `{name}` is both set in [physics] and drawn \
-                 from [randomize] each episode; give one of the two"
+                "invalid config field `randomize`: `{name}` is both fixed (by its flag or in \
+                 [physics]) and drawn from [randomize] each episode; give one of the two"
             );
         }
     }
-    if preset_name.is_some() && source.resume.is_none() && !user_set_randomize {
+    if preset_name.is_some() && source.resume.is_none() {
         // The ranges are the pendulum's (around its g = 10 and speed limit 8, where the study
         // measured them): another environment, even one with parameters of the same names
         // (rig-v0's g = 9.81 and speed limit 10), trains without them. Each parameter on its
-        // own: one the user sets, or that a variant cannot take, leaves the others.
+        // own: one the user fixes, or that a variant cannot take, leaves the others.
         let (env, physics) = (&cfg.env, &cfg.physics);
         let measured_on = RANDOMIZE_MEASURED_ON.contains(&env.as_str());
         cfg.randomize.0.retain(|name, range| {
             let alone = Randomize([(name.clone(), range.clone())].into());
-            measured_on && !user_physics.contains(name) && alone.validate(env, physics).is_ok()
+            user_randomize.contains(name)
+                || (measured_on
+                    && !user_physics.contains(name)
+                    && alone.validate(env, physics).is_ok())
         });
     }
     Ok(cfg)

@@ -60,9 +60,19 @@ pub fn train_watched(
 pub fn wait_for_episodes(dir: &Path, n: usize, child: &mut Child) {
     let deadline = Instant::now() + Duration::from_secs(120);
     while progress_episodes(dir).len() < n {
-        assert!(child.try_wait().unwrap().is_none(), "training ended early");
+        assert_running(dir, child);
         assert!(Instant::now() < deadline, "training made no progress");
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Panics, saying how it ended and what it had booked, when `child` has exited.
+fn assert_running(dir: &Path, child: &mut Child) {
+    if let Some(status) = child.try_wait().unwrap() {
+        panic!(
+            "training ended early ({status}) after booking {} episodes",
+            progress_episodes(dir).len()
+        );
     }
 }
 
@@ -95,7 +105,7 @@ pub fn kill_ten_times(
         restart();
         let deadline = Instant::now() + Duration::from_secs(60);
         while warned() == seen {
-            assert!(child.try_wait().unwrap().is_none(), "training ended early");
+            assert_running(dir, child);
             assert!(Instant::now() < deadline, "the run never noticed the kill");
             std::thread::sleep(Duration::from_millis(5));
         }
