@@ -7,7 +7,7 @@ pub fn first_not_positive(fields: &[(&'static str, f64)]) -> Option<(&'static st
     fields
         .iter()
         .find(|(_, v)| !(v.is_finite() && *v > 0.0))
-        .map(|&(name, v)| (name, format!("must be a finite number above zero, got {v}")))
+        .map(|&(name, v)| (name, format!("must be a finite positive number, got {v}")))
 }
 
 /// The first field that is not a finite number ≥ 0.
@@ -32,7 +32,7 @@ mod tests {
         let f = [("a", 1.0), ("b", 0.0), ("c", f64::NAN)];
         assert_eq!(
             first_not_positive(&f),
-            Some(("b", "must be a finite number above zero, got 0".into()))
+            Some(("b", "must be a finite positive number, got 0".into()))
         );
         assert_eq!(
             first_negative(&f),

@@ -35,11 +35,9 @@ enum Command {
     /// Environments: list them, replay golden trajectories.
     Env(env_cmd::EnvArgs),
     /// Train AR-A3C (or A3C) into a run directory.
-    ///
-    /// The defaults listed are the plain config's. With no --preset, --config or --algo a3c the
-    /// robust preset applies over them (20 000 episodes, the adaptive curriculum, the planned
-    /// adversary, constant learning rates, damping, gravity and speed limit drawn per episode);
-    /// `--print-config` shows every value a command would train with.
+    #[command(
+        after_help = "The defaults listed are the plain config's. With no --preset, --config or --algo a3c the robust preset applies over them (20 000 episodes, the adaptive curriculum, the planned adversary, constant learning rates, damping, gravity and speed limit drawn per episode); --print-config shows every value a command would train with."
+    )]
     Train(Box<train_cmd::TrainCmd>),
     /// Fine-tune a trained run on another environment: `train --init-from RUN` (rig-v0 and the original code's rig settings unless told otherwise).
     Finetune(Box<train_cmd::FinetuneCmd>),
