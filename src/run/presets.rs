@@ -4,8 +4,8 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: 14 methods × 8
-//!   seeds at equal steps, then 24 more seeds in two rounds): AR-A3C with the adaptive
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: candidates on 32
+//!   seeds, then the study's 14 methods × 32 seeds at equal steps): AR-A3C with the adaptive
 //!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
 //!   [−400, −200]); in a quarter of the episodes the planned adversary at D = 0.2 instead of
 //!   the learned one, played in the nominal world its plan is made for; in the others the

@@ -25,6 +25,21 @@ pub struct Method {
     pub about: &'static str,
 }
 
+/// The overlay the three `adaptive+planned…` methods share: AR-A3C with the adaptive curriculum
+/// and the planned adversary in a quarter of the episodes (a literal, so `concat!` can extend it).
+macro_rules! adaptive_planned {
+    () => {
+        r#"algo = "ar-a3c"
+curriculum = "adaptive"
+difficulty_start = 0.0
+difficulty = 0.8
+adaptive_band = [-400.0, -200.0]
+adaptive_step = 0.005
+planned_adversary = 0.25
+"#
+    };
+}
+
 /// The methods, in report order. The first is the baseline every method is paired against,
 /// with `dr` (when present) as the second baseline.
 pub const METHODS: &[Method] = &[
@@ -114,14 +129,7 @@ plan_every = 500"#,
     },
     Method {
         name: "adaptive+planned",
-        overlay: r#"algo = "ar-a3c"
-curriculum = "adaptive"
-difficulty_start = 0.0
-difficulty = 0.8
-adaptive_band = [-400.0, -200.0]
-adaptive_step = 0.005
-planned_adversary = 0.25
-plan_every = 500"#,
+        overlay: concat!(adaptive_planned!(), "plan_every = 500"),
         about: "the adaptive curriculum, with the planned adversary in a quarter of the episodes instead of the learned one",
     },
     Method {
@@ -133,32 +141,18 @@ damping = [0.0, 0.15]"#,
     },
     Method {
         name: "adaptive+planned+damping",
-        overlay: r#"algo = "ar-a3c"
-curriculum = "adaptive"
-difficulty_start = 0.0
-difficulty = 0.8
-adaptive_band = [-400.0, -200.0]
-adaptive_step = 0.005
-planned_adversary = 0.25
-plan_every = 500
-[randomize]
-damping = [0.0, 0.15]"#,
+        overlay: concat!(
+            adaptive_planned!(),
+            "plan_every = 500\n[randomize]\ndamping = [0.0, 0.15]"
+        ),
         about: "`adaptive+planned` with the damping drawn from [0, 0.15] in the episodes the planned adversary does not play (it plays the nominal world its plan is made for); the default of card v3's first study",
     },
     Method {
         name: "adaptive+planned+dr",
-        overlay: r#"algo = "ar-a3c"
-curriculum = "adaptive"
-difficulty_start = 0.0
-difficulty = 0.8
-adaptive_band = [-400.0, -200.0]
-adaptive_step = 0.005
-planned_adversary = 0.25
-plan_every = 250
-[randomize]
-damping = [0.0, 0.15]
-g = [8.0, 12.5]
-max_speed = [6.5, 8.0]"#,
+        overlay: concat!(
+            adaptive_planned!(),
+            "plan_every = 250\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]"
+        ),
         about: "`adaptive+planned+damping` with gravity ×0.8–1.25 and the speed limit [6.5, 8] rad/s drawn too (worlds where a swing reaches the speed limit before the top; the card never moves the speed limit), re-planned every 250 episodes: the default",
     },
 ];
