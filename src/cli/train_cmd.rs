@@ -76,7 +76,10 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         let physics = toml::Table::from_iter([("physics".to_string(), physics.clone().into())]);
         ara3c::fields::merge(&mut fields, physics);
     }
-    let preset = presets::chosen_preset(source, &fields);
+    // The preset whose planned adversary the start line explains when it is left out (not when
+    // the user set it: by flag, or possibly in a --config file).
+    let preset = presets::chosen_preset(source, &fields)
+        .filter(|_| !fields.contains_key("planned_adversary") && cmd.config.is_none());
     let mut cfg = presets::train_config(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;

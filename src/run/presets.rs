@@ -13,8 +13,9 @@
 //!   and the speed limit from [6.5, 8] rad/s; re-planned every 250 episodes; 20 000 episodes
 //!   (the study's `adaptive+planned+dr`). Where a part cannot apply (the planned adversary
 //!   outside a local pendulum or with several environments per worker, the randomisation
-//!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the rest trains. It is what `ara3c train` trains when no
-//!   preset, config file or `--algo a3c` is given.
+//!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the
+//!   rest trains. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
+//!   is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
