@@ -95,9 +95,16 @@ impl Randomize {
                 let mut p = base.clone();
                 p.set(name, v);
                 let spec = registry::spec(env, &p).map_err(|e| {
+                    // The environment's own reason, without its repeated parameter name.
+                    let reason = match &e {
+                        EnvError::InvalidParameter { name: n, reason } if n == name => {
+                            reason.clone()
+                        }
+                        _ => e.to_string(),
+                    };
                     invalid(
                         name,
-                        format!("the range's {end} end {v} is not allowed: {e}"),
+                        format!("the range's {end} end {v} is not allowed: {reason}"),
                     )
                 })?;
                 let shapes = |s: &super::EnvSpec| (s.obs_dim, s.action_dim, s.adversary_dim);
