@@ -467,6 +467,28 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         assert_eq!(cfg.planned_adversary, 0.0, "{args:?}");
         assert_eq!(cfg.curriculum, Curriculum::Adaptive, "{args:?}");
     }
+    // The start line says why it is left out, and says nothing when the user turned it off.
+    let note = "the preset's planned adversary left out (needs envs_per_worker = 1, got 2)";
+    let start_line = |extra: &[&str]| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("run");
+        let mut args = vec![
+            "train",
+            "--episodes",
+            "1",
+            "--envs-per-worker",
+            "2",
+            "--out",
+        ];
+        args.push(out.to_str().unwrap());
+        args.extend_from_slice(extra);
+        let (code, _, stderr) = run(&args);
+        assert_eq!(code, Some(0), "{stderr}");
+        stderr.lines().next().unwrap_or_default().to_string()
+    };
+    assert!(start_line(&[]).contains(note), "{}", start_line(&[]));
+    let off = start_line(&["--planned-adversary", "0"]);
+    assert!(!off.contains("planned adversary"), "{off}");
     // Likewise its domain randomisation: the pendulum has every drawn parameter, the point
     // mass none, and a parameter the user sets is theirs, not drawn (the rest stays).
     let drawn = |cfg: &TrainConfig| cfg.randomize.0.keys().cloned().collect::<Vec<_>>();
@@ -496,26 +518,24 @@ fn the_command_line_takes_presets_and_the_method_flags() {
     );
     assert_eq!(damped.planned_adversary, 0.25);
     let tmp = tempfile::tempdir().unwrap();
-    let file = tmp.path().join("physics.toml");
-    std::fs::write(&file, "[physics]\ndamping = 0.05\n").unwrap();
-    let file = file.to_str().unwrap();
+    let write = |name: &str, text: &str| {
+        let path = tmp.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let file = write("physics.toml", "[physics]\ndamping = 0.05\n");
     let from_file = config_of(&[
         "train",
         "--preset",
         "robust",
         "--config",
-        file,
+        &file,
         "--print-config",
     ]);
     assert_eq!(drawn(&from_file), ["g", "max_speed"]);
     // A range of the user's own is merged over the preset's, and the preset's still follow
     // those rules: a parameter the user fixes is not drawn, another environment draws only
     // the user's (a bandit none, from an empty table).
-    let write = |name: &str, text: &str| {
-        let path = tmp.path().join(name);
-        std::fs::write(&path, text).unwrap();
-        path.to_str().unwrap().to_string()
-    };
     let m_range = write("m.toml", "[randomize]\nm = [0.8, 1.2]\n");
     let with_preset = |extra: &[&str]| {
         let mut args = vec!["train", "--preset", "robust", "--print-config"];
@@ -541,13 +561,11 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         .randomize
         .is_empty());
     // A range the user gives and a fixed value of the same parameter: refused, naming both.
-    let ranged = tmp.path().join("ranged.toml");
-    std::fs::write(&ranged, "[randomize]\ndamping = [0.0, 0.3]\n").unwrap();
-    let ranged = ranged.to_str().unwrap();
+    let ranged = write("ranged.toml", "[randomize]\ndamping = [0.0, 0.3]\n");
     let (code, _, stderr) = run(&[
         "train",
         "--config",
-        ranged,
+        &ranged,
         "--damping",
         "0.1",
         "--print-config",

@@ -76,11 +76,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         let physics = toml::Table::from_iter([("physics".to_string(), physics.clone().into())]);
         ara3c::fields::merge(&mut fields, physics);
     }
-    // The preset whose planned adversary the start line explains when it is left out (not when
-    // the user set it: by flag, or possibly in a --config file).
-    let preset = presets::chosen_preset(source, &fields)
-        .filter(|_| !fields.contains_key("planned_adversary") && cmd.config.is_none());
-    let mut cfg = presets::train_config(source, fields)?;
+    let presets::Resolved { mut cfg, left_out } = presets::resolve(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
     cfg.validate()?;
     if cfg.has_adversary() && cfg.difficulty > 1.0 {
@@ -136,16 +132,8 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
                 cfg.planned_difficulty
             ));
         }
-        // The preset's planned adversary, left out where it cannot play: say why.
-        let preset_plans = preset
-            .as_deref()
-            .and_then(|name| presets::preset(name).ok())
-            .is_some_and(|p| p.planned_adversary > 0.0);
-        if preset_plans && cfg.planned_adversary == 0.0 && !opts.resume {
-            if let Some(why) = cfg.planned_adversary_unavailable() {
-                extras.push(format!(", the preset's planned adversary left out ({why})"));
-            }
-        }
+        // What of the preset could not apply here, and why.
+        extras.extend(left_out.iter().map(|part| format!(", {part}")));
         for (name, range) in &cfg.randomize.0 {
             if let [lo, hi] = range[..] {
                 extras.push(format!(", {name} drawn from [{lo}, {hi}]"));

@@ -104,7 +104,7 @@ pub struct ConfigSource<'a> {
 /// The preset [`train_config`] starts from: the one named, or with nothing named (no file, no
 /// resume) the [`DEFAULT_PRESET`], except for `algo = "a3c"` alone (plain A3C on the
 /// defaults) and `init_from` alone (the fine-tuning base).
-pub fn chosen_preset(source: ConfigSource<'_>, overrides: &toml::Table) -> Option<String> {
+fn chosen_preset(source: ConfigSource<'_>, overrides: &toml::Table) -> Option<String> {
     let plain_a3c = overrides.get("algo").and_then(|v| v.as_str()) == Some("a3c");
     let init_from = overrides
         .get("init_from")
@@ -120,7 +120,22 @@ pub fn chosen_preset(source: ConfigSource<'_>, overrides: &toml::Table) -> Optio
 /// [`DEFAULT_PRESET`], except that `algo = "a3c"` alone stays plain A3C on the defaults) with
 /// `overrides` (a table shaped like the config file, sub-tables such as `physics` merged)
 /// applied over it, checked.
-pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<TrainConfig> {
+pub fn train_config(source: ConfigSource<'_>, overrides: toml::Table) -> Result<TrainConfig> {
+    resolve(source, overrides).map(|r| r.cfg)
+}
+
+/// A resolved training config, with the parts of its preset left out because they cannot
+/// apply there (what `ara3c train`'s start line explains).
+pub struct Resolved {
+    pub cfg: TrainConfig,
+    /// One phrase per part left out, e.g. "the preset's planned adversary left out (needs
+    /// envs_per_worker = 1, got 2)".
+    pub left_out: Vec<String>,
+}
+
+/// [`train_config`], saying what of the preset it left out.
+pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<Resolved> {
+    let mut left_out = Vec::new();
     // `init_from = RUN` alone fine-tunes RUN with the original code's rig settings; the origin
     // is recorded as an absolute path, so the run can be resumed from anywhere.
     let init_from = overrides
@@ -176,9 +191,11 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
         && source.resume.is_none()
         && !user_set_planned
         && cfg.planned_adversary > 0.0
-        && cfg.planned_adversary_unavailable().is_some()
     {
-        cfg.planned_adversary = 0.0;
+        if let Some(why) = cfg.planned_adversary_unavailable() {
+            cfg.planned_adversary = 0.0;
+            left_out.push(format!("the preset's planned adversary left out ({why})"));
+        }
     }
     // Likewise a preset's domain randomisation. A range the user gives (flags' table or the
     // file's `[randomize]`) is theirs: merged over the preset's, validated as it is, and
@@ -208,7 +225,7 @@ pub fn train_config(source: ConfigSource<'_>, mut overrides: toml::Table) -> Res
                     && alone.validate(env, physics).is_ok())
         });
     }
-    Ok(cfg)
+    Ok(Resolved { cfg, left_out })
 }
 
 /// The TOML file at `path` as a table (unreadable or invalid: none).
