@@ -80,6 +80,68 @@ fn attack_reports_clean_own_and_best_response() {
     }
 }
 
+/// The attacker is one recipe, whatever trained the run: attacking a fine-tuned run (its
+/// adversary frozen, held off at the start) that trained with a planned adversary and a linear
+/// learning rate gives an attacker that learns from every episode at a constant rate. Before,
+/// the attack of such a run was refused ("no agent would learn"), and a planned run's attacker
+/// left a quarter of its episodes to the planned adversary (card v3).
+#[test]
+fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
+    let (_, ar) = runs();
+    let tmp = tempfile::tempdir().unwrap();
+    let tuned = tmp.path().join("tuned");
+    ok(&[
+        "train",
+        "--init-from",
+        s(ar),
+        "--env",
+        "pendulum-v1",
+        "--planned-adversary",
+        "0.25",
+        "--lr-schedule",
+        "linear",
+        "--episodes",
+        "40",
+        "--quiet",
+        "--out",
+        s(&tuned),
+    ]);
+    let cfg = ara3c::run::read_run_config(&tuned).unwrap();
+    assert!(cfg.freeze_adversary && cfg.adversary_start > 0 && cfg.planned_adversary > 0.0);
+    let out = tmp.path().join("attack");
+    let text = ok(&[
+        "attack",
+        "--policy",
+        s(&tuned),
+        "--episodes",
+        "30",
+        "--eval-episodes",
+        "2",
+        "--out",
+        s(&out),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["attacker_training"]["episodes_finished"], 30, "{text}");
+    let attack = ara3c::run::read_run_config(&out).unwrap();
+    assert!(
+        attack.freeze_protagonist && !attack.freeze_adversary,
+        "{attack:?}"
+    );
+    assert_eq!(attack.adversary_start, 0);
+    assert_eq!(attack.planned_adversary, 0.0);
+    assert_eq!(attack.lr_schedule, ara3c::run::config::LrSchedule::Constant);
+    assert!(attack.init_from.is_empty());
+    // The adversary pushed at D from the first episode (the run's adversary_start held it at 0).
+    let progress = std::fs::read_to_string(out.join("progress.csv")).unwrap();
+    let difficulties: Vec<&str> = progress
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap())
+        .collect();
+    assert_eq!(difficulties, vec!["0.2"; 30], "{progress}");
+}
+
 #[test]
 fn sweep_writes_csv_and_png_with_one_row_per_point() {
     let (a, ar) = runs();

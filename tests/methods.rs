@@ -363,12 +363,12 @@ fn presets_paper_is_what_reproduce_trains_and_robust_is_what_the_study_measured(
         ),
         (Algo::ArA3c, Curriculum::Adaptive, 0.0, 0.8, 0.25)
     );
-    // The default is exactly what the robustness study measured as `adaptive+planned+dr`.
+    // The default is exactly what the robustness study measured as `adaptive+planned+dr-800`.
     use ara3c::experiments::reproduce::study::{method_config, StudySettings, METHODS};
     let study = StudySettings::full(std::env::temp_dir(), 8);
     let method = METHODS
         .iter()
-        .find(|m| m.name == "adaptive+planned+dr")
+        .find(|m| m.name == "adaptive+planned+dr-800")
         .unwrap();
     assert_eq!(robust, method_config(&study, method, 0).unwrap());
 }

@@ -77,7 +77,7 @@ fn the_card_has_the_documented_categories_with_finite_numbers() {
     let (tmp, a, r) = runs();
     let out = tmp.join("card-two");
     let c = card(&format!("{},{}", s(a), s(r)), &out, "20");
-    assert_eq!(c["card_version"], 3);
+    assert_eq!(c["card_version"], 4);
     assert_eq!(c["env"], "pendulum-v1");
     let battery = c["battery"].as_array().unwrap();
     assert_eq!(battery.len(), 64);

@@ -9,7 +9,7 @@ use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::oracle::Oracle;
 use crate::experiments::stats::Stats;
-use crate::run::config::{ActionRobust, Algo, Curriculum, Schedule, TrainConfig};
+use crate::run::config::{ActionRobust, Algo, Curriculum, LrSchedule, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor, StoredAgent};
 use crate::run::{self, RunOptions, Summary};
 use anyhow::{bail, Context, Result};
@@ -62,7 +62,8 @@ pub struct AttackReport {
 /// The attacker's training config: the run's own settings, with only the adversary learning.
 /// Whatever method trained the run, the attacker is one adversary pushing through the
 /// environment at D on the run's nominal physics (no population, no action-robust mixing, no
-/// randomisation); the observation history stays, since the protagonist reads it.
+/// randomisation, no planned adversary); the observation history stays, since the protagonist
+/// reads it.
 pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
     TrainConfig {
         algo: Algo::ArA3c,
@@ -73,6 +74,15 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         curriculum: Curriculum::Constant,
         schedule: Schedule::Simultaneous,
         freeze_protagonist: true,
+        // One attacker recipe for every run, whatever the run's own training did: it learns
+        // from every episode (a fine-tuned run froze its adversary or held it off at the
+        // start; a planned adversary would play some episodes in its place) at a constant
+        // learning rate (a linear schedule would weaken it toward the end).
+        freeze_adversary: false,
+        adversary_start: 0,
+        planned_adversary: 0.0,
+        lr_schedule: LrSchedule::Constant,
+        init_from: String::new(),
         episodes: s.episodes,
         seed: s.seed,
         // The attack report is the attacker's evaluation; the frozen protagonist has no

@@ -37,8 +37,11 @@ use std::sync::atomic::AtomicBool;
 
 /// The battery's version: raised whenever a condition, a level, an aggregate or the attack's
 /// settings change, so that cards of one version are comparable. v3 added the planned
-/// exploitability (the attacker that plans against the policy) and the game's reference.
-pub const CARD_VERSION: u32 = 3;
+/// exploitability (the attacker that plans against the policy) and the game's reference. v4:
+/// the best-response attacker learns from all its episodes at a constant rate on every run (v3
+/// kept a run's planned adversary in a quarter of the attacker's episodes, so the attack on a
+/// planned method learned from fewer).
+pub const CARD_VERSION: u32 = 4;
 
 /// The environments the card has a battery for (both pendulums share the parameter table).
 pub const CARD_ENVIRONMENTS: &[&str] = &["pendulum-v1", "pendulum-v0"];
@@ -886,7 +889,11 @@ pub fn policy_card_cached(
         "run": run_dir.display().to_string(),
     });
     let path = out.join("policies").join(format!("{stem}.json"));
-    let attack_dir = out.join("attacks").join(&stem);
+    // Versioned: an attack of another card version is another attacker's run (its directory
+    // would refuse the new settings).
+    let attack_dir = out
+        .join("attacks")
+        .join(format!("{stem}-card{CARD_VERSION}"));
     cached_json(quiet, &path, key, || {
         policy_card(run_dir, method, reference, s, &attack_dir, stop)
     })

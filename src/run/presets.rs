@@ -4,14 +4,19 @@
 //! - `paper`: the paper's simulation settings, exactly as `ara3c reproduce` trains its AR-A3C
 //!   runs (`experiments::reproduce::paper_config`; a test keeps the two equal): gym's
 //!   Pendulum-v0, the original code's hyperparameters, D = 0.2.
-//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: candidates on 32
-//!   seeds, then the study's 14 methods × 32 seeds at equal steps): AR-A3C with the adaptive
+//! - `robust`: the recipe the robustness study picked (`docs/robustness.md`: candidates on 8 and
+//!   16 seeds, then the study's 15 methods × 32 seeds at equal steps): AR-A3C with the adaptive
 //!   difficulty (D kept between 0 and 0.8 so that the moving-average return stays in
-//!   [−400, −200]); in a quarter of the episodes the planned adversary at D = 0.2 instead of
+//!   [−800, −600]); in a quarter of the episodes the planned adversary at D = 0.2 instead of
 //!   the learned one, played in the nominal world its plan is made for; in the others the
 //!   physics drawn per episode: damping from [0, 0.15], gravity g from [8, 12.5] (×0.8–1.25)
 //!   and the speed limit from [6.5, 8] rad/s; re-planned every 250 episodes; 20 000 episodes
-//!   (the study's `adaptive+planned+dr`). Where a part cannot apply (the planned adversary
+//!   (the study's `adaptive+planned+dr-800`). The band is lower than the curriculum's own
+//!   default because the moving average runs over every episode, the planned adversary's and
+//!   the drawn worlds' too, and those score lower than the nominal game: with the default's
+//!   [−400, −200] the average stayed below the band and held the learned adversary at
+//!   D = 0 (the mean D of its learned episodes in the last 2000 was 0.00 on seeds 0–7); at
+//!   [−800, −600] it pushes at D ≈ 0.7 by the end. Where a part cannot apply (the planned adversary
 //!   outside a local pendulum or with several environments per worker, the randomisation
 //!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the
 //!   rest trains. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
@@ -54,8 +59,8 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the return in [-400, -200]), the planned adversary (D = 0.2) in a quarter of the episodes, damping [0, 0.15], gravity [8, 12.5] and speed limit [6.5, 8] drawn in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
-        toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-400.0, -200.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 250\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]\n",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the moving-average return of all its episodes in [-800, -600]), the planned adversary (D = 0.2) in a quarter of the episodes, damping [0, 0.15], gravity [8, 12.5] and speed limit [6.5, 8] drawn in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
+        toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-800.0, -600.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 250\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]\n",
     },
     Preset {
         name: "rig-finetune",

@@ -25,18 +25,26 @@ pub struct Method {
     pub about: &'static str,
 }
 
-/// The overlay the three `adaptive+planned…` methods share: AR-A3C with the adaptive curriculum
-/// and the planned adversary in a quarter of the episodes (a literal, so `concat!` can extend it).
+/// The overlay the four `adaptive+planned…` methods share: AR-A3C with the adaptive curriculum
+/// and the planned adversary in a quarter of the episodes (a literal, so `concat!` can extend it;
+/// each method adds its own `adaptive_band`).
 macro_rules! adaptive_planned {
     () => {
         r#"algo = "ar-a3c"
 curriculum = "adaptive"
 difficulty_start = 0.0
 difficulty = 0.8
-adaptive_band = [-400.0, -200.0]
 adaptive_step = 0.005
 planned_adversary = 0.25
 "#
+    };
+}
+
+/// The adaptive band of the curriculum's own default, which the first three `adaptive+planned…`
+/// methods keep.
+macro_rules! plain_band {
+    () => {
+        "adaptive_band = [-400.0, -200.0]\n"
     };
 }
 
@@ -129,7 +137,7 @@ plan_every = 500"#,
     },
     Method {
         name: "adaptive+planned",
-        overlay: concat!(adaptive_planned!(), "plan_every = 500"),
+        overlay: concat!(adaptive_planned!(), plain_band!(), "plan_every = 500"),
         about: "the adaptive curriculum, with the planned adversary in a quarter of the episodes instead of the learned one",
     },
     Method {
@@ -143,6 +151,7 @@ damping = [0.0, 0.15]"#,
         name: "adaptive+planned+damping",
         overlay: concat!(
             adaptive_planned!(),
+            plain_band!(),
             "plan_every = 500\n[randomize]\ndamping = [0.0, 0.15]"
         ),
         about: "`adaptive+planned` with the damping drawn from [0, 0.15] in the episodes the planned adversary does not play (it plays the nominal world its plan is made for); the default of card v3's first study",
@@ -151,9 +160,19 @@ damping = [0.0, 0.15]"#,
         name: "adaptive+planned+dr",
         overlay: concat!(
             adaptive_planned!(),
+            plain_band!(),
             "plan_every = 250\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]"
         ),
-        about: "`adaptive+planned+damping` with gravity ×0.8–1.25 and the speed limit [6.5, 8] rad/s drawn too (worlds where a swing reaches the speed limit before the top; the card never moves the speed limit), re-planned every 250 episodes: the default",
+        about: "`adaptive+planned+damping` with gravity ×0.8–1.25 and the speed limit [6.5, 8] rad/s drawn too (worlds where a swing reaches the speed limit before the top; the card never moves the speed limit), re-planned every 250 episodes: the default of card v3's last study",
+    },
+    Method {
+        name: "adaptive+planned+dr-800",
+        overlay: concat!(
+            adaptive_planned!(),
+            "adaptive_band = [-800.0, -600.0]\n",
+            "plan_every = 250\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]"
+        ),
+        about: "`adaptive+planned+dr` with the adaptive band at [-800, -600]: the planned adversary's episodes and the drawn worlds pull the moving average below -400, so the plain band held the learned adversary at D = 0; at this band it pushes at D ≈ 0.7 by the end: the default",
     },
 ];
 
