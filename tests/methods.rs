@@ -488,7 +488,39 @@ fn the_command_line_takes_presets_and_the_method_flags() {
     };
     assert!(start_line(&[]).contains(note), "{}", start_line(&[]));
     let off = start_line(&["--planned-adversary", "0"]);
-    assert!(!off.contains("planned adversary"), "{off}");
+    assert!(!off.contains("planned adversary left out"), "{off}");
+    // The preset's adaptive band goes with the mix of episodes it was measured in (the
+    // planned adversary's and the drawn worlds'): without the planned adversary, or with a
+    // drawn range left out, the curriculum's own band, and the start line says so. A band the
+    // user gives is theirs.
+    let band_note = "the preset's adaptive band [-800, -600] left out";
+    assert!(start_line(&[]).contains(band_note), "{}", start_line(&[]));
+    assert!(off.contains(band_note), "{off}");
+    let plain_band = vec![-400.0, -200.0];
+    assert_eq!(default.adaptive_band, vec![-800.0, -600.0]);
+    let band_of = |extra: &[&str]| {
+        let mut args = vec!["train", "--print-config"];
+        args.extend_from_slice(extra);
+        let (code, stdout, stderr) = run(&args);
+        assert_eq!(code, Some(0), "{extra:?}: {stderr}");
+        TrainConfig::from_toml_str(&stdout).unwrap().adaptive_band
+    };
+    for extra in [
+        &["--envs-per-worker", "2"][..],
+        &["--damping", "0.1"][..],
+        &["--planned-adversary", "0"][..],
+        &["--env", "point-mass"][..],
+    ] {
+        assert_eq!(band_of(extra), plain_band, "{extra:?}");
+    }
+    assert_eq!(
+        band_of(&["--planned-adversary", "0.5"]),
+        vec![-800.0, -600.0]
+    );
+    assert_eq!(
+        band_of(&["--envs-per-worker", "2", "--adaptive-band=-700,-500"]),
+        vec![-700.0, -500.0]
+    );
     // Likewise its domain randomisation: the pendulum has every drawn parameter, the point
     // mass none, and a parameter the user sets is theirs, not drawn (the rest stays).
     let drawn = |cfg: &TrainConfig| cfg.randomize.0.keys().cloned().collect::<Vec<_>>();

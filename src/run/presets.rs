@@ -16,10 +16,11 @@
 //!   the drawn worlds' too, and those score lower than the nominal game: with the default's
 //!   [−400, −200] the average stayed below the band and held the learned adversary at
 //!   D = 0 (the mean D of its learned episodes in the last 2000 was 0.00 on seeds 0–7); at
-//!   [−800, −600] it pushes at D ≈ 0.7 by the end. Where a part cannot apply (the planned adversary
-//!   outside a local pendulum or with several environments per worker, the randomisation
+//!   [−800, −600] it pushes at D ≈ 0.7 by the end. Where a part cannot apply (the planned
+//!   adversary outside a local pendulum or with several environments per worker, the randomisation
 //!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the
-//!   rest trains. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
+//!   rest trains; the band goes with the mix it was measured in, so with the planned adversary
+//!   or a drawn range left out the curriculum's own [−400, −200] applies. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
 //!   is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
@@ -155,6 +156,13 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     let finetune = init_from.is_some() && source.preset.is_none() && source.config.is_none();
     let preset_name = chosen_preset(source, &overrides);
     let preset = preset_name.as_deref().map(preset).transpose()?;
+    // What the preset's adaptive band was measured with (see below).
+    let preset_band = preset.as_ref().map(|p| {
+        (
+            p.adaptive_band.clone(),
+            p.randomize.0.keys().cloned().collect::<Vec<_>>(),
+        )
+    });
     let base = match (source.resume, source.config, preset) {
         (Some(dir), _, _) => super::read_run_config(dir)?,
         (None, None, None) if finetune => {
@@ -170,6 +178,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     let file = source.config.and_then(file_toml).unwrap_or_default();
     let user_sets = |key: &str| overrides.contains_key(key) || file.contains_key(key);
     let user_set_planned = user_sets("planned_adversary");
+    let user_set_band = user_sets("adaptive_band");
     // The physics parameters the user gives (flags or the file's `[physics]`).
     let mut user_physics: Vec<String> = overrides
         .get("physics")
@@ -229,8 +238,34 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
                     && !user_physics.contains(name)
                     && alone.validate(env, physics).is_ok())
         });
+        // A preset's own adaptive band is calibrated to the returns of the episodes it averages:
+        // the robust preset's [−800, −600] to a mix of the planned adversary's episodes and
+        // drawn worlds, which score lower than the nominal game. Without that mix (the planned
+        // adversary or a drawn range left out) the band would drive D toward its cap: with
+        // `--envs-per-worker 8` three seeds ended at −342 to −478 clean, against −208 to −238
+        // at the curriculum's own band. So the band goes with the mix it was measured in.
+        if let Some((band, ranges)) = preset_band {
+            let default_band = TrainConfig::default().adaptive_band;
+            let mix_intact = cfg.planned_adversary > 0.0
+                && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
+            if band != default_band && cfg.adaptive_band == band && !user_set_band && !mix_intact {
+                left_out.push(format!(
+                    "the preset's adaptive band {} left out (it was measured with the planned \
+                     adversary and all its drawn ranges; the curriculum's own {} instead)",
+                    band_text(&band),
+                    band_text(&default_band)
+                ));
+                cfg.adaptive_band = default_band;
+            }
+        }
     }
     Ok(Resolved { cfg, left_out })
+}
+
+/// `[LOW, HIGH]` as the start line prints a band.
+fn band_text(band: &[f64]) -> String {
+    let parts: Vec<String> = band.iter().map(|x| format!("{x}")).collect();
+    format!("[{}]", parts.join(", "))
 }
 
 /// The TOML file at `path` as a table (unreadable or invalid: none).
