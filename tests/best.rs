@@ -9,9 +9,8 @@ use ara3c::run::evaluation::{eval_seed, read_best};
 use ara3c::run::observer::RunObserver;
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
-use common::{ara3c, without_wall};
+use common::{ara3c, assert_clear_error, without_wall};
 use std::path::{Path, PathBuf};
-use std::process::Output;
 use std::sync::atomic::AtomicBool;
 
 fn opts(dir: &Path) -> RunOptions {
@@ -301,16 +300,6 @@ fn a_resumed_run_keeps_a_better_best_from_before() {
         vec![10, 20, 30, 40]
     );
     assert!(rows[2..].iter().all(|r| !r.2));
-}
-
-fn assert_clear_error(o: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success(), "should fail: {err}");
-    assert!(
-        err.contains("error") && err.contains(needle),
-        "should name {needle}: {err}"
-    );
-    assert!(!err.contains("panicked"), "panic: {err}");
 }
 
 fn eval_mean(args: &[&str]) -> f64 {

@@ -7,20 +7,6 @@ use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-/// A failure: non-zero exit, an `error:` line naming `needle`, no panic or backtrace.
-fn assert_clear_error(o: &Output, needle: &str) {
-    let err = stderr(o);
-    assert!(!o.status.success(), "should fail: {err}");
-    assert!(
-        err.contains("error") && err.contains(needle),
-        "should name {needle}: {err}"
-    );
-    assert!(
-        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
-        "panic: {err}"
-    );
-}
-
 fn golden(file: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/golden")
@@ -1071,6 +1057,11 @@ fn odd_evaluation_inputs_are_warned_about() {
         "{}",
         stderr(&o)
     );
+    // A refused attack prints its error alone (no start line first), naming the path given.
+    assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
+    let o = ara3c(&["attack", "--policy", "/nonexistent-ara3c/run"]);
+    assert_clear_error(&o, "--policy /nonexistent-ara3c/run: no such run directory");
+    assert_eq!(stderr(&o).trim().lines().count(), 1, "{}", stderr(&o));
     let o = ara3c(&["train", "--difficulty", "1.5", "--print-config"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(

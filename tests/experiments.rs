@@ -108,6 +108,8 @@ fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
     ]);
     let cfg = ara3c::run::read_run_config(&tuned).unwrap();
     assert!(cfg.freeze_adversary && cfg.adversary_start > 0 && cfg.planned_adversary > 0.0);
+    // The fine-tuning preset's γ is the rig's 0.6.
+    assert_eq!(cfg.gamma, 0.6);
     let out = tmp.path().join("attack");
     let text = ok(&[
         "attack",
@@ -132,6 +134,12 @@ fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
     assert_eq!(attack.planned_adversary, 0.0);
     assert_eq!(attack.lr_schedule, ara3c::run::config::LrSchedule::Constant);
     assert!(attack.init_from.is_empty());
+    // The attacker learns with the defaults' hyperparameters, not the run's.
+    let recipe = ara3c::run::config::TrainConfig::default();
+    assert_eq!(
+        (attack.gamma, attack.t_max, attack.actor_lr),
+        (recipe.gamma, recipe.t_max, recipe.actor_lr)
+    );
     // The adversary pushed at D from the first episode (the run's adversary_start held it at 0).
     let progress = std::fs::read_to_string(out.join("progress.csv")).unwrap();
     let difficulties: Vec<&str> = progress
@@ -140,6 +148,17 @@ fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
         .map(|l| l.rsplit(',').next().unwrap())
         .collect();
     assert_eq!(difficulties, vec!["0.2"; 30], "{progress}");
+    // An attack of another length in that folder is refused, not reused as this one.
+    let o = ara3c(&[
+        "attack",
+        "--policy",
+        s(&tuned),
+        "--episodes",
+        "20",
+        "--out",
+        s(&out),
+    ]);
+    assert_clear_error(&o, "holds an attack of 30 attacker episodes, not 20");
 }
 
 #[test]

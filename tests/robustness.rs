@@ -268,6 +268,21 @@ fn the_card_refuses_what_it_has_no_battery_for() {
         s(&out),
     ]);
     assert!(e.contains("--episodes"), "{e}");
+    // A baseline that labels no policy would drop its comparisons without a word.
+    let e = fails(&[
+        "robustness",
+        "--policy",
+        s(a),
+        "--baseline",
+        "nope",
+        "--out",
+        s(&out),
+    ]);
+    assert!(
+        e.contains("--baseline nope") && e.contains("the labels: a3c"),
+        "{e}"
+    );
+    assert_eq!(e.trim().lines().count(), 1, "{e}");
 }
 
 #[test]

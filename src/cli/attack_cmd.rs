@@ -69,16 +69,17 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
         quiet: cmd.quiet || cmd.json,
         workers: None,
     };
-    if !settings.quiet {
-        eprintln!(
-            "training a best-response adversary (D = {}) against {} for {} episodes into {}",
-            cmd.difficulty,
-            cmd.policy.display(),
-            cmd.episodes,
-            out.display()
-        );
-    }
-    let r = attack::attack(&settings, stop)?;
+    let r = attack::attack_announced(&settings, stop, || {
+        if !settings.quiet {
+            eprintln!(
+                "training a best-response adversary (D = {}) against {} for {} episodes into {}",
+                cmd.difficulty,
+                cmd.policy.display(),
+                cmd.episodes,
+                out.display()
+            );
+        }
+    })?;
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(ExitCode::SUCCESS);

@@ -59,13 +59,31 @@ pub struct AttackReport {
     pub attacker_training: Summary,
 }
 
-/// The attacker's training config: the run's own settings, with only the adversary learning.
+/// The attacker's training config: one recipe for every run, with only the adversary learning.
 /// Whatever method trained the run, the attacker is one adversary pushing through the
 /// environment at D on the run's nominal physics (no population, no action-robust mixing, no
-/// randomisation, no planned adversary); the observation history stays, since the protagonist
-/// reads it.
+/// randomisation, no planned adversary), learning with the defaults' hyperparameters (the
+/// paper's code: γ 0.9, t_max 10, its learning rates, reward scaling and entropy bonus; a
+/// fine-tuned run's γ 0.6 would give an attacker that looks less far ahead). What the run's
+/// protagonist needs stays the run's: the environment, the network sizes and activation (the
+/// two agents share them) and the observation history.
 pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
+    let recipe = TrainConfig::default();
     TrainConfig {
+        gamma: recipe.gamma,
+        t_max: recipe.t_max,
+        entropy_beta: recipe.entropy_beta,
+        actor_lr: recipe.actor_lr,
+        critic_lr: recipe.critic_lr,
+        rmsprop_decay: recipe.rmsprop_decay,
+        rmsprop_eps: recipe.rmsprop_eps,
+        max_grad_norm: recipe.max_grad_norm,
+        init_std: recipe.init_std,
+        reward_offset: recipe.reward_offset,
+        reward_scale: recipe.reward_scale,
+        truncation: recipe.truncation,
+        envs_per_worker: recipe.envs_per_worker,
+        hogwild: recipe.hogwild,
         algo: Algo::ArA3c,
         difficulty: s.difficulty,
         adversaries: 1,
@@ -98,6 +116,23 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
 }
 
 pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
+    attack_announced(s, stop, || {})
+}
+
+/// [`attack`], calling `announce` once the inputs are checked and before the attacker trains,
+/// so a command's start line is printed only for an attack that runs (a missing run, a bad
+/// difficulty or a folder holding another attack print their one error line alone).
+pub fn attack_announced(
+    s: &AttackSettings,
+    stop: &AtomicBool,
+    announce: impl FnOnce(),
+) -> Result<AttackReport> {
+    if !s.run.exists() {
+        bail!(
+            "--policy {}: no such run directory or policy file",
+            s.run.display()
+        );
+    }
     let run_cfg = run::read_run_config(&policy::run_dir_of(&s.run))?;
     let file = policy::load_policy_choice(&s.run, s.policy_choice)?;
     let cfg = attack_config(&run_cfg, s);
@@ -119,6 +154,17 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
     let resume = s.out.join(run::CONFIG_FILE).exists()
         && {
             let saved = run::read_run_config(&s.out)?;
+            // Another length is another attacker: a longer one would be reused as if it were
+            // this one, a shorter one extended.
+            if saved.episodes != cfg.episodes {
+                bail!(
+                    "{} holds an attack of {} attacker episodes, not {}: give --episodes {} to continue or reuse it, or choose another --out",
+                    s.out.display(),
+                    saved.episodes,
+                    cfg.episodes,
+                    saved.episodes
+                );
+            }
             crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
                 format!(
                     "{} holds an attack with other settings: choose another --out",
@@ -140,6 +186,7 @@ pub fn attack(s: &AttackSettings, stop: &AtomicBool) -> Result<AttackReport> {
             }
             true
         };
+    announce();
     let opts = RunOptions {
         out: s.out.clone(),
         resume,

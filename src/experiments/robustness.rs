@@ -38,9 +38,10 @@ use std::sync::atomic::AtomicBool;
 /// The battery's version: raised whenever a condition, a level, an aggregate or the attack's
 /// settings change, so that cards of one version are comparable. v3 added the planned
 /// exploitability (the attacker that plans against the policy) and the game's reference. v4:
-/// the best-response attacker learns from all its episodes at a constant rate on every run (v3
-/// kept a run's planned adversary in a quarter of the attacker's episodes, so the attack on a
-/// planned method learned from fewer).
+/// the best-response attacker is one recipe on every run: it learns from all its episodes, at a
+/// constant rate, with the defaults' hyperparameters (v3 kept a run's planned adversary in a
+/// quarter of the attacker's episodes, so the attack on a planned method learned from fewer,
+/// and took a run's γ, learning rates and schedule).
 pub const CARD_VERSION: u32 = 4;
 
 /// The environments the card has a battery for (both pendulums share the parameter table).
@@ -889,11 +890,7 @@ pub fn policy_card_cached(
         "run": run_dir.display().to_string(),
     });
     let path = out.join("policies").join(format!("{stem}.json"));
-    // Versioned: an attack of another card version is another attacker's run (its directory
-    // would refuse the new settings).
-    let attack_dir = out
-        .join("attacks")
-        .join(format!("{stem}-card{CARD_VERSION}"));
+    let attack_dir = out.join("attacks").join(&stem);
     cached_json(quiet, &path, key, || {
         policy_card(run_dir, method, reference, s, &attack_dir, stop)
     })
@@ -970,7 +967,7 @@ pub fn metrics(p: &PolicyCard) -> Vec<(&'static str, Option<f64>, bool)> {
 
 fn verdict(d: &Difference, higher_is_better: bool) -> String {
     match d.ci95 {
-        None => "no interval (fewer than 2 paired seeds)".into(),
+        None => "no interval: fewer than 2 paired seeds".into(),
         Some((lo, hi)) => {
             let (lo, hi) = if higher_is_better {
                 (lo, hi)
@@ -1103,6 +1100,14 @@ pub fn run_card(
             cfg.env,
             &p.run,
         ));
+    }
+    // A baseline that names no method would silently drop its comparisons.
+    let methods: Vec<&str> = unique_in_order(labelled.iter().map(|(m, _, _)| m.as_str()));
+    if let Some(b) = baselines.iter().find(|b| !methods.contains(&b.as_str())) {
+        bail!(
+            "--baseline {b}: no policy has that method label (the labels: {}); label runs with LABEL=RUN in --policy",
+            methods.join(", ")
+        );
     }
     let env = labelled[0].1.clone();
     // Refuse an environment without a battery before planning anything.

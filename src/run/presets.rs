@@ -12,15 +12,16 @@
 //!   physics drawn per episode: damping from [0, 0.15], gravity g from [8, 12.5] (×0.8–1.25)
 //!   and the speed limit from [6.5, 8] rad/s; re-planned every 250 episodes; 20 000 episodes
 //!   (the study's `adaptive+planned+dr-800`). The band is lower than the curriculum's own
-//!   default because the moving average runs over every episode, the planned adversary's and
-//!   the drawn worlds' too, and those score lower than the nominal game: with the default's
-//!   [−400, −200] the average stayed below the band and held the learned adversary at
+//!   default because the moving average runs over the learned adversary's episodes (the
+//!   planned adversary's are kept out of it), which play the drawn worlds, and those score
+//!   lower than the nominal game: with the default's [−400, −200] the average never reached the
+//!   band's top (−200, above which D rises) and held the learned adversary at
 //!   D = 0 (the mean D of its learned episodes in the last 2000 was 0.00 on seeds 0–7); at
 //!   [−800, −600] it pushes at D ≈ 0.7 by the end. Where a part cannot apply (the planned
 //!   adversary outside a local pendulum or with several environments per worker, the randomisation
 //!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the
-//!   rest trains; the band goes with the mix it was measured in, so with the planned adversary
-//!   or a drawn range left out the curriculum's own [−400, −200] applies. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
+//!   rest trains; the band was measured only with the planned adversary and all three ranges,
+//!   so with either left out the curriculum's own [−400, −200] applies. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
 //!   is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
@@ -60,7 +61,7 @@ pub const PRESETS: &[Preset] = &[
     },
     Preset {
         name: "robust",
-        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the moving-average return of all its episodes in [-800, -600]), the planned adversary (D = 0.2) in a quarter of the episodes, damping [0, 0.15], gravity [8, 12.5] and speed limit [6.5, 8] drawn in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
+        description: "AR-A3C with adaptive difficulty (D in [0, 0.8] keeping the moving-average return of the learned adversary's episodes in [-800, -600]), the planned adversary (D = 0.2) in a quarter of the episodes, damping [0, 0.15], gravity [8, 12.5] and speed limit [6.5, 8] drawn in the others, 20 000 episodes: the robustness study's winner, and the default of `ara3c train`",
         toml: "algo = \"ar-a3c\"\nepisodes = 20000\ncurriculum = \"adaptive\"\ndifficulty_start = 0.0\ndifficulty = 0.8\nadaptive_band = [-800.0, -600.0]\nadaptive_step = 0.005\nplanned_adversary = 0.25\nplan_every = 250\nlr_schedule = \"constant\"\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]\n",
     },
     Preset {
@@ -238,20 +239,20 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
                     && !user_physics.contains(name)
                     && alone.validate(env, physics).is_ok())
         });
-        // A preset's own adaptive band is calibrated to the returns of the episodes it averages:
-        // the robust preset's [−800, −600] to a mix of the planned adversary's episodes and
-        // drawn worlds, which score lower than the nominal game. Without that mix (the planned
-        // adversary or a drawn range left out) the band would drive D toward its cap: with
-        // `--envs-per-worker 8` three seeds ended at −342 to −478 clean, against −208 to −238
-        // at the curriculum's own band. So the band goes with the mix it was measured in.
+        // A preset's own adaptive band goes with what it was measured with: the robust preset's
+        // [−800, −600] with the planned adversary and its drawn worlds (the learned adversary's
+        // episodes, which the moving average runs over, play those worlds and score lower than
+        // the nominal game). With either left out the lower band trained worse policies: with
+        // `--envs-per-worker 8` (no planned adversary) three seeds ended at −342 to −478 clean,
+        // against −208 to −238 at the curriculum's own band.
         if let Some((band, ranges)) = preset_band {
             let default_band = TrainConfig::default().adaptive_band;
             let mix_intact = cfg.planned_adversary > 0.0
                 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
             if band != default_band && cfg.adaptive_band == band && !user_set_band && !mix_intact {
                 left_out.push(format!(
-                    "the preset's adaptive band {} left out (it was measured with the planned \
-                     adversary and all its drawn ranges; the curriculum's own {} instead)",
+                    "the preset's adaptive band {} left out (it was measured only with the \
+                     planned adversary and all its drawn ranges; the curriculum's own {} instead)",
                     band_text(&band),
                     band_text(&default_band)
                 ));

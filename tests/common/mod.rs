@@ -37,6 +37,20 @@ pub fn ok(args: &[&str]) -> String {
     stdout(&o)
 }
 
+/// A failure: non-zero exit, an `error:` line naming `needle`, no panic or backtrace.
+pub fn assert_clear_error(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert!(!o.status.success(), "should fail: {err}");
+    assert!(
+        err.contains("error") && err.contains(needle),
+        "should name {needle}: {err}"
+    );
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "panic: {err}"
+    );
+}
+
 /// A CSV file's rows with the wall-time column (index 2) removed: what two runs of the same
 /// seed must agree on byte for byte.
 pub fn without_wall(path: &Path) -> Vec<String> {

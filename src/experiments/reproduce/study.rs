@@ -172,7 +172,7 @@ damping = [0.0, 0.15]"#,
             "adaptive_band = [-800.0, -600.0]\n",
             "plan_every = 250\n[randomize]\ndamping = [0.0, 0.15]\ng = [8.0, 12.5]\nmax_speed = [6.5, 8.0]"
         ),
-        about: "`adaptive+planned+dr` with the adaptive band at [-800, -600]: the planned adversary's episodes and the drawn worlds pull the moving average below -400, so the plain band held the learned adversary at D = 0; at this band it pushes at D ≈ 0.7 by the end: the default",
+        about: "`adaptive+planned+dr` with the adaptive band at [-800, -600]: the learned adversary's episodes play the drawn worlds, which keep their moving average below -200 (the top of the plain band, above which D rises), so the plain band held the learned adversary at D = 0; at this band it pushes at D ≈ 0.7 by the end: the default",
     },
 ];
 
