@@ -688,6 +688,11 @@ fn config_records_resolved_physics_and_resume_names_changed_fields() {
             "physics.m",
         ),
         (&["--episodes", "20", "--out", d][..], "already holds a run"),
+        // The change is named, not the planned adversary it would leave unable to play.
+        (
+            &["--resume", d, "--episodes", "40", "--envs-per-worker", "2"][..],
+            "envs_per_worker: 1 -> 2",
+        ),
     ] {
         let o = ara3c(&[&["train"][..], args].concat());
         assert_clear_error(&o, needle);

@@ -159,6 +159,20 @@ fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
         s(&out),
     ]);
     assert_clear_error(&o, "holds an attack of 30 attacker episodes, not 20");
+    // Other settings are named, with what to do (not the --resume advice of `train`).
+    let o = ara3c(&[
+        "attack",
+        "--policy",
+        s(&tuned),
+        "--episodes",
+        "30",
+        "--difficulty",
+        "0.3",
+        "--out",
+        s(&out),
+    ]);
+    assert_clear_error(&o, "holds an attack with other settings (difficulty: 0.2");
+    assert!(!stderr(&o).contains("--resume"), "{}", stderr(&o));
 }
 
 #[test]

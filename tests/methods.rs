@@ -517,6 +517,9 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         band_of(&["--planned-adversary", "0.5"]),
         vec![-800.0, -600.0]
     );
+    // A constant curriculum never reads the band: no note about it.
+    let constant = start_line(&["--curriculum", "constant"]);
+    assert!(!constant.contains("adaptive band"), "{constant}");
     assert_eq!(
         band_of(&["--envs-per-worker", "2", "--adaptive-band=-700,-500"]),
         vec![-700.0, -500.0]

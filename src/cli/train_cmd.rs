@@ -78,6 +78,14 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     }
     let presets::Resolved { mut cfg, left_out } = presets::resolve(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
+    // A resume with a changed setting is refused for the change itself, before the changed
+    // config is checked (`--envs-per-worker 2` on a planned run would otherwise be reported as
+    // a planned adversary that cannot play).
+    if let Some(dir) = &cmd.resume {
+        if dir.join(run::CONFIG_FILE).exists() {
+            ara3c::run::config::check_resume_compatible(&run::read_run_config(dir)?, &cfg)?;
+        }
+    }
     cfg.validate()?;
     if cfg.has_adversary() && cfg.difficulty > 1.0 {
         super::options::warn(format!("difficulty {} is above 1: the adversary may push harder than the protagonist's actuator (its bound is D × max torque)", cfg.difficulty));

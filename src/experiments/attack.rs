@@ -12,7 +12,7 @@ use crate::experiments::stats::Stats;
 use crate::run::config::{ActionRobust, Algo, Curriculum, LrSchedule, Schedule, TrainConfig};
 use crate::run::policy::{self, Actor, StoredAgent};
 use crate::run::{self, RunOptions, Summary};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
@@ -165,12 +165,14 @@ pub fn attack_announced(
                     saved.episodes
                 );
             }
-            crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
-                format!(
-                    "{} holds an attack with other settings: choose another --out",
-                    s.out.display()
-                )
-            })?;
+            let changed = crate::run::config::changed_settings(&saved, &cfg)?;
+            if !changed.is_empty() {
+                bail!(
+                    "{} holds an attack with other settings ({}): choose another --out or delete it",
+                    s.out.display(),
+                    changed.join(", ")
+                );
+            }
             // The frozen protagonist in its checkpoint must be this policy (the run may have been
             // trained further since): an attack on another version is not continued.
             let ckpt = s.out.join(policy::CHECKPOINT_FILE);
@@ -179,7 +181,7 @@ pub fn attack_announced(
                 let frozen = saved.agent(PROTAGONIST).map(|a| &a.global.params);
                 if frozen != Some(&file.protagonist.params) {
                     bail!(
-                    "{} holds an attack on another version of this policy: delete it or choose another --out",
+                    "{} holds an attack on another policy (another run, or this run before it trained further): delete it or choose another --out",
                     s.out.display()
                 );
                 }

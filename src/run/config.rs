@@ -855,6 +855,20 @@ impl TrainConfig {
 /// would silently produce a run no config describes. Both sides are compared resolved (every
 /// environment default filled in), and the error names each field that differs.
 pub fn check_resume_compatible(saved: &TrainConfig, requested: &TrainConfig) -> Result<()> {
+    let changed = changed_settings(saved, requested)?;
+    if changed.is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "the resumed run's settings differ from its config.toml ({}); only --episodes (and --tensorboard, --max-env-failures) may change on --resume",
+        changed.join(", ")
+    );
+}
+
+/// The settings that differ between a saved run and a requested one, as `key (saved →
+/// requested)`, apart from what a resume may change (the length, the TensorBoard directory, the
+/// patience with the environment); empty when the two compute the same run.
+pub fn changed_settings(saved: &TrainConfig, requested: &TrainConfig) -> Result<Vec<String>> {
     let mut a = saved.resolved()?;
     let b = requested.resolved()?;
     a.episodes = b.episodes;
@@ -862,19 +876,15 @@ pub fn check_resume_compatible(saved: &TrainConfig, requested: &TrainConfig) -> 
     a.tensorboard.clone_from(&b.tensorboard);
     // How patient a run is with its environment changes nothing it learns.
     a.max_env_failures = b.max_env_failures;
-    if a == b {
-        return Ok(());
-    }
-    let (ta, tb) = (
-        toml::Table::try_from(&a).expect("a TrainConfig always serialises"),
-        toml::Table::try_from(&b).expect("a TrainConfig always serialises"),
-    );
     let mut changed = vec![];
-    diff_tables("", &ta, &tb, &mut changed);
-    bail!(
-        "the resumed run's settings differ from its config.toml ({}); only --episodes (and --tensorboard, --max-env-failures) may change on --resume",
-        changed.join(", ")
-    );
+    if a != b {
+        let (ta, tb) = (
+            toml::Table::try_from(&a).expect("a TrainConfig always serialises"),
+            toml::Table::try_from(&b).expect("a TrainConfig always serialises"),
+        );
+        diff_tables("", &ta, &tb, &mut changed);
+    }
+    Ok(changed)
 }
 
 /// `key (saved → requested)` for every key whose value differs, sub-tables key by key.

@@ -249,7 +249,14 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
             let default_band = TrainConfig::default().adaptive_band;
             let mix_intact = cfg.planned_adversary > 0.0
                 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
-            if band != default_band && cfg.adaptive_band == band && !user_set_band && !mix_intact {
+            // (A constant curriculum never reads the band: nothing to say there.)
+            let adaptive = cfg.curriculum == super::config::Curriculum::Adaptive;
+            if adaptive
+                && band != default_band
+                && cfg.adaptive_band == band
+                && !user_set_band
+                && !mix_intact
+            {
                 left_out.push(format!(
                     "the preset's adaptive band {} left out (it was measured only with the \
                      planned adversary and all its drawn ranges; the curriculum's own {} instead)",
