@@ -913,6 +913,65 @@ fn tiny_run(dir: &Path) -> String {
     d
 }
 
+/// A policy from a run that stopped early is easy to mistake for the finished run's: eval,
+/// attack and fine-tuning say so. A fine-tune shorter than its adversary's start is warned
+/// about too (its adversary would never act).
+#[test]
+fn unfinished_runs_and_an_adversary_that_never_acts_are_warned_about() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tiny_run(&tmp.path().join("run"));
+    let stopped = "stopped after 10 of its 1000 episodes";
+    let eval = ara3c(&["eval", "--policy", &run, "--episodes", "1"]);
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    assert!(
+        !stderr(&eval).contains("stopped after"),
+        "{}",
+        stderr(&eval)
+    );
+    // What a run stopped by a signal leaves in its summary (`train` writes it so on SIGINT).
+    let path = Path::new(&run).join("summary.json");
+    let mut summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    summary["episodes_planned"] = 1000.into();
+    std::fs::write(&path, summary.to_string()).unwrap();
+    let eval = ara3c(&["eval", "--policy", &run, "--episodes", "1"]);
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    assert!(stderr(&eval).contains(stopped), "{}", stderr(&eval));
+    let attack = ara3c(&[
+        "attack",
+        "--policy",
+        &run,
+        "--episodes",
+        "4",
+        "--eval-episodes",
+        "1",
+        "--quiet",
+        "--out",
+        tmp.path().join("attack").to_str().unwrap(),
+    ]);
+    assert!(attack.status.success(), "{}", stderr(&attack));
+    assert!(stderr(&attack).contains(stopped), "{}", stderr(&attack));
+    let tuned = ara3c(&[
+        "train",
+        "--init-from",
+        &run,
+        "--env",
+        "pendulum-v1",
+        "--episodes",
+        "20",
+        "--quiet",
+        "--out",
+        tmp.path().join("tuned").to_str().unwrap(),
+    ]);
+    assert!(tuned.status.success(), "{}", stderr(&tuned));
+    let err = stderr(&tuned);
+    assert!(err.contains(stopped), "{err}");
+    assert!(
+        err.contains("adversary_start = 100 is not below episodes = 20: the adversary never acts"),
+        "{err}"
+    );
+}
+
 /// A value refused by a field-table flag (checked after clap's own parsing) is reported with
 /// the usage of the subcommand it was given to, like clap's own errors, and in words: not the
 /// top level's `ara3c <COMMAND>`, not serde's debug text.

@@ -70,6 +70,7 @@ pub fn run(cmd: AttackCmd, stop: &AtomicBool) -> Result<ExitCode> {
         workers: None,
     };
     let r = attack::attack_announced(&settings, stop, || {
+        super::options::warn_if_unfinished(&cmd.policy);
         if !settings.quiet {
             eprintln!(
                 "training a best-response adversary (D = {}) against {} for {} episodes into {}",

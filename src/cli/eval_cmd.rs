@@ -22,6 +22,7 @@ pub struct EvalCmd {
 pub fn run(cmd: EvalCmd) -> Result<ExitCode> {
     cmd.eval.check()?;
     let (mut actor, settings, mut opponent) = prepare(&cmd.policy, &cmd.eval)?;
+    super::options::warn_if_unfinished(&cmd.policy);
     let report = eval::evaluate(&mut actor, &mut opponent, &settings)?;
     let s = report.stats;
     if cmd.json {

@@ -48,6 +48,11 @@ pub fn run(cmd: RobustnessCmd, stop: &AtomicBool) -> Result<ExitCode> {
             .collect();
         super::options::refuse_duplicate_runs("--policy", &runs)?;
     }
+    for p in &policies {
+        if p.run.exists() {
+            super::options::warn_if_unfinished(&p.run);
+        }
+    }
     let settings = CardSettings {
         episodes: cmd.episodes,
         seed: cmd.seed,

@@ -87,6 +87,15 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         }
     }
     cfg.validate()?;
+    if !cfg.init_from.is_empty() && cmd.resume.is_none() {
+        super::options::warn_if_unfinished(std::path::Path::new(&cfg.init_from));
+    }
+    if cfg.has_adversary() && cfg.adversary_start >= cfg.episodes {
+        super::options::warn(format!(
+            "adversary_start = {} is not below episodes = {}: the adversary never acts in this run",
+            cfg.adversary_start, cfg.episodes
+        ));
+    }
     if cfg.has_adversary() && cfg.difficulty > 1.0 {
         super::options::warn(format!("difficulty {} is above 1: the adversary may push harder than the protagonist's actuator (its bound is D × max torque)", cfg.difficulty));
     }
