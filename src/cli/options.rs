@@ -157,19 +157,26 @@ pub fn warn(what: impl std::fmt::Display) {
 /// its policy is the one of the episode it reached, easy to mistake for the finished run's.
 /// (A run without a summary, or with an unreadable one, is not warned about: nothing says.)
 pub fn warn_if_unfinished(policy: &Path) {
+    if let Some(w) = unfinished(policy) {
+        warn(w);
+    }
+}
+
+/// What [`warn_if_unfinished`] says, if anything.
+pub fn unfinished(policy: &Path) -> Option<String> {
     let dir = ara3c::run::policy::run_dir_of(policy);
     let summary = std::fs::read_to_string(dir.join(ara3c::run::SUMMARY_FILE))
         .ok()
-        .and_then(|t| serde_json::from_str::<ara3c::run::Summary>(&t).ok());
-    if let Some(s) = summary.filter(|s| s.episodes_finished < s.episodes_planned) {
-        warn(format!(
+        .and_then(|t| serde_json::from_str::<ara3c::run::Summary>(&t).ok())?;
+    (summary.episodes_finished < summary.episodes_planned).then(|| {
+        format!(
             "{} stopped after {} of its {} episodes: this is its policy of then (`ara3c train --resume {}` finishes it)",
             dir.display(),
-            s.episodes_finished,
-            s.episodes_planned,
+            summary.episodes_finished,
+            summary.episodes_planned,
             dir.display()
-        ));
-    }
+        )
+    })
 }
 
 impl EvalArgs {

@@ -87,11 +87,16 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         }
     }
     cfg.validate()?;
+    // Warnings about the run itself, printed once it is open (a refused command prints only its
+    // error).
+    let mut warnings: Vec<String> = Vec::new();
     if !cfg.init_from.is_empty() && cmd.resume.is_none() {
-        super::options::warn_if_unfinished(std::path::Path::new(&cfg.init_from));
+        warnings.extend(super::options::unfinished(std::path::Path::new(
+            &cfg.init_from,
+        )));
     }
     if cfg.has_adversary() && cfg.adversary_start >= cfg.episodes {
-        super::options::warn(format!(
+        warnings.push(format!(
             "adversary_start = {} is not below episodes = {}: the adversary never acts in this run",
             cfg.adversary_start, cfg.episodes
         ));
@@ -184,6 +189,9 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     }
     // Printed once the run is open: a refused command prints only its error.
     let announce = |_: &ara3c::run::config::TrainConfig| {
+        for w in &warnings {
+            super::options::warn(w);
+        }
         for line in &start_lines {
             eprintln!("{line}");
         }
