@@ -11,18 +11,21 @@
 //!   the learned one, played in the nominal world its plan is made for; in the others the
 //!   physics drawn per episode: damping from [0, 0.15], gravity g from [8, 12.5] (×0.8–1.25)
 //!   and the speed limit from [6.5, 8] rad/s; re-planned every 250 episodes; 20 000 episodes
-//!   (the study's `adaptive+planned+dr-800`). The band is lower than the curriculum's own
-//!   default because the moving average runs over the learned adversary's episodes (the
-//!   planned adversary's are kept out of it), which play the drawn worlds, and those score
-//!   lower than the nominal game: with the default's [−400, −200] the average never reached the
-//!   band's top (−200, above which D rises) and held the learned adversary at
-//!   D = 0 (the mean D of its learned episodes in the last 2000 was 0.00 on seeds 0–7); at
-//!   [−800, −600] it pushes at D ≈ 0.7 by the end. Where a part cannot apply (the planned
-//!   adversary outside a local pendulum or with several environments per worker, the randomisation
-//!   outside pendulum-v0/v1, a drawn parameter the user sets), that part is left out and the
-//!   rest trains; the band was measured only with the planned adversary and all three ranges,
-//!   so with either left out the curriculum's own [−400, −200] applies. It is what `ara3c train` trains when no preset, config file or `--algo a3c`
-//!   is given.
+//!   (the study's `adaptive+planned+dr-800`).
+//!
+//!   The band is lower than the curriculum's own default because the moving average runs over
+//!   the learned adversary's episodes (the planned adversary's are kept out of it), which play
+//!   the drawn worlds, and those score lower than the nominal game. With the default's
+//!   [−400, −200] the average never reached the band's top (−200, above which D rises) and held
+//!   the learned adversary at D = 0 (the mean D of its episodes in the last 2000 was 0.00 on
+//!   seeds 0–7); at [−800, −600] it pushes at D ≈ 0.7 by the end.
+//!
+//!   Where a part cannot apply (the planned adversary outside a local pendulum or with several
+//!   environments per worker, the randomisation outside pendulum-v0/v1, a drawn parameter the
+//!   user sets), that part is left out and the rest trains. The band was measured only with
+//!   the planned adversary and all three ranges, so with either left out the curriculum's own
+//!   [−400, −200] applies. It is what `ara3c train` trains when no preset, config file or
+//!   `--algo a3c` is given.
 //!
 //! - `rig-finetune`: the original code's rig fine-tuning (`../shared/PAPER.md`): 300 episodes of
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
