@@ -921,23 +921,25 @@ fn unfinished_runs_and_an_adversary_that_never_acts_are_warned_about() {
     let tmp = tempfile::tempdir().unwrap();
     let run = tiny_run(&tmp.path().join("run"));
     let stopped = "stopped after 10 of its 1000 episodes";
-    let eval = ara3c(&["eval", "--policy", &run, "--episodes", "1"]);
-    assert!(eval.status.success(), "{}", stderr(&eval));
-    assert!(
-        !stderr(&eval).contains("stopped after"),
-        "{}",
-        stderr(&eval)
-    );
+    // The command's standard error; it must succeed.
+    let warned = |args: &[&str]| {
+        let o = ara3c(args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+        stderr(&o)
+    };
+    let eval = ["eval", "--policy", &run, "--episodes", "1"];
+    let err = warned(&eval);
+    assert!(!err.contains("stopped after"), "{err}");
     // What a run stopped by a signal leaves in its summary (`train` writes it so on SIGINT).
     let path = Path::new(&run).join("summary.json");
     let mut summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     summary["episodes_planned"] = 1000.into();
     std::fs::write(&path, summary.to_string()).unwrap();
-    let eval = ara3c(&["eval", "--policy", &run, "--episodes", "1"]);
-    assert!(eval.status.success(), "{}", stderr(&eval));
-    assert!(stderr(&eval).contains(stopped), "{}", stderr(&eval));
-    let attack = ara3c(&[
+    let err = warned(&eval);
+    assert!(err.contains(stopped), "{err}");
+    let (attack, tuned) = (tmp.path().join("attack"), tmp.path().join("tuned"));
+    let err = warned(&[
         "attack",
         "--policy",
         &run,
@@ -947,11 +949,10 @@ fn unfinished_runs_and_an_adversary_that_never_acts_are_warned_about() {
         "1",
         "--quiet",
         "--out",
-        tmp.path().join("attack").to_str().unwrap(),
+        attack.to_str().unwrap(),
     ]);
-    assert!(attack.status.success(), "{}", stderr(&attack));
-    assert!(stderr(&attack).contains(stopped), "{}", stderr(&attack));
-    let tuned = ara3c(&[
+    assert!(err.contains(stopped), "{err}");
+    let err = warned(&[
         "train",
         "--init-from",
         &run,
@@ -961,10 +962,8 @@ fn unfinished_runs_and_an_adversary_that_never_acts_are_warned_about() {
         "20",
         "--quiet",
         "--out",
-        tmp.path().join("tuned").to_str().unwrap(),
+        tuned.to_str().unwrap(),
     ]);
-    assert!(tuned.status.success(), "{}", stderr(&tuned));
-    let err = stderr(&tuned);
     assert!(err.contains(stopped), "{err}");
     assert!(
         err.contains("adversary_start = 100 is not below episodes = 20: the adversary never acts"),
