@@ -78,15 +78,11 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     }
     let presets::Resolved { mut cfg, left_out } = presets::resolve(source, fields)?;
     cmd.physics.apply(&mut cfg.physics, &mut cfg.perturb);
-    // A resume with a changed setting is refused for the change itself, before the changed
-    // config is checked (`--envs-per-worker 2` on a planned run would otherwise be reported as
-    // a planned adversary that cannot play).
-    if let Some(dir) = &cmd.resume {
-        if dir.join(run::CONFIG_FILE).exists() {
-            ara3c::run::config::check_resume_compatible(&run::read_run_config(dir)?, &cfg)?;
-        }
+    // A resumed run is checked by `run::open`, which first refuses a changed setting for the
+    // change itself.
+    if cmd.resume.is_none() || cmd.print_config {
+        cfg.validate()?;
     }
-    cfg.validate()?;
     // Warnings about the run itself, printed once it is open (a refused command prints only its
     // error).
     let mut warnings: Vec<String> = Vec::new();

@@ -284,28 +284,30 @@ fn open(
     let dir = &opts.out;
     // The run directory records every value the run uses, defaults included.
     let cfg = cfg.resolved()?;
+    if opts.resume {
+        if !dir.join(CONFIG_FILE).exists() {
+            bail!(
+                "{} is not a run directory (no {CONFIG_FILE}): nothing to resume",
+                dir.display()
+            );
+        }
+        // Before the config is checked: a changed setting is refused for the change itself,
+        // not for what it breaks (`envs_per_worker` 2 on a run with the planned adversary
+        // would read as a planned adversary that cannot play).
+        check_resume_compatible(&read_run_config(dir)?, &cfg)?;
+    }
     let spec = registry::spec(&cfg.env, &cfg.physics)?;
     cfg.validate()?;
-    if opts.resume && !dir.join(CONFIG_FILE).exists() {
-        bail!(
-            "{} is not a run directory (no {CONFIG_FILE}): nothing to resume",
-            dir.display()
-        );
-    }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let lock = RunLock::acquire(dir)?;
     let ckpt = dir.join(CHECKPOINT_FILE);
     let (state, csv) = if opts.resume && ckpt.exists() {
-        let saved = read_run_config(dir)?;
-        check_resume_compatible(&saved, &cfg)?;
         let state = policy::load_checkpoint(&ckpt, &cfg, algo::initial_state(&cfg, &spec))?;
         let csv = ProgressCsv::resume(&dir.join(PROGRESS_FILE), state.next_episode)?;
         (state, csv)
     } else {
         if opts.resume {
             // Killed before its first checkpoint: nothing learned is lost by starting again.
-            let saved = read_run_config(dir)?;
-            check_resume_compatible(&saved, &cfg)?;
             if !opts.quiet {
                 eprintln!(
                     "{} has no checkpoint yet (it stopped before its first): starting it again from its config.toml",

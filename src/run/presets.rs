@@ -254,12 +254,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
                 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
             // (A constant curriculum never reads the band: nothing to say there.)
             let adaptive = cfg.curriculum == super::config::Curriculum::Adaptive;
-            if adaptive
-                && band != default_band
-                && cfg.adaptive_band == band
-                && !user_set_band
-                && !mix_intact
-            {
+            if adaptive && band != default_band && !user_set_band && !mix_intact {
                 left_out.push(format!(
                     "the preset's adaptive band {} left out (it was measured only with the \
                      planned adversary and all its drawn ranges; the curriculum's own {} instead)",
