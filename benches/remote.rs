@@ -15,8 +15,8 @@ use common::lock_step;
 
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::registry;
 use ara3c::remote::{RemoteEnv, ServeConfig, ServerHandle};
+use ara3c::world;
 use std::time::Instant;
 
 fn main() {
@@ -33,7 +33,7 @@ fn main() {
     )
     .unwrap();
     let url = server.url("");
-    let mut local = registry::make(
+    let mut local = world::make(
         "pendulum-v1",
         &EnvParams::new(),
         &Perturbations::default(),

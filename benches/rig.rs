@@ -11,8 +11,9 @@ use common::lock_step;
 
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env};
+use ara3c::env::Env;
 use ara3c::rig::{RigEnv, TwinConfig, TwinHandle};
+use ara3c::world;
 
 fn main() {
     let steps = common::steps();
@@ -21,7 +22,7 @@ fn main() {
         "127.0.0.1:0".parse().unwrap(),
     )
     .unwrap();
-    let mut local = registry::make(
+    let mut local = world::make(
         "pendulum-v0",
         &EnvParams::new(),
         &Perturbations::default(),

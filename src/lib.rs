@@ -47,11 +47,17 @@ macro_rules! kebab_enum_text {
 pub mod algo;
 pub mod background;
 pub mod checks;
+pub mod config;
 pub mod env;
 pub mod experiments;
 pub mod fields;
 pub mod interrupt;
 pub mod nn;
+pub mod planning;
+pub mod policy;
 pub mod remote;
 pub mod rig;
+pub mod rollout;
 pub mod run;
+pub mod stats;
+pub mod world;

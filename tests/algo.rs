@@ -2,7 +2,7 @@
 //! flags derived from the config's field table.
 
 use ara3c::algo::{self, EpisodeRecord, TrainState};
-use ara3c::run::config::TrainConfig;
+use ara3c::config::TrainConfig;
 use ara3c::run::observer::RunObserver;
 use ara3c::run::{self, RunOptions, Summary};
 use safetensors::SafeTensors;
@@ -156,7 +156,7 @@ fn checkpoints_store_every_agent_and_optimiser_state_by_name() {
 
 #[test]
 fn the_dispatch_builds_each_algorithms_agents() {
-    let spec = ara3c::env::registry::spec("pendulum-v1", &Default::default()).unwrap();
+    let spec = ara3c::world::spec("pendulum-v1", &Default::default()).unwrap();
     let names = |algo: &str| {
         let cfg = TrainConfig::from_toml_str(&format!("algo = \"{algo}\"")).unwrap();
         algo::initial_state(&cfg, &spec).agent_names()

@@ -4,7 +4,8 @@
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::{Pendulum, PendulumConfig, Version};
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env};
+use ara3c::env::Env;
+use ara3c::world;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -87,7 +88,7 @@ fn wrapped_steps_allocate_nothing() {
         action_delay: 2,
     };
     for name in ["pendulum-v0", "pendulum-v1"] {
-        let mut env = registry::make(name, &params, &every, 0.3).unwrap();
+        let mut env = world::make(name, &params, &every, 0.3).unwrap();
         let n = allocations_in_steps(env.as_mut());
         assert_eq!(n, 0, "{name}: {n} allocations in 10 000 wrapped steps");
     }

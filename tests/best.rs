@@ -3,8 +3,8 @@
 
 mod common;
 use ara3c::algo::TrainState;
+use ara3c::config::{Algo, LrSchedule, SelectOn, TrainConfig};
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
-use ara3c::run::config::{Algo, LrSchedule, SelectOn, TrainConfig};
 use ara3c::run::evaluation::{eval_seed, read_best};
 use ara3c::run::observer::RunObserver;
 use ara3c::run::policy::{self, Actor};

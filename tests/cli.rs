@@ -151,7 +151,7 @@ fn print_config_round_trips_and_flags_override() {
         "64,64",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    let cfg = ara3c::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
     assert_eq!(cfg.gamma, 0.95);
     assert_eq!(cfg.actor_hidden, vec![64, 64]);
     assert_eq!(cfg.critic_lr, 1e-3);
@@ -589,7 +589,7 @@ fn environment_flags_and_toml_use_one_name_per_parameter() {
         "-6@10:2",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
+    let cfg = ara3c::config::TrainConfig::from_toml_str(&stdout(&o)).unwrap();
     assert_eq!(cfg.physics.get("g"), Some(&toml::Value::Float(-10.0)));
     assert_eq!(cfg.physics.get("length"), Some(&toml::Value::Float(2.0)));
     assert_eq!(cfg.perturb.obs_delay, 3);

@@ -132,10 +132,10 @@ fn the_attacker_learns_from_every_episode_whatever_trained_the_run() {
     );
     assert_eq!(attack.adversary_start, 0);
     assert_eq!(attack.planned_adversary, 0.0);
-    assert_eq!(attack.lr_schedule, ara3c::run::config::LrSchedule::Constant);
+    assert_eq!(attack.lr_schedule, ara3c::config::LrSchedule::Constant);
     assert!(attack.init_from.is_empty());
     // The attacker learns with the defaults' hyperparameters, not the run's.
-    let recipe = ara3c::run::config::TrainConfig::default();
+    let recipe = ara3c::config::TrainConfig::default();
     assert_eq!(
         (attack.gamma, attack.t_max, attack.actor_lr),
         (recipe.gamma, recipe.t_max, recipe.actor_lr)

@@ -3,9 +3,9 @@
 //! has the effect it claims, and bad values are one-line errors naming the field.
 
 mod common;
+use ara3c::config::{ActionRobust, Algo, Curriculum, TrainConfig};
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
 use ara3c::experiments::reproduce::paper_config;
-use ara3c::run::config::{ActionRobust, Algo, Curriculum, TrainConfig};
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, presets, RunOptions};
 use common::without_wall;
@@ -30,7 +30,7 @@ fn small(toml: &str) -> TrainConfig {
         workers: 1,
         seed: 5,
         checkpoint_every: 10,
-        lr_schedule: ara3c::run::config::LrSchedule::Constant,
+        lr_schedule: ara3c::config::LrSchedule::Constant,
         ..cfg
     };
     cfg.validate().unwrap();
@@ -669,11 +669,11 @@ fn the_command_line_takes_presets_and_the_method_flags() {
 fn obs_history_stacks_newest_first_and_pads_with_the_first_observation() {
     use ara3c::env::params::EnvParams;
     use ara3c::env::perturb::Perturbations;
-    use ara3c::env::registry;
     use ara3c::env::wrappers::ObsHistory;
     use ara3c::env::Env;
+    use ara3c::world;
     let make = || {
-        registry::make(
+        world::make(
             "pendulum-v1",
             &EnvParams::new(),
             &Perturbations::default(),

@@ -5,7 +5,8 @@
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::{ActuatorModel, Pendulum, PendulumConfig, Version};
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env, EnvError};
+use ara3c::env::{Env, EnvError};
+use ara3c::world;
 use proptest::prelude::*;
 
 fn pendulum(cfg: PendulumConfig) -> Pendulum {
@@ -106,7 +107,7 @@ fn invalid_parameters_name_the_field() {
 
 #[test]
 fn unknown_environment_is_a_clear_error() {
-    let err = registry::make(
+    let err = world::make(
         "cartpole",
         &EnvParams::new(),
         &Perturbations::default(),
@@ -115,7 +116,7 @@ fn unknown_environment_is_a_clear_error() {
     .err()
     .unwrap();
     assert!(err.to_string().contains("cartpole"));
-    assert!(registry::spec("cartpole", &EnvParams::new()).is_err());
+    assert!(world::spec("cartpole", &EnvParams::new()).is_err());
 }
 
 #[test]
@@ -137,7 +138,7 @@ fn parameters_come_from_the_generic_table_and_bad_keys_name_key_and_env() {
         ("m = 0.0", ["`m`", "positive"]),
     ] {
         let p: EnvParams = toml::from_str(text).unwrap();
-        let err = registry::spec("pendulum-v1", &p).unwrap_err().to_string();
+        let err = world::spec("pendulum-v1", &p).unwrap_err().to_string();
         for n in needles {
             assert!(err.contains(n), "{text}: {err} should name {n}");
         }
@@ -146,10 +147,9 @@ fn parameters_come_from_the_generic_table_and_bad_keys_name_key_and_env() {
 
 #[test]
 fn the_spec_is_known_without_building_and_matches_the_built_one() {
-    for e in registry::ENVIRONMENTS {
-        let spec = registry::spec(e.name, &EnvParams::new()).unwrap();
-        let env =
-            registry::make(e.name, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
+    for e in world::ENVIRONMENTS {
+        let spec = world::spec(e.name, &EnvParams::new()).unwrap();
+        let env = world::make(e.name, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
         assert_eq!(&spec, env.spec(), "{}", e.name);
         assert_eq!(spec.name, e.name);
         assert_eq!(spec.action_names.len(), spec.action_dim, "{}", e.name);
@@ -157,7 +157,7 @@ fn the_spec_is_known_without_building_and_matches_the_built_one() {
         assert_eq!(spec.state_names.len(), env.state().len(), "{}", e.name);
     }
     let p: EnvParams = toml::from_str("max_torque = 3.0\ndt = 0.01").unwrap();
-    let spec = registry::spec("pendulum-v0", &p).unwrap();
+    let spec = world::spec("pendulum-v0", &p).unwrap();
     assert_eq!(
         (spec.action_bound, spec.seconds_per_step),
         (3.0, Some(0.01))

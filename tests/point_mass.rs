@@ -4,14 +4,14 @@
 mod common;
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::registry;
+use ara3c::world;
 use common::*;
 
 #[test]
 fn forces_are_bounded_and_the_reward_is_the_distance_and_effort() {
     let mut p = EnvParams::new();
     p.set("max_force", 0.5);
-    let mut env = registry::make("point-mass", &p, &Perturbations::default(), 0.4).unwrap();
+    let mut env = world::make("point-mass", &p, &Perturbations::default(), 0.4).unwrap();
     assert_eq!(env.spec().adversary_bound, 0.2);
     env.set_state(&[1.0, -2.0, 0.0, 0.0]).unwrap();
     let s = env.step(&[3.0, -3.0], &[-1.0, 0.1]).unwrap();
@@ -29,7 +29,7 @@ fn forces_are_bounded_and_the_reward_is_the_distance_and_effort() {
     assert!(env.set_state(&[0.0]).is_err());
     let mut bad = EnvParams::new();
     bad.set("length", 1.0);
-    let err = registry::spec("point-mass", &bad).unwrap_err().to_string();
+    let err = world::spec("point-mass", &bad).unwrap_err().to_string();
     assert!(
         err.contains("`length`") && err.contains("point-mass"),
         "{err}"

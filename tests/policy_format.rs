@@ -2,8 +2,8 @@
 //! and an independent reader (`tests/policy_reader.py`, Python standard library only) that must
 //! compute the same μ, σ and V as ara3c.
 
+use ara3c::config::{Algo, TrainConfig};
 use ara3c::nn::{Activation, Workspace};
-use ara3c::run::config::{Algo, TrainConfig};
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
 use serde_json::Value;
@@ -87,7 +87,7 @@ fn check_header(path: &Path, cfg: &TrainConfig, adversary: bool) {
     assert_eq!(m("algo"), cfg.algo.to_string());
     assert_eq!(
         m("protagonist.action_bound").parse::<f64>().unwrap(),
-        ara3c::env::registry::spec(&cfg.env, &cfg.physics)
+        ara3c::world::spec(&cfg.env, &cfg.physics)
             .unwrap()
             .action_bound
     );

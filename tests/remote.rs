@@ -5,16 +5,18 @@
 mod common;
 
 use ara3c::algo::{self, TrainState};
+use ara3c::config::TrainConfig;
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::PendulumConfig;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env, EnvError};
+use ara3c::env::{Env, EnvError};
 use ara3c::remote::proto::environment_client::EnvironmentClient;
 use ara3c::remote::proto::environment_request::Payload as Req;
 use ara3c::remote::proto::environment_response::Payload as Resp;
 use ara3c::remote::proto::*;
 use ara3c::remote::{tensors, uid, RemoteEnv, ServeConfig, ServerHandle};
-use ara3c::run::{config::TrainConfig, policy};
+use ara3c::run::policy;
+use ara3c::world;
 use common::server::Server;
 use common::train::{
     assert_every_episode_booked_once, kill_ten_times, progress_episodes, train_in_background,
@@ -118,8 +120,8 @@ fn a_remote_pendulum_is_the_local_one_bit_for_bit() {
             ..PendulumConfig::default()
         });
         let none = Perturbations::default();
-        let mut remote = registry::make(&url, &EnvParams::new(), &none, 0.3).unwrap();
-        let mut local = registry::make(name, &physics, &none, 0.3).unwrap();
+        let mut remote = world::make(&url, &EnvParams::new(), &none, 0.3).unwrap();
+        let mut local = world::make(name, &physics, &none, 0.3).unwrap();
         assert_identical(remote.as_mut(), local.as_mut(), 4, 70);
         // The trainer's seeds cover all of u64 (beyond a TOML integer's range).
         let big = Some(u64::MAX - 5);
@@ -132,8 +134,8 @@ fn a_remote_pendulum_is_the_local_one_bit_for_bit() {
     // The bandit terminates (discount 0) rather than truncates.
     let srv = server("bandit", EnvParams::new(), None);
     let none = Perturbations::default();
-    let mut remote = registry::make(&srv.url(""), &EnvParams::new(), &none, 0.5).unwrap();
-    let mut local = registry::make("bandit", &EnvParams::new(), &none, 0.5).unwrap();
+    let mut remote = world::make(&srv.url(""), &EnvParams::new(), &none, 0.5).unwrap();
+    let mut local = world::make("bandit", &EnvParams::new(), &none, 0.5).unwrap();
     assert_identical(remote.as_mut(), local.as_mut(), 3, 2);
 }
 
@@ -163,9 +165,8 @@ fn served_perturbations_and_parameters_are_the_local_wrappers_bit_for_bit() {
         obs_delay: 2,
         ..served_perturb
     };
-    let mut remote =
-        registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.3).unwrap();
-    let mut local = registry::make("pendulum-v1", &physics, &perturb, 0.3).unwrap();
+    let mut remote = world::make(&url, &EnvParams::new(), &Perturbations::default(), 0.3).unwrap();
+    let mut local = world::make("pendulum-v1", &physics, &perturb, 0.3).unwrap();
     assert_identical(remote.as_mut(), local.as_mut(), 3, 45);
     assert_eq!(remote.spec().action_names, vec!["protagonist".to_string()]);
     assert_eq!(remote.spec().seconds_per_step, None);
@@ -419,7 +420,7 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     let mut child = spawn_server(0);
     let port = child.port();
     let url = format!("dm-env-rpc://127.0.0.1:{port}");
-    let mut env = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.2).unwrap();
+    let mut env = world::make(&url, &EnvParams::new(), &Perturbations::default(), 0.2).unwrap();
     env.reset(Some(3)).unwrap();
     env.step(&[0.5], &[0.1]).unwrap();
     child.kill();
@@ -432,7 +433,7 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
     assert!(e.to_string().contains(&port.to_string()), "{e}");
     // The server comes back on the same port: the next reset reconnects, same episode.
     let mut child = spawn_server(port);
-    let mut local = registry::make(
+    let mut local = world::make(
         "pendulum-v1",
         &EnvParams::new(),
         &Perturbations::default(),
@@ -447,7 +448,7 @@ fn a_killed_server_is_a_connection_error_and_reset_reconnects() {
 /// the server's).
 fn checkpoint_of(dir: &std::path::Path) -> (TrainConfig, TrainState) {
     let cfg = TrainConfig::from_toml_file(&dir.join("config.toml")).unwrap();
-    let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+    let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
     let state = policy::load_checkpoint(
         &dir.join("checkpoint.safetensors"),
         &cfg,

@@ -5,7 +5,8 @@ mod common;
 use ara3c::env::params::EnvParams;
 use ara3c::env::pendulum::angle_normalize;
 use ara3c::env::rig::{Rig, RigConfig};
-use ara3c::env::{registry, Env};
+use ara3c::env::Env;
+use ara3c::world;
 use std::f64::consts::PI;
 
 fn rig(cfg: RigConfig) -> Rig {
@@ -24,14 +25,14 @@ fn bare() -> RigConfig {
 
 #[test]
 fn registered_and_shaped_like_the_pendulum() {
-    let spec = registry::spec("rig-v0", &EnvParams::new()).unwrap();
+    let spec = world::spec("rig-v0", &EnvParams::new()).unwrap();
     assert_eq!(
         (spec.obs_dim, spec.action_dim, spec.action_bound),
         (3, 1, 2.0)
     );
     assert_eq!(spec.time_limit, 250);
     assert!((spec.seconds_per_step.unwrap() - 1.0 / 30.0).abs() < 1e-15);
-    let mut env = registry::make("rig-v0", &EnvParams::new(), &Default::default(), 0.0).unwrap();
+    let mut env = world::make("rig-v0", &EnvParams::new(), &Default::default(), 0.0).unwrap();
     let obs = env.reset(Some(3)).unwrap().to_vec();
     // At rest at the bottom: [cos, sin, 0] of an angle near π.
     assert!(
@@ -41,7 +42,7 @@ fn registered_and_shaped_like_the_pendulum() {
     // A typo names the key and the environment.
     let mut p = EnvParams::new();
     p.set("rod_mas", 0.3);
-    let err = registry::spec("rig-v0", &p).unwrap_err().to_string();
+    let err = world::spec("rig-v0", &p).unwrap_err().to_string();
     assert!(err.contains("rod_mas") && err.contains("rig-v0"), "{err}");
 }
 
@@ -460,7 +461,7 @@ fn a_params_file_is_read_first_and_flags_override_it() {
     let cfg = RigConfig::from_params(&p).unwrap();
     assert_eq!((cfg.torque_constant, cfg.motor_friction), (0.04, 0.02));
     // What a run records holds the values, not the path.
-    let resolved = registry::resolve("rig-v0", &p).unwrap();
+    let resolved = world::resolve("rig-v0", &p).unwrap();
     assert_eq!(
         resolved.get("torque_constant"),
         Some(&toml::Value::Float(0.04))
@@ -653,7 +654,7 @@ fn calibrate_writes_a_file_the_rig_loads() {
 fn read_checkpoint(run: &std::path::Path) -> ara3c::algo::TrainState {
     use ara3c::run::policy;
     let cfg = ara3c::run::read_run_config(run).unwrap();
-    let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+    let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
     policy::load_checkpoint(
         &run.join(policy::CHECKPOINT_FILE),
         &cfg,
@@ -695,7 +696,7 @@ fn init_from_fine_tunes_a_simulation_run_on_the_rig_with_the_original_settings()
     let r = rig_run.to_str().unwrap();
     // Defaults printed: the rig fine-tuning settings over the origin's networks.
     let printed = ok(&["train", "--init-from", s, "--print-config"]);
-    let cfg = ara3c::run::config::TrainConfig::from_toml_str(&printed).unwrap();
+    let cfg = ara3c::config::TrainConfig::from_toml_str(&printed).unwrap();
     assert_eq!(
         (cfg.env.as_str(), cfg.episodes, cfg.gamma, cfg.difficulty),
         ("rig-v0", 300, 0.6, 0.2)
@@ -757,7 +758,7 @@ fn init_from_fine_tunes_a_simulation_run_on_the_rig_with_the_original_settings()
     );
     // The weights the fine-tuning starts from are exactly the origin's.
     let cfg = ara3c::run::read_run_config(&rig_run).unwrap();
-    let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+    let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
     let (start, _) = ara3c::run::finetune::initial_state(&cfg, &spec).unwrap();
     assert_eq!(params(&start, "protagonist"), p0);
     assert_eq!(params(&start, "adversary"), params(&before, "adversary"));

@@ -10,7 +10,7 @@ mod common;
 
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::registry;
+use ara3c::world;
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
@@ -66,7 +66,7 @@ fn roslibpy_drives_the_twin_and_the_rod_moves_as_the_model_says() {
 
     // The model, stepped from rest at the bottom with the same currents (mA → torque: the
     // full 3000 mA is the model's bound of 2 N·m).
-    let mut model = registry::make(
+    let mut model = world::make(
         "pendulum-v0",
         &EnvParams::new(),
         &Perturbations::default(),

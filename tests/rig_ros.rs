@@ -10,10 +10,11 @@ mod common;
 
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{registry, Env, EnvError};
+use ara3c::env::{Env, EnvError};
 use ara3c::rig::protocol::RigState;
 use ara3c::rig::twin::{Limits, Pacing};
 use ara3c::rig::{RigEnv, TwinConfig, TwinHandle};
+use ara3c::world;
 use common::server::Server;
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
@@ -138,8 +139,8 @@ const A: &str = "/rig/adversary/current_cmd";
 fn the_rig_env_is_the_model_stepped_with_the_same_currents() {
     let t = twin(lockstep());
     let url = t.url("env=pendulum-v0");
-    let mut rig = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.5).unwrap();
-    let mut local = registry::make(
+    let mut rig = world::make(&url, &EnvParams::new(), &Perturbations::default(), 0.5).unwrap();
+    let mut local = world::make(
         "pendulum-v0",
         &EnvParams::new(),
         &Perturbations::default(),
@@ -425,7 +426,7 @@ fn a_killed_twin_is_a_connection_error_and_reset_reconnects() {
     let mut child = spawn_twin(0);
     let port = child.port();
     let url = format!("rig://ws://127.0.0.1:{port}?env=pendulum-v0&timeout_ms=1000");
-    let mut env = registry::make(&url, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
+    let mut env = world::make(&url, &EnvParams::new(), &Perturbations::default(), 0.0).unwrap();
     env.reset(None).unwrap();
     env.step(&[0.5], &[]).unwrap();
     child.kill();

@@ -2,9 +2,9 @@
 //! files of a run directory.
 
 mod common;
+use ara3c::config::{Algo, Schedule, TrainConfig};
 use ara3c::env::bandit::TARGET;
 use ara3c::experiments::eval::{self, EvalSettings, Opponent};
-use ara3c::run::config::{Algo, Schedule, TrainConfig};
 use ara3c::run::policy::{self, Actor};
 use ara3c::run::{self, RunOptions};
 use common::without_wall;
@@ -24,7 +24,7 @@ fn train(cfg: &TrainConfig, dir: &Path) -> run::Summary {
 /// run, convergence margins) for the constant schedule; the linear one has its own tests.
 fn defaults() -> TrainConfig {
     TrainConfig {
-        lr_schedule: ara3c::run::config::LrSchedule::Constant,
+        lr_schedule: ara3c::config::LrSchedule::Constant,
         ..Default::default()
     }
 }
@@ -527,7 +527,7 @@ fn a_run_with_several_envs_per_worker_resumes_from_a_checkpoint() {
         checkpoint_every: 4,
         ..small(6)
     };
-    let spec = ara3c::env::registry::spec(&cfg.env, &cfg.physics).unwrap();
+    let spec = ara3c::world::spec(&cfg.env, &cfg.physics).unwrap();
     let run = |state| {
         let (tx, rx) = std::sync::mpsc::channel();
         let state = algo::train(&cfg, state, &AtomicBool::new(false), tx).unwrap();

@@ -8,14 +8,15 @@ use ara3c::env::perturb::{Impact, Perturbations};
 use ara3c::env::wrappers::{
     ActionDelay, ActuatorGain, ActuatorNoise, ImpactForce, ObsDelay, ObsNoise,
 };
-use ara3c::env::{registry, Env, EnvError};
+use ara3c::env::{Env, EnvError};
+use ara3c::world;
 
 fn pendulum(cfg: PendulumConfig) -> Box<dyn Env> {
     Box::new(Pendulum::new(Version::V1, cfg, "pendulum-v1").unwrap())
 }
 
 fn make(env: &str, perturb: Perturbations) -> Box<dyn Env> {
-    registry::make(env, &EnvParams::new(), &perturb, 0.3).unwrap()
+    world::make(env, &EnvParams::new(), &perturb, 0.3).unwrap()
 }
 
 /// (obs, reward, applied protagonist, applied adversary) of `steps` steps from reset(seed).
@@ -44,7 +45,7 @@ fn rollout(env: &mut dyn Env, seed: u64, steps: usize) -> Rollout {
 fn zero_perturbation_is_the_unwrapped_environment_bit_for_bit() {
     for name in ["pendulum-v1", "pendulum-v0", "point-mass"] {
         let mut plain = make(name, Perturbations::default());
-        let zero = || (registry::entry(name).unwrap().make)(&EnvParams::new()).unwrap();
+        let zero = || (world::entry(name).unwrap().make)(&EnvParams::new()).unwrap();
         let mut wrapped: Vec<Box<dyn Env>> = vec![
             Box::new(ObsNoise::new(zero(), 0.0).unwrap()),
             Box::new(ActuatorNoise::new(zero(), 0.0).unwrap()),
@@ -259,7 +260,7 @@ fn bad_values_are_errors_naming_the_field() {
         ..Default::default()
     };
     for env in ["bandit", "point-mass"] {
-        let e = registry::make(env, &EnvParams::new(), &impact, 0.0)
+        let e = world::make(env, &EnvParams::new(), &impact, 0.0)
             .err()
             .unwrap();
         assert!(

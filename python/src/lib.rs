@@ -1,6 +1,6 @@
 //! `ara3c._ara3c`: the Rust half of the Python package (PyO3). It is a thin layer over the
 //! library's own entry points (`run::train_run_with`, `experiments::eval::prepare`/`evaluate`,
-//! `experiments::attack::attack`, `experiments::robustness::run_card`, `env::registry::make`),
+//! `experiments::attack::attack`, `experiments::robustness::run_card`, `world::make`),
 //! so the CLI and Python run the same code and fail with the same one-line messages. The
 //! Pythonic surface (`ara3c.train`, `Run`, `Policy`, the Gymnasium and PettingZoo
 //! environments) is the pure-Python package in `python/ara3c/`, which calls these functions.
@@ -16,7 +16,8 @@
 use anyhow::Context;
 use ara3c::algo::EpisodeRecord;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::{params::EnvParams, registry, Env, EnvSpec};
+use ara3c::env::{params::EnvParams, Env, EnvSpec};
+use ara3c::world;
 use ara3c::experiments::attack::{self as attack_lib, AttackSettings};
 use ara3c::experiments::eval::{self, EvalRequest};
 use ara3c::experiments::reproduce::study::{self as study_lib, StudySettings};
@@ -794,7 +795,7 @@ impl RustEnv {
         let perturb = Perturbations::default()
             .merged(&opt_table(perturb)?)
             .map_err(|e| Error::new_err(e.to_string()))?;
-        let env = registry::make(name, &params, &perturb, difficulty)
+        let env = world::make(name, &params, &perturb, difficulty)
             .map_err(|e| Error::new_err(e.to_string()))?;
         let spec = env.spec().clone();
         let adversary = match adversary {
@@ -933,7 +934,7 @@ impl RustEnv {
 /// The registered environments' names.
 #[pyfunction]
 fn env_names() -> Vec<String> {
-    registry::ENVIRONMENTS
+    world::ENVIRONMENTS
         .iter()
         .map(|e| e.name.to_string())
         .collect()
@@ -949,7 +950,7 @@ fn env_parameters<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let mut params = EnvParams::new();
     params.merge(opt_table(physics)?);
-    let resolved = registry::resolve(name, &params).map_err(|e| Error::new_err(e.to_string()))?;
+    let resolved = world::resolve(name, &params).map_err(|e| Error::new_err(e.to_string()))?;
     to_py(py, &resolved)
 }
 

@@ -1,31 +1,19 @@
-//! The agents an algorithm trains and the one place actions are drawn.
+//! The agents an algorithm trains: each named agent's networks with its global weights and
+//! optimiser state, and the networks a config describes.
 //!
-//! Why apart from any algorithm: the policy loader, evaluation and every training method share
-//! these types. An algorithm decides how many agents there are and what they learn from; the
-//! run directory, the checkpoint and the policy file only see named [`Agent`]s.
+//! The agents' stored form and action sampling are [`crate::policy::agents`] (below this
+//! layer, shared with evaluation); they are re-exported here.
 
+pub use crate::policy::agents::{
+    f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY, PROTAGONIST,
+};
+
+use crate::config::{ActionRobust, TrainConfig};
 use crate::env::EnvSpec;
 use crate::nn::optim::{OptimizerState, RmsProp};
-use crate::nn::{Critic, GaussianActor};
-use crate::run::config::{ActionRobust, TrainConfig};
-use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 
-/// The name of the agent that controls the system (the one a policy file is played by).
-pub const PROTAGONIST: &str = "protagonist";
-/// The name of the agent that disturbs it (the first of a population: the others are
-/// `adversary1`, `adversary2`, …, see [`super::methods::adversary_name`]).
-pub const ADVERSARY: &str = "adversary";
-
-/// The two networks of one agent (protagonist or adversary). Architecture only; weights live in
-/// [`AgentParams`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgentNets {
-    pub actor: GaussianActor,
-    pub critic: Critic,
-}
-
+/// The networks a config describes for `spec`.
 impl AgentNets {
     /// The protagonist's networks for `spec`: actions bounded by the actuator's limit.
     pub fn protagonist(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
@@ -44,24 +32,15 @@ impl AgentNets {
     }
 
     fn with_bound(cfg: &TrainConfig, obs_dim: usize, action_dim: usize, bound: f64) -> Self {
-        AgentNets {
-            actor: GaussianActor::new(
-                obs_dim,
-                action_dim,
-                &cfg.actor_hidden,
-                cfg.activation,
-                bound,
-            ),
-            critic: Critic::new(obs_dim, &cfg.critic_hidden, cfg.activation),
-        }
+        AgentNets::new(
+            obs_dim,
+            action_dim,
+            &cfg.actor_hidden,
+            &cfg.critic_hidden,
+            cfg.activation,
+            bound,
+        )
     }
-}
-
-/// One agent's weights, flat, in the layout of [`crate::nn::Mlp`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgentParams {
-    pub actor: Vec<f32>,
-    pub critic: Vec<f32>,
 }
 
 /// One agent of the global network: weights and the shared RMSProp state. The original code
@@ -121,27 +100,4 @@ pub struct Agent {
     pub name: &'static str,
     pub nets: AgentNets,
     pub global: GlobalAgent,
-}
-
-/// a = μ + σ·z, z ~ N(0, 1), clipped to ±bound; or μ itself when `rng` is None. Appends to `out`.
-/// The one place where actions are drawn, for training and evaluation alike.
-pub fn sample_actions(
-    mu: &[f32],
-    sigma: &[f32],
-    bound: f32,
-    rng: Option<&mut ChaCha8Rng>,
-    out: &mut Vec<f32>,
-) {
-    match rng {
-        None => out.extend_from_slice(mu),
-        Some(rng) => out.extend(mu.iter().zip(sigma).map(|(&m, &s)| {
-            let z: f32 = rng.sample(StandardNormal);
-            (m + s * z).clamp(-bound, bound)
-        })),
-    }
-}
-
-/// Appends `src` to `dst` as f32: the environment speaks f64, the networks f32.
-pub fn f32_into(src: &[f64], dst: &mut Vec<f32>) {
-    dst.extend(src.iter().map(|&x| x as f32));
 }

@@ -38,10 +38,11 @@ use super::{
     env_backoff, joined, lock, EnvFailure, EnvGaveUp, EpisodeRecord, Event, LearnStats,
     PolicySnapshot, TrainState,
 };
-use crate::env::{registry, EnvError, EnvSpec};
+use crate::config::{ActionRobust, TrainConfig, Truncation};
+use crate::env::{EnvError, EnvSpec};
 use crate::nn::optim::clip_grad_norm;
 use crate::nn::Workspace;
-use crate::run::config::{ActionRobust, TrainConfig, Truncation};
+use crate::world;
 use anyhow::{anyhow, bail, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -1203,7 +1204,7 @@ fn train_with(
     make: &MakeEnv,
 ) -> Result<TrainState> {
     cfg.validate()?;
-    let spec = training_spec(cfg, &registry::spec(&cfg.env, &cfg.physics)?);
+    let spec = training_spec(cfg, &world::spec(&cfg.env, &cfg.physics)?);
     let (protagonist, adversaries) = split_agents(cfg, &spec, state.agents)?;
     let plans = super::methods::restored_plans(cfg, &protagonist.nets, state.plan.as_ref())?;
     let shared = Shared {
@@ -1301,10 +1302,10 @@ mod tests {
     //! calls: any environment returning `EnvError::Connection` gets the same treatment.
     use super::*;
     use crate::algo::MAX_ENV_BACKOFF;
+    use crate::config::Algo;
     use crate::env::params::EnvParams;
     use crate::env::perturb::Perturbations;
     use crate::env::{Env, Step};
-    use crate::run::config::Algo;
     use std::sync::mpsc;
     use std::time::Duration;
 
@@ -1391,7 +1392,7 @@ mod tests {
     ) -> (Result<TrainState>, Vec<EpisodeRecord>, Vec<EnvFailure>) {
         let make = |p: &EnvParams| -> Result<Box<dyn Env>, EnvError> {
             Ok(Box::new(Flaky {
-                inner: registry::make(&cfg.env, p, &Perturbations::default(), 0.0)?,
+                inner: world::make(&cfg.env, p, &Perturbations::default(), 0.0)?,
                 plan: plan.to_vec(),
                 from,
                 resets: 0,
@@ -1399,7 +1400,7 @@ mod tests {
                 fail_at_step: None,
             }))
         };
-        let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+        let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
         let (tx, rx) = mpsc::channel();
         let stop = AtomicBool::new(false);
         let result = train_with(
@@ -1438,7 +1439,7 @@ mod tests {
             t_max: 4,
             ..TrainConfig::default()
         };
-        let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+        let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
         let nets = AgentNets::protagonist(&cfg, &spec);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let global = GlobalAgent::new(&nets, &cfg, &mut rng);
@@ -1633,7 +1634,7 @@ mod tests {
         let make = |_: &EnvParams| -> Result<Box<dyn Env>, EnvError> {
             Err(EnvError::InvalidState("broken".into()))
         };
-        let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+        let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
         let (tx, _rx) = mpsc::channel();
         let stop = AtomicBool::new(false);
         let state = super::super::initial_state(&cfg, &spec);

@@ -19,8 +19,8 @@
 
 use super::agents::{AgentParams, GlobalAgent};
 use super::lock;
+use crate::config::TrainConfig;
 use crate::nn::optim::RmsProp;
-use crate::run::config::TrainConfig;
 use anyhow::Result;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Mutex;

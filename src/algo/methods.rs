@@ -36,12 +36,13 @@
 
 use super::agents::{AgentNets, AgentParams};
 use super::global::SharedAgent;
+use crate::config::{ActionRobust, TrainConfig};
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
-use crate::env::{registry, Env, EnvError, EnvSpec};
-use crate::experiments::oracle::{Oracle, PlanValues};
-use crate::run::config::{ActionRobust, TrainConfig};
-use crate::run::policy::StoredAgent;
+use crate::env::{Env, EnvError, EnvSpec};
+use crate::planning::{Oracle, PlanValues};
+use crate::policy::StoredAgent;
+use crate::world;
 use anyhow::Result;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -50,8 +51,7 @@ use std::sync::{Arc, Mutex};
 /// The episode's random stream that the methods draw from (0–2 are reset and actions).
 pub const EPISODE_STREAM: u64 = 3;
 
-/// The largest population of adversaries.
-pub const MAX_ADVERSARIES: usize = 16;
+pub use crate::config::MAX_ADVERSARIES;
 
 const ADVERSARY_NAMES: [&str; MAX_ADVERSARIES] = [
     "adversary",
@@ -111,7 +111,7 @@ pub type MakeEnv<'a> = dyn Fn(&EnvParams) -> Result<Box<dyn Env>, EnvError> + Sy
 
 /// Environment `cfg.env` with `params` and the run's perturbations, from the registry.
 pub fn registry_env(cfg: &TrainConfig, params: &EnvParams) -> Result<Box<dyn Env>, EnvError> {
-    registry::make(&cfg.env, params, &cfg.perturb, 0.0)
+    world::make(&cfg.env, params, &cfg.perturb, 0.0)
 }
 
 /// Builds the environment with `params`, wrapped in the observation history when

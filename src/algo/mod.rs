@@ -16,8 +16,9 @@ mod global;
 pub mod methods;
 pub mod schedule;
 
-use crate::env::{registry, EnvSpec};
-use crate::run::config::{Algo, TrainConfig};
+use crate::config::{Algo, TrainConfig};
+use crate::env::EnvSpec;
+use crate::world;
 use agents::{Agent, AgentNets, AgentParams};
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;
@@ -250,7 +251,7 @@ pub fn train(
 /// seconds). What `ara3c bench` repeats.
 pub fn measure_throughput(cfg: &TrainConfig) -> Result<(u64, f64)> {
     cfg.validate()?;
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
+    let spec = world::spec(&cfg.env, &cfg.physics)?;
     let (tx, rx) = std::sync::mpsc::channel();
     // Drain the events as the run directory's writer would, so the workers never block.
     let drain = std::thread::spawn(move || rx.into_iter().count());

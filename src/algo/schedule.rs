@@ -4,7 +4,7 @@
 //! them without state. The one exception is the adaptive curriculum, whose D is state: it lives
 //! in the ledger and the [`super::TrainState`] (and so in the checkpoint), and [`adapt`] moves it.
 
-use crate::run::config::{ActionRobust, Curriculum, LrSchedule, Schedule, TrainConfig};
+use crate::config::{ActionRobust, Curriculum, LrSchedule, Schedule, TrainConfig};
 
 /// The factor on every configured learning rate for the batches of episode `episode`, or None
 /// under the constant schedule (the optimisers' rates are then never touched, so a constant run
@@ -110,7 +110,7 @@ pub fn learners_at(cfg: &TrainConfig, episode: usize) -> (bool, bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::run::config::Algo;
+    use crate::config::Algo;
 
     #[test]
     fn curricula_rise_from_start_to_end() {

@@ -4,7 +4,7 @@
 //! environment's own (`options::PhysicsArgs`).
 
 use super::fields::{field_flags, Group};
-use ara3c::run::config::TrainConfig;
+use ara3c::config::TrainConfig;
 
 field_flags!(
     /// Every field of the training config as a flag, e.g. `--actor-lr 3e-4`; only the flags

@@ -2,8 +2,8 @@
 
 use anyhow::Result;
 use ara3c::experiments::attack::{self, AttackSettings};
-use ara3c::experiments::stats::Stats;
 use ara3c::run::policy::PolicyChoice;
+use ara3c::stats::Stats;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;

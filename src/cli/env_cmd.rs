@@ -3,8 +3,8 @@
 use anyhow::Result;
 use ara3c::env::golden;
 use ara3c::env::perturb::Perturbations;
-use ara3c::env::registry;
 use ara3c::fields::Field;
+use ara3c::world;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,12 +38,12 @@ pub fn run(args: EnvArgs) -> Result<ExitCode> {
     match args.command {
         EnvCommand::List => {
             println!("environments:");
-            for e in registry::ENVIRONMENTS {
+            for e in world::ENVIRONMENTS {
                 println!("  {:<13} {}", e.name, e.description);
             }
             // Environments that share a table (the two pendulums) are listed together.
             let mut tables: Vec<(Vec<&str>, Vec<Field>)> = vec![];
-            for e in registry::ENVIRONMENTS {
+            for e in world::ENVIRONMENTS {
                 let fields = (e.parameters)();
                 match tables.iter_mut().find(|(_, f)| *f == fields) {
                     Some((names, _)) => names.push(e.name),

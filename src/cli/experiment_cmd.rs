@@ -3,7 +3,6 @@
 use super::options::{at_least_one, prepare, EvalArgs};
 use anyhow::{bail, Context, Result};
 use ara3c::env::perturb::Impact;
-use ara3c::env::registry;
 use ara3c::experiments::eval;
 use ara3c::experiments::figures;
 use ara3c::experiments::plot::{self, Chart, Series};
@@ -11,6 +10,7 @@ use ara3c::experiments::recover;
 use ara3c::experiments::sweep::{self, SweepSpec};
 use ara3c::run;
 use ara3c::run::policy::write_atomic;
+use ara3c::world;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -86,7 +86,7 @@ fn entries(runs: &[PathBuf], args: &EvalArgs, by_algo: bool) -> Result<Vec<sweep
     // Legends name a run by its folder (`ar-a3c-seed0`, `run/best` for a file in it) rather
     // than its whole path; if two runs share a short name, the paths are used.
     let short: Vec<String> = runs.iter().map(|r| short_name(r)).collect();
-    let unique = ara3c::experiments::stats::unique_in_order(short.iter()).len() == short.len();
+    let unique = ara3c::stats::unique_in_order(short.iter()).len() == short.len();
     runs.iter()
         .zip(short)
         .map(|(r, short)| {
@@ -376,7 +376,7 @@ pub fn run_plot(cmd: PlotCmd) -> Result<ExitCode> {
                 0,
                 Some(&mut trace),
             )?;
-            let spec = registry::spec(&settings.env, &settings.physics)?;
+            let spec = world::spec(&settings.env, &settings.physics)?;
             let title = format!(
                 "{} vs {} (D = {})",
                 run_dir.display(),

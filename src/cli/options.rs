@@ -5,9 +5,9 @@ use super::fields::{field_flags, Group};
 use anyhow::{bail, Result};
 use ara3c::env::params::EnvParams;
 use ara3c::env::perturb::{Impact, Perturbations};
-use ara3c::env::registry;
 use ara3c::experiments::eval::{self, EvalRequest, EvalSettings, Opponent};
 use ara3c::run::policy::{Actor, PolicyChoice};
+use ara3c::world;
 use clap::Args;
 use std::path::Path;
 
@@ -19,7 +19,7 @@ fn environment_groups() -> Vec<Group> {
         Group {
             table: Some("physics"),
             heading: "Environment parameters (see `ara3c env list`)",
-            fields: registry::all_parameters(),
+            fields: world::all_parameters(),
         },
         Group {
             table: Some("perturb"),

@@ -2,13 +2,13 @@
 
 use super::options::at_least_one;
 use anyhow::{anyhow, bail, Context, Result};
+use ara3c::config::TrainConfig;
 use ara3c::experiments::bench::{
     bench_config, bench_once, median_rate, summary, BenchCase, BenchRun, BenchSettings,
     SOLVED_RETURN, SOLVE_EPISODES,
 };
 use ara3c::experiments::reproduce::{self, ReproduceSettings};
 use ara3c::nn;
-use ara3c::run::config::TrainConfig;
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

@@ -126,7 +126,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             }
         } else {
             let d = match cfg.curriculum {
-                ara3c::run::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),
+                ara3c::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),
                 c => format!("D {c} from {} to {}", cfg.difficulty_start, cfg.difficulty),
             };
             let from = if cfg.adversary_start > 0 {
@@ -184,7 +184,7 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         }
     }
     // Printed once the run is open: a refused command prints only its error.
-    let announce = |_: &ara3c::run::config::TrainConfig| {
+    let announce = |_: &ara3c::config::TrainConfig| {
         for w in &warnings {
             super::options::warn(w);
         }

@@ -5,7 +5,7 @@
 //! the target by its whole bound, and the protagonist's best action is still `target`.
 
 use super::params::EnvParams;
-use super::registry::EnvEntry;
+use super::EnvEntry;
 use super::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
 use crate::fields::Field;
 

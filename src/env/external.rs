@@ -6,7 +6,7 @@
 //!
 //! Why a process-wide table rather than a factory passed down to the trainer: the environment
 //! is named in a dozen places (validation, specs, the evaluator, policy metadata, resume
-//! checks), all through [`super::registry`]; one lookup there reaches them all, and the run
+//! checks), all through [`crate::world`]; one lookup there reaches them all, and the run
 //! directory still records a plain name. The registration lives as long as its
 //! [`Registration`] guard, so a finished `train` call leaves nothing behind.
 //!
@@ -17,9 +17,7 @@
 use super::{Env, EnvError, EnvSpec};
 use std::sync::{Arc, Mutex};
 
-/// The prefix of the names the Python package registers (`py:Pendulum-v1`): a run directory
-/// whose `env` has it was trained on a Python environment, which only Python can supply again.
-pub const PYTHON_PREFIX: &str = "py:";
+pub use super::PYTHON_PREFIX;
 
 /// Builds one instance of an external environment (one per worker, one per evaluation).
 pub type Factory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvError> + Send + Sync>;
@@ -56,13 +54,12 @@ impl Drop for Registration {
 }
 
 /// Registers `make` under `spec.name`. The name must not be a registered environment, a URL
-/// scheme the registry knows, or an external environment registered already (two trainings
+/// (a name with a scheme), or an external environment registered already (two trainings
 /// at once must use two names).
 pub fn register(spec: EnvSpec, make: Factory) -> Result<Registration, EnvError> {
     let name = spec.name.clone();
-    let taken = super::registry::entry(&name).is_ok()
-        || crate::remote::is_remote(&name)
-        || crate::rig::is_rig(&name);
+    // A name with a scheme (`dm-env-rpc://`, `rig://`) is a URL the world resolver routes.
+    let taken = super::registry::entry(&name).is_ok() || name.contains("://");
     if name.is_empty() || taken {
         return Err(EnvError::InvalidParameter {
             name: "env".into(),
@@ -118,53 +115,4 @@ pub(crate) fn make(
     // The factory runs outside the table's lock: it may be slow (a Python constructor).
     let make = table().iter().find(|e| e.name == name)?.make.clone();
     Some(no_parameters(name, params).and_then(|()| make()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::env::params::EnvParams;
-    use crate::env::perturb::Perturbations;
-    use crate::env::registry;
-
-    /// pendulum-v1 under another name: the registry serves it while registered, and not after.
-    #[test]
-    fn registered_environments_resolve_by_name_until_dropped() {
-        let mut spec = registry::spec("pendulum-v1", &EnvParams::new()).unwrap();
-        spec.name = "test-external-pendulum".into();
-        let make: Factory = Arc::new(|| {
-            registry::make(
-                "pendulum-v1",
-                &EnvParams::new(),
-                &Perturbations::default(),
-                0.0,
-            )
-        });
-        let reg = register(spec.clone(), make.clone()).unwrap();
-        assert_eq!(
-            registry::spec("test-external-pendulum", &EnvParams::new()).unwrap(),
-            spec
-        );
-        let mut env = registry::make(
-            "test-external-pendulum",
-            &EnvParams::new(),
-            &Perturbations::default(),
-            0.0,
-        )
-        .unwrap();
-        assert_eq!(env.reset(Some(1)).unwrap().len(), 3);
-        assert!(registry::check_name("test-external-pendulum").is_ok());
-        // One name, one registration; built-in names are refused.
-        assert!(register(spec.clone(), make.clone()).is_err());
-        let mut builtin = spec.clone();
-        builtin.name = "pendulum-v1".into();
-        assert!(register(builtin, make.clone()).is_err());
-        // No [physics] for an external environment.
-        let mut params = EnvParams::new();
-        params.set("m", 1.0);
-        let e = registry::spec("test-external-pendulum", &params).unwrap_err();
-        assert!(e.to_string().contains("no [physics]"), "{e}");
-        drop(reg);
-        assert!(registry::check_name("test-external-pendulum").is_err());
-    }
 }

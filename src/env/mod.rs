@@ -12,7 +12,7 @@
 //! must reach the user as one clear line.
 //!
 //! A new environment is one new file implementing [`Env`] and exporting its
-//! [`registry::EnvEntry`] (name, parameter table, spec, constructor), plus its `mod` line here
+//! [`EnvEntry`] (name, parameter table, spec, constructor), plus its `mod` line here
 //! and one line in [`registry::ENVIRONMENTS`]. Perturbations (noise, delays, impacts) are
 //! wrappers ([`wrappers`]) that every environment gets for free. An environment made outside
 //! the library (a user's Python Gymnasium environment) joins the registry at run time through
@@ -22,6 +22,7 @@ pub mod bandit;
 pub mod calibrate;
 pub mod external;
 pub mod golden;
+pub mod impact;
 pub mod params;
 pub mod pendulum;
 pub mod perturb;
@@ -31,7 +32,28 @@ pub mod registry;
 pub mod rig;
 pub mod wrappers;
 
+use crate::fields::Field;
+use params::EnvParams;
 use thiserror::Error;
+
+/// The prefix of the names the Python package registers (`py:Pendulum-v1`): a run directory
+/// whose `env` has it was trained on a Python environment, which only Python can supply again.
+pub const PYTHON_PREFIX: &str = "py:";
+
+/// A registered environment.
+pub struct EnvEntry {
+    pub name: &'static str,
+    pub description: &'static str,
+    /// Its parameters (`[physics]`): names, kinds, defaults, meanings.
+    pub parameters: fn() -> Vec<Field>,
+    /// Its spec from the parameters, without building it (validates the parameters).
+    pub spec: fn(&EnvParams) -> Result<EnvSpec, EnvError>,
+    /// Builds it at difficulty 0, unwrapped.
+    pub make: fn(&EnvParams) -> Result<Box<dyn Env>, EnvError>,
+    /// The parameters with every default filled in (aliases under their own names): what a
+    /// run directory records, so that its `config.toml` says every value the run used.
+    pub resolve: fn(&EnvParams) -> Result<EnvParams, EnvError>,
+}
 
 /// The error for environment parameter `name` set to a value it cannot take.
 pub(crate) fn invalid_parameter(name: &str, reason: impl Into<String>) -> EnvError {

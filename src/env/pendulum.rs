@@ -38,7 +38,7 @@
 
 use super::invalid_parameter as invalid;
 use super::params::EnvParams;
-use super::registry::EnvEntry;
+use super::EnvEntry;
 use super::{check_action, check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
 use crate::checks;
 use crate::fields::{Field, Kind};

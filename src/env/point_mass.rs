@@ -9,7 +9,7 @@
 //! evaluation, sweeps, traces, recovery) must handle it through the spec alone.
 
 use super::params::EnvParams;
-use super::registry::EnvEntry;
+use super::EnvEntry;
 use super::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
 use crate::checks;
 use crate::fields::{Field, Kind};

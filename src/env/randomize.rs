@@ -1,7 +1,7 @@
 //! Domain randomisation: an environment's float parameters drawn per episode from ranges.
 //!
 //! How it works: the config's `[randomize]` table maps a float parameter of the environment's
-//! table (`registry::parameters`, e.g. the pendulum's `m`, `length`, `damping`) to a range
+//! table (`world::parameters`, e.g. the pendulum's `m`, `length`, `damping`) to a range
 //! `[low, high]`. Before each training episode the learner draws every named parameter
 //! uniformly from its range, in name order, from the episode's own random stream, sets it over
 //! the run's `[physics]` and builds the episode's environment from the result. So one seed and
@@ -14,7 +14,8 @@
 
 use super::invalid_parameter as invalid;
 use super::params::EnvParams;
-use super::{registry, EnvError};
+use super::{EnvError, EnvSpec};
+use crate::fields::Field;
 use crate::fields::Kind;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -33,18 +34,25 @@ impl Randomize {
     /// Checks every range against environment `env` with `base` parameters: each name must be
     /// a float parameter of the environment, each range two finite numbers with low < high, and
     /// the environment must accept both ends (and keep its shapes there). The error names the
-    /// parameter.
-    pub fn validate(&self, env: &str, base: &EnvParams) -> Result<(), EnvError> {
+    /// parameter. `fields` is the environment's parameter table and `spec` its spec at given
+    /// parameters (the world resolver's, so that any name the run can train on is checked the
+    /// same way).
+    pub fn validate(
+        &self,
+        env: &str,
+        base: &EnvParams,
+        fields: &[Field],
+        spec: &dyn Fn(&EnvParams) -> Result<EnvSpec, EnvError>,
+    ) -> Result<(), EnvError> {
         if self.is_empty() {
             return Ok(());
         }
-        let fields = registry::parameters(env)?;
         let floats: Vec<&str> = fields
             .iter()
             .filter(|f| f.kind == Kind::Float)
             .map(|f| f.name)
             .collect();
-        let base_spec = registry::spec(env, base)?;
+        let base_spec = spec(base)?;
         for (name, range) in &self.0 {
             match fields.iter().find(|f| f.name == name) {
                 None => {
@@ -94,7 +102,7 @@ impl Randomize {
             for (end, v) in [("low", low), ("high", high)] {
                 let mut p = base.clone();
                 p.set(name, v);
-                let spec = registry::spec(env, &p).map_err(|e| {
+                let spec = spec(&p).map_err(|e| {
                     // The environment's own reason, without its repeated parameter name.
                     let reason = match &e {
                         EnvError::InvalidParameter { name: n, reason } if n == name => {
@@ -107,7 +115,7 @@ impl Randomize {
                         format!("the range's {end} end {v} is not allowed: {reason}"),
                     )
                 })?;
-                let shapes = |s: &super::EnvSpec| (s.obs_dim, s.action_dim, s.adversary_dim);
+                let shapes = |s: &EnvSpec| (s.obs_dim, s.action_dim, s.adversary_dim);
                 if shapes(&spec) != shapes(&base_spec) {
                     return Err(invalid(
                         name,
@@ -135,10 +143,18 @@ impl Randomize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::env::registry;
     use rand::SeedableRng;
 
     fn ranges(toml: &str) -> Randomize {
         toml::from_str(toml).unwrap()
+    }
+
+    /// `validate` against a registered environment's own table and spec.
+    fn validate(r: &Randomize, env: &str, base: &EnvParams) -> Result<(), EnvError> {
+        r.validate(env, base, &registry::parameters(env)?, &|p| {
+            registry::spec(env, p)
+        })
     }
 
     #[test]
@@ -153,8 +169,7 @@ mod tests {
             ("m = [0.0, 1.0]", "m", "low end"),
             ("length = [1.0, inf]", "length", "finite"),
         ] {
-            let err = ranges(toml)
-                .validate("pendulum-v1", &EnvParams::new())
+            let err = validate(&ranges(toml), "pendulum-v1", &EnvParams::new())
                 .unwrap_err()
                 .to_string();
             assert!(
@@ -162,9 +177,12 @@ mod tests {
                 "{toml}: {err}"
             );
         }
-        ranges("m = [0.5, 2]\nlength = [0.7, 1.3]")
-            .validate("pendulum-v1", &EnvParams::new())
-            .unwrap();
+        validate(
+            &ranges("m = [0.5, 2]\nlength = [0.7, 1.3]"),
+            "pendulum-v1",
+            &EnvParams::new(),
+        )
+        .unwrap();
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! (on its own ChaCha stream, apart from the environment's), so one-worker training and
 //! evaluation stay reproducible; `reset(None)` continues the stream, as Gymnasium does.
 
-use super::perturb::Impact;
+use super::impact::Impact;
 use super::{check_action, Env, EnvError, EnvSpec, Step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -5,13 +5,13 @@
 //! with the protagonist it would be judged on, so it may be a weak opponent of the final policy.
 
 use crate::algo::{self, agents::PROTAGONIST};
-use crate::env::registry;
+use crate::config::{ActionRobust, Algo, Curriculum, LrSchedule, Schedule, TrainConfig};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::experiments::oracle::Oracle;
-use crate::experiments::stats::Stats;
-use crate::run::config::{ActionRobust, Algo, Curriculum, LrSchedule, Schedule, TrainConfig};
+use crate::planning::Oracle;
 use crate::run::policy::{self, Actor, StoredAgent};
 use crate::run::{self, RunOptions, Summary};
+use crate::stats::Stats;
+use crate::world;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -106,7 +106,7 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         // The attack report is the attacker's evaluation; the frozen protagonist has no
         // "best" to keep.
         eval_every: 0,
-        select_on: crate::run::config::SelectOn::Clean,
+        select_on: crate::config::SelectOn::Clean,
         workers: s.workers.unwrap_or(run_cfg.workers),
         // The attacker's training is not the run's: it stays out of the run's TensorBoard
         // directory (its own curves are in its progress.csv).
@@ -137,7 +137,7 @@ pub fn attack_announced(
     let file = policy::load_policy_choice(&s.run, s.policy_choice)?;
     let cfg = attack_config(&run_cfg, s);
     cfg.validate()?;
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
+    let spec = world::spec(&cfg.env, &cfg.physics)?;
     let mut state = algo::initial_state(&cfg, &spec);
     let protagonist = state
         .agent_mut(PROTAGONIST)
@@ -165,7 +165,7 @@ pub fn attack_announced(
                     saved.episodes
                 );
             }
-            let changed = crate::run::config::changed_settings(&saved, &cfg)?;
+            let changed = crate::config::changed_settings(&saved, &cfg)?;
             if !changed.is_empty() {
                 bail!(
                     "{} holds an attack with other settings ({}): choose another --out or delete it",

@@ -3,12 +3,12 @@
 //! median summary of several. The CLI only wires it (flags, child processes for `--compare`).
 
 use crate::algo::{self, agents::PROTAGONIST};
-use crate::env::registry;
+use crate::config::{Algo, TrainConfig};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::run::config::{Algo, TrainConfig};
 use crate::run::human_rate;
 use crate::run::policy::{Actor, StoredAgent};
 use crate::run::presets;
+use crate::world;
 use anyhow::{anyhow, Result};
 use std::fmt;
 use std::str::FromStr;
@@ -154,7 +154,7 @@ impl BenchRun {
 /// measures nothing).
 pub fn bench_once(cfg: &TrainConfig) -> Result<BenchRun> {
     cfg.validate()?;
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
+    let spec = world::spec(&cfg.env, &cfg.physics)?;
     let (tx, rx) = std::sync::mpsc::channel();
     let collect = std::thread::spawn(move || {
         rx.into_iter()

@@ -6,8 +6,8 @@ use crate::env::pendulum::angle_normalize;
 use crate::env::EnvSpec;
 use crate::experiments::eval::TraceStep;
 use crate::experiments::plot::{Chart, Series};
-use crate::experiments::stats::mean_ci95;
 use crate::run::{self, PROGRESS_FILE};
+use crate::stats::mean_ci95;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 

@@ -8,10 +8,10 @@
 
 use crate::env::pendulum::angle_normalize;
 use crate::env::perturb::Impact;
-use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent, TraceStep};
-use crate::experiments::stats::Stats;
 use crate::run::policy::Actor;
+use crate::stats::Stats;
+use crate::world;
 use anyhow::{bail, Result};
 use serde::Serialize;
 
@@ -102,7 +102,7 @@ pub fn recover(
             impact.start
         );
     }
-    let spec = registry::spec(&settings.env, &settings.physics)?;
+    let spec = world::spec(&settings.env, &settings.physics)?;
     let theta = spec.state_index("theta").ok_or_else(|| {
         anyhow::anyhow!(
             "recover measures the time to settle upright, but {} has no angle `theta` in its state [{}]",
@@ -110,7 +110,7 @@ pub fn recover(
             spec.state_names.join(", ")
         )
     })?;
-    if !registry::parameters(&settings.env)?
+    if !world::parameters(&settings.env)?
         .iter()
         .any(|f| f.name == "time_limit")
     {

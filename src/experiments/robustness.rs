@@ -18,15 +18,16 @@
 
 use crate::env::params::EnvParams;
 use crate::env::perturb::{Impact, Perturbations};
-use crate::env::registry;
 use crate::experiments::attack::{self, AttackSettings};
-use crate::experiments::eval::{self, Controller, EvalSettings, Opponent};
-use crate::experiments::oracle::{Oracle, Protagonist};
+use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::plot::{self, Chart, Series};
 use crate::experiments::reproduce::{cached_json, fingerprint, paired_difference, Difference};
-use crate::experiments::stats::{mean_ci95, quantile_sorted, unique_in_order};
+use crate::planning::{Oracle, Protagonist};
+use crate::policy::Controller;
 use crate::run::policy::{self, write_atomic, Actor};
 use crate::run::{self, Summary, SUMMARY_FILE};
+use crate::stats::{mean_ci95, quantile_sorted, unique_in_order};
+use crate::world;
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -213,7 +214,7 @@ pub struct Battery {
 
 /// The default of float parameter `name` in `env`'s table.
 fn nominal(env: &str, name: &str) -> Result<f64> {
-    let fields = registry::parameters(env)?;
+    let fields = world::parameters(env)?;
     let field = fields
         .iter()
         .find(|f| f.name == name)
@@ -234,7 +235,7 @@ fn refuse_env(env: &str) -> anyhow::Error {
 /// The battery for `env`; an environment without one is refused in one line.
 pub fn battery(env: &str) -> Result<Battery> {
     if !CARD_ENVIRONMENTS.contains(&env) {
-        registry::check_name(env)?;
+        world::check_name(env)?;
         return Err(refuse_env(env));
     }
     let (m, length, g) = (
@@ -1526,7 +1527,7 @@ mod tests {
             if let Some(imp) = &c.impulse {
                 p.impact = Some(impulse_of(imp, 0, 0));
             }
-            registry::make("pendulum-v1", &c.physics, &p, c.difficulty).unwrap();
+            world::make("pendulum-v1", &c.physics, &p, c.difficulty).unwrap();
         }
     }
 

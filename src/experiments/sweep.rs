@@ -7,11 +7,11 @@
 //! environment's parameters are sweepable as soon as it is registered.
 
 use crate::env::perturb::Perturbations;
-use crate::env::registry;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
-use crate::experiments::stats::{mean_ci95, unique_in_order, Stats};
 use crate::fields::Kind;
 use crate::run::policy::Actor;
+use crate::stats::{mean_ci95, unique_in_order, Stats};
+use crate::world;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::fmt;
@@ -21,7 +21,7 @@ use std::str::FromStr;
 /// of its parameter table, then those of the perturbations.
 pub fn parameters(env: &str) -> Result<Vec<&'static str>> {
     let mut out = vec!["difficulty"];
-    let fields = registry::parameters(env)?
+    let fields = world::parameters(env)?
         .into_iter()
         .chain(Perturbations::fields());
     out.extend(fields.filter(|f| f.kind == Kind::Float).map(|f| f.name));
@@ -87,7 +87,7 @@ impl SweepSpec {
     /// Checks that environment `env` has the parameter; the error lists the ones it has.
     pub fn check(&self, env: &str) -> Result<()> {
         let names = parameters(env)?;
-        let physical = registry::parameters(env)
+        let physical = world::parameters(env)
             .map(|f| f.iter().any(|f| f.name == self.param))
             .unwrap_or(false);
         if physical && crate::rig::is_rig(env) {
@@ -114,7 +114,7 @@ impl SweepSpec {
         let name = self.param.as_str();
         if name == "difficulty" {
             s.difficulty = value;
-        } else if registry::parameters(&s.env)?.iter().any(|f| f.name == name) {
+        } else if world::parameters(&s.env)?.iter().any(|f| f.name == name) {
             s.physics.set(name, value);
         } else {
             s.perturb.set_float(name, value)?;

@@ -21,8 +21,8 @@
 
 use crate::algo::agents::{ADVERSARY, PROTAGONIST};
 use crate::algo::PolicySnapshot;
-use crate::experiments::eval::{evaluate, EvalSettings, Opponent};
-use crate::run::config::{SelectOn, TrainConfig};
+use crate::config::{SelectOn, TrainConfig};
+use crate::rollout::{evaluate, EvalSettings, Opponent};
 use crate::run::policy::{self, Actor, StoredAgent, BEST_FILE};
 use anyhow::{anyhow, Context, Result};
 use serde::Serialize;

@@ -10,19 +10,17 @@
 //! it, and the accumulators of another task's gradients would scale the first steps arbitrarily).
 
 use crate::algo::{self, TrainState};
-use crate::env::{registry, EnvSpec};
-use crate::run::config::TrainConfig;
+use crate::config::TrainConfig;
+use crate::env::EnvSpec;
 use crate::run::policy::{self, sha256_hex, CHECKPOINT_FILE};
-use crate::run::{presets, read_run_config};
+use crate::run::read_run_config;
+use crate::world;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The file a fine-tuning run writes to say where it started.
 pub const ORIGIN_FILE: &str = "origin.json";
-
-/// The name of the fine-tuning preset (the original code's rig settings).
-pub const PRESET: &str = "rig-finetune";
 
 /// What a fine-tuning run records of its origin.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -39,31 +37,6 @@ pub struct Origin {
     pub agents: Vec<String>,
 }
 
-/// The config a fine-tuning run from `origin` starts from: the origin's own settings for what the
-/// networks are and learn from (sizes, activation, learning rates, reward scaling, algorithm,
-/// observation history), the environment's tables cleared (another environment has other
-/// parameters), then the `rig-finetune` preset over it. Flags and files go over this.
-pub fn base_config(origin: &Path) -> Result<TrainConfig> {
-    let run =
-        read_run_config(origin).with_context(|| format!("--init-from {}", origin.display()))?;
-    let cleared = TrainConfig {
-        physics: Default::default(),
-        perturb: Default::default(),
-        randomize: Default::default(),
-        eval_every: 0,
-        init_from: absolute(origin),
-        ..run
-    };
-    presets::overlay(&cleared, PRESET)
-}
-
-fn absolute(p: &Path) -> String {
-    std::fs::canonicalize(p)
-        .unwrap_or_else(|_| p.to_path_buf())
-        .display()
-        .to_string()
-}
-
 /// The state a run with `init_from` starts from: `cfg`'s fresh state with every agent the
 /// origin also has replaced by the origin's trained weights. The shapes must match: an
 /// environment with other observation or action sizes, or other network sizes, is refused in
@@ -72,7 +45,7 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> Result<(TrainState, O
     let dir = Path::new(&cfg.init_from);
     let origin_cfg =
         read_run_config(dir).with_context(|| format!("init_from {}", dir.display()))?;
-    let origin_spec = registry::spec(&origin_cfg.env, &origin_cfg.physics)
+    let origin_spec = world::spec(&origin_cfg.env, &origin_cfg.physics)
         .with_context(|| format!("init_from {}: its environment", dir.display()))?;
     for (what, theirs, ours) in [
         ("observation size", origin_spec.obs_dim, spec.obs_dim),

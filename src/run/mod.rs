@@ -13,7 +13,6 @@
 //! With `tensorboard = DIR` the same curves (and the losses) also go to TensorBoard event files
 //! in DIR ([`tensorboard`]).
 
-pub mod config;
 pub mod evaluation;
 pub mod finetune;
 pub mod observer;
@@ -23,14 +22,14 @@ pub mod presets;
 pub mod tensorboard;
 
 use crate::algo::{self, joined, EpisodeRecord, Event, TrainState};
-use crate::env::registry;
-use crate::run::config::{check_resume_compatible, TrainConfig};
+use crate::config::{check_resume_compatible, TrainConfig};
 use crate::run::evaluation::{Evaluator, EVALS_FILE};
 use crate::run::observer::{
     EvalsCsv, JsonLines, ProgressBarView, ProgressCsv, RunObserver, Warnings,
 };
 use crate::run::policy::{write_atomic, CHECKPOINT_FILE, POLICY_FILE};
 use crate::run::tensorboard::TensorBoard;
+use crate::world;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -296,7 +295,7 @@ fn open(
         // would read as a planned adversary that cannot play).
         check_resume_compatible(&read_run_config(dir)?, &cfg)?;
     }
-    let spec = registry::spec(&cfg.env, &cfg.physics)?;
+    let spec = world::spec(&cfg.env, &cfg.physics)?;
     cfg.validate()?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let lock = RunLock::acquire(dir)?;

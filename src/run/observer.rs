@@ -8,7 +8,7 @@
 //! writing of events but never the training's hot loop (the workers send into a channel).
 
 use crate::algo::{EnvFailure, EpisodeRecord, TrainState};
-use crate::run::config::TrainConfig;
+use crate::config::TrainConfig;
 use crate::run::evaluation::EvalRecord;
 use crate::run::policy::write_atomic;
 use crate::run::{human_rate, Summary};

@@ -31,13 +31,15 @@
 //!   250 steps (rig-v0's episode length), γ = 0.6, D = 0.2 constant, the adversary off for the
 //!   first 100 episodes and never updated (only the protagonist learns), constant learning rates.
 //!   What `ara3c train --init-from RUN` uses over the origin run's own settings
-//!   (`run::finetune::base_config`).
+//!   ([`base_config`]).
 //!
 //! `ara3c train --algo a3c` is plain A3C with the defaults (no adversary, no randomisation).
 
-use super::config::TrainConfig;
+use super::read_run_config;
+use crate::config::TrainConfig;
 use crate::env::randomize::Randomize;
-use anyhow::{anyhow, Result};
+use crate::world;
+use anyhow::{anyhow, Context, Result};
 use std::path::Path;
 
 /// A named overlay: TOML over the defaults.
@@ -169,9 +171,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     });
     let base = match (source.resume, source.config, preset) {
         (Some(dir), _, _) => super::read_run_config(dir)?,
-        (None, None, None) if finetune => {
-            super::finetune::base_config(init_from.as_deref().expect("checked"))?
-        }
+        (None, None, None) if finetune => base_config(init_from.as_deref().expect("checked"))?,
         (None, Some(path), Some(p)) => TrainConfig::from_toml_file_over(&p, path)?,
         (None, Some(path), None) => TrainConfig::from_toml_file(path)?,
         (None, None, Some(p)) => p,
@@ -240,7 +240,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
             user_randomize.contains(name)
                 || (measured_on
                     && !user_physics.contains(name)
-                    && alone.validate(env, physics).is_ok())
+                    && world::check_randomize(&alone, env, physics).is_ok())
         });
         // A preset's own adaptive band goes with what it was measured with: the robust preset's
         // [−800, −600] with the planned adversary and its drawn worlds (the learned adversary's
@@ -253,7 +253,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
             let mix_intact = cfg.planned_adversary > 0.0
                 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
             // (A constant curriculum never reads the band: nothing to say there.)
-            let adaptive = cfg.curriculum == super::config::Curriculum::Adaptive;
+            let adaptive = cfg.curriculum == crate::config::Curriculum::Adaptive;
             if adaptive && band != default_band && !user_set_band && !mix_intact {
                 left_out.push(format!(
                     "the preset's adaptive band {} left out (it was measured only with the \
@@ -281,6 +281,34 @@ fn file_toml(path: &Path) -> Option<toml::Table> {
         .and_then(|t| t.parse::<toml::Table>().ok())
 }
 
+/// The name of the fine-tuning preset (the original code's rig settings).
+pub const FINETUNE_PRESET: &str = "rig-finetune";
+
+/// The config a fine-tuning run from `origin` starts from: the origin's own settings for what the
+/// networks are and learn from (sizes, activation, learning rates, reward scaling, algorithm,
+/// observation history), the environment's tables cleared (another environment has other
+/// parameters), then the `rig-finetune` preset over it. Flags and files go over this.
+pub fn base_config(origin: &Path) -> Result<TrainConfig> {
+    let run =
+        read_run_config(origin).with_context(|| format!("--init-from {}", origin.display()))?;
+    let cleared = TrainConfig {
+        physics: Default::default(),
+        perturb: Default::default(),
+        randomize: Default::default(),
+        eval_every: 0,
+        init_from: absolute(origin),
+        ..run
+    };
+    overlay(&cleared, FINETUNE_PRESET)
+}
+
+fn absolute(p: &Path) -> String {
+    std::fs::canonicalize(p)
+        .unwrap_or_else(|_| p.to_path_buf())
+        .display()
+        .to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -305,7 +333,7 @@ mod tests {
             ("rig-v0", 300, 0.6, 0.2)
         );
         assert_eq!((c.adversary_start, c.freeze_adversary), (100, true));
-        let spec = crate::env::registry::spec(&c.env, &c.physics).unwrap();
+        let spec = crate::world::spec(&c.env, &c.physics).unwrap();
         assert_eq!(spec.time_limit, 250);
     }
 }

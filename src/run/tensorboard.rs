@@ -38,7 +38,7 @@
 //! stays, as it does in `evals.csv`.
 
 use crate::algo::{EpisodeRecord, LearnStats, TrainState};
-use crate::run::config::TrainConfig;
+use crate::config::TrainConfig;
 use crate::run::evaluation::EvalRecord;
 use crate::run::observer::RunObserver;
 use crate::run::Summary;
@@ -344,7 +344,7 @@ impl Drop for TensorBoard {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::registry;
+    use crate::world;
 
     /// The events of a file, through the framing (checking both CRCs).
     fn read_events(path: &Path) -> Vec<Event> {
@@ -384,7 +384,7 @@ mod tests {
     fn episodes_finished_out_of_order_are_written_in_order_and_a_resume_marks_its_start() {
         let dir = tempfile::tempdir().unwrap();
         let cfg = TrainConfig::default();
-        let spec = registry::spec(&cfg.env, &cfg.physics).unwrap();
+        let spec = world::spec(&cfg.env, &cfg.physics).unwrap();
         let mut state = crate::algo::initial_state(&cfg, &spec);
         let mut tb = TensorBoard::new(dir.path());
         tb.on_start(&cfg, &state).unwrap();

@@ -7,7 +7,7 @@
 //! to run; the report says so instead of printing a confident word.
 
 use super::Claim;
-use crate::experiments::stats::t975;
+use crate::stats::t975;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -71,7 +71,7 @@ pub fn paired_difference(a: &[(u64, f64)], b: &[(u64, f64)]) -> Difference {
     let a_values: Vec<f64> = pairs.iter().map(|p| p.0).collect();
     let b_values: Vec<f64> = pairs.iter().map(|p| p.1).collect();
     let diffs: Vec<f64> = pairs.iter().map(|(x, y)| x - y).collect();
-    let (diff, half) = crate::experiments::stats::mean_ci95(&diffs);
+    let (diff, half) = crate::stats::mean_ci95(&diffs);
     Difference {
         a: mean(&a_values),
         b: mean(&b_values),

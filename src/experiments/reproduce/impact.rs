@@ -13,7 +13,7 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
         s,
         &format!("[7/{STAGES}] figure 7: recovery after an impact"),
     );
-    let base_spec = registry::spec(&base.env, &base.physics)?;
+    let base_spec = world::spec(&base.env, &base.physics)?;
     if base_spec.state_index("theta").is_none() {
         skipped(
             report,
@@ -116,7 +116,7 @@ pub(super) fn trace(c: &mut Ctx<'_>) -> Result<()> {
         0,
         Some(&mut trace),
     )?;
-    let base_spec = registry::spec(&base.env, &base.physics)?;
+    let base_spec = world::spec(&base.env, &base.physics)?;
     let (panels, phase) =
         figures::trace_charts(&trace, &base_spec, "AR-A3C seed 0 vs its adversary");
     plot::stacked_charts(&s.out.join("fig8-trace.png"), &panels)?;

@@ -25,18 +25,18 @@ pub use study::{study, Method, StudySettings, METHODS};
 
 pub use claims::{difference, paired_difference, Difference};
 
+use crate::config::{Algo, TrainConfig};
 use crate::env::perturb::Impact;
-use crate::env::registry;
 use crate::experiments::attack::{self, AttackReport, AttackSettings};
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::experiments::figures;
 use crate::experiments::plot::{self, Chart};
 use crate::experiments::recover;
-use crate::experiments::stats::{unique_in_order, Stats};
 use crate::experiments::sweep::{self, Entry, GroupPoint, SweepSpec};
-use crate::run::config::{Algo, TrainConfig};
 use crate::run::policy::{self, write_atomic, Actor};
 use crate::run::{self, RunOptions, Summary, SUMMARY_FILE};
+use crate::stats::{unique_in_order, Stats};
+use crate::world;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -103,7 +103,7 @@ pub fn paper_config(algo: Algo, seed: u64, episodes: usize) -> TrainConfig {
         env: "pendulum-v0".into(),
         difficulty: DIFFICULTY,
         // The original code's constant learning rates.
-        lr_schedule: crate::run::config::LrSchedule::Constant,
+        lr_schedule: crate::config::LrSchedule::Constant,
         ..TrainConfig::default()
     }
 }

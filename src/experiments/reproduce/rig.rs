@@ -146,7 +146,7 @@ fn stopped(stop: &AtomicBool) -> Result<()> {
 /// The rig config of a fine-tuning run from `sim` (the `rig-finetune` preset over the origin's
 /// own network settings), or, with `scratch`, the same settings without the origin.
 fn rig_config(s: &RigSettings, sim: &Path, seed: usize, scratch: bool) -> Result<TrainConfig> {
-    let base = finetune::base_config(sim)?;
+    let base = presets::base_config(sim)?;
     let mut physics = base.physics.clone();
     physics.merge(s.rig_physics.0.clone());
     let cfg = TrainConfig {
@@ -186,7 +186,7 @@ fn measured_return(
     physics: &EnvParams,
     name: &str,
 ) -> Result<f64> {
-    let resolved = registry::resolve(env, physics)?;
+    let resolved = world::resolve(env, physics)?;
     let key = serde_json::json!({
         "what": "return",
         "policy": fingerprint(dir)?,
@@ -219,7 +219,7 @@ fn measured_impact(
     impact: Impact,
     name: &str,
 ) -> Result<ImpactResult> {
-    let resolved = registry::resolve(RIG, &s.rig_physics)?;
+    let resolved = world::resolve(RIG, &s.rig_physics)?;
     let key = serde_json::json!({
         "what": "impact",
         "policy": fingerprint(dir)?,
@@ -255,7 +255,7 @@ fn measured_impact(
             }
             .into());
         }
-        let dt = registry::spec(RIG, &s.rig_physics)?.time_step();
+        let dt = world::spec(RIG, &s.rig_physics)?.time_step();
         let horizon = s.impact_steps.saturating_sub(impact.start + impact.steps) as f64 * dt;
         let t: Vec<f64> = r
             .recovery_seconds
@@ -296,7 +296,7 @@ fn deterministic_return(
 /// The zero-shot return over rosbridge: the policy on an in-process twin (lock-step) serving
 /// the same world.
 fn measured_on_twin(s: &RigSettings, dir: &Path, name: &str) -> Result<f64> {
-    let resolved = registry::resolve(RIG, &s.rig_physics)?;
+    let resolved = world::resolve(RIG, &s.rig_physics)?;
     let key = serde_json::json!({
         "what": "return on the twin (lock-step, rosbridge)",
         "policy": fingerprint(dir)?,

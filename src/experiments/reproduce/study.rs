@@ -204,7 +204,7 @@ impl StudySettings {
                 .unwrap_or(TrainConfig::default().episodes),
             card: CardSettings::default(),
             base: TrainConfig {
-                lr_schedule: crate::run::config::LrSchedule::Constant,
+                lr_schedule: crate::config::LrSchedule::Constant,
                 ..TrainConfig::default()
             },
             quiet: false,
@@ -520,7 +520,7 @@ mod tests {
                 "baseline {baseline} is not a method"
             );
         }
-        let unique = crate::experiments::stats::unique_in_order(names.iter());
+        let unique = crate::stats::unique_in_order(names.iter());
         assert_eq!(unique.len(), names.len(), "method names repeat");
     }
 }

@@ -233,7 +233,7 @@ pub(super) fn end_mass(c: &mut Ctx<'_>) -> Result<()> {
     let report = &mut c.report;
     let claims = &mut c.claims;
     say(s, &format!("[5/{STAGES}] figure 5: added end mass"));
-    let has_end_mass = registry::parameters(&base.env)?
+    let has_end_mass = world::parameters(&base.env)?
         .iter()
         .any(|f| f.name == "end_mass");
     if !has_end_mass {

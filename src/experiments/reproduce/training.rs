@@ -22,7 +22,7 @@ pub(super) fn ensure_trained(
     };
     if dir.join(run::CONFIG_FILE).exists() {
         let saved = run::read_run_config(dir)?;
-        crate::run::config::check_resume_compatible(&saved, &cfg).with_context(|| {
+        crate::config::check_resume_compatible(&saved, &cfg).with_context(|| {
             format!(
                 "{} was trained with other settings: choose another --out",
                 dir.display()

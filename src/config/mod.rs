@@ -6,17 +6,18 @@
 //! [code] = the authors' repository guzhaoyuan/epos2 (2017); [A3C] = Mnih et al. 2016;
 //! [TF1] = TensorFlow 1 defaults the code relied on. See `../shared/PAPER.md`.
 
-use crate::checks;
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::randomize::Randomize;
-use crate::env::registry;
 use crate::fields::{self, Field, Kind};
 use crate::nn::Activation;
+use crate::world;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
+
+mod validate;
 
 /// Which algorithm to train.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -443,7 +444,10 @@ config_struct! {
 /// fits, [65536, 65536] does not).
 pub const MAX_HIDDEN_WEIGHTS: u128 = 20_000_000;
 
-fn field_error(field: &str, why: impl fmt::Display) -> anyhow::Error {
+/// The largest population of adversaries.
+pub const MAX_ADVERSARIES: usize = 16;
+
+pub(crate) fn field_error(field: &str, why: impl fmt::Display) -> anyhow::Error {
     anyhow::anyhow!("invalid config field `{field}`: {why}")
 }
 
@@ -537,7 +541,7 @@ impl TrainConfig {
     /// oracle cannot plan, several environments per worker, or action-robust training. What
     /// [`TrainConfig::validate`] refuses, and where a preset leaves its planned adversary out.
     pub fn planned_adversary_unavailable(&self) -> Option<String> {
-        if !crate::experiments::oracle::Oracle::can_plan(&self.env, &self.physics) {
+        if !crate::planning::Oracle::can_plan(&self.env, &self.physics) {
             Some(format!(
                 "the planned adversary plans local pendulums (pendulum-v1, pendulum-v0), not {}",
                 self.env
@@ -555,263 +559,6 @@ impl TrainConfig {
         } else {
             None
         }
-    }
-
-    /// Checks every field; the error names the first invalid one and says what is allowed.
-    pub fn validate(&self) -> Result<()> {
-        self.check_seed()?;
-        registry::check_name(&self.env).map_err(|e| field_error("env", e))?;
-        let spec =
-            registry::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
-        if self.has_adversary()
-            && self.action_robust == ActionRobust::None
-            && spec.adversary_dim == 0
-        {
-            return Err(field_error(
-                "algo",
-                format!("{} trains an adversary, but {} has no adversary input (an external environment is protagonist-only): use algo = a3c", self.algo, self.env),
-            ));
-        }
-        self.perturb
-            .validate()
-            .map_err(|e| field_error("perturb", e))?;
-        let positive_int = [
-            ("episodes", self.episodes),
-            ("workers", self.workers),
-            ("envs_per_worker", self.envs_per_worker),
-            ("t_max", self.t_max),
-            ("alternate_every", self.alternate_every),
-            ("difficulty_levels", self.difficulty_levels),
-            ("checkpoint_every", self.checkpoint_every),
-            ("max_env_failures", self.max_env_failures),
-            ("adversaries", self.adversaries),
-            ("obs_history", self.obs_history),
-        ];
-        for (name, v) in positive_int {
-            if v == 0 {
-                return Err(field_error(name, "must be at least 1"));
-            }
-        }
-        if self.eval_every > 0 && self.eval_episodes == 0 {
-            return Err(field_error(
-                "eval_episodes",
-                "must be at least 1 when eval_every is set",
-            ));
-        }
-        if self.select_on == SelectOn::Adversary && !self.has_adversary() {
-            return Err(field_error(
-                "select_on",
-                format!("`adversary` needs an adversary, but algo = {} trains none (use clean or random)", self.algo),
-            ));
-        }
-        if self.select_on == SelectOn::Adversary && self.action_robust != ActionRobust::None {
-            return Err(field_error(
-                "select_on",
-                format!("`adversary` plays the adversary through the environment, but under action_robust = {} it acts in the protagonist's action space (use clean or random)", self.action_robust),
-            ));
-        }
-        if self.freeze_adversary && self.freeze_protagonist {
-            return Err(field_error(
-                "freeze_adversary",
-                "with freeze_protagonist as well, no agent would learn",
-            ));
-        }
-        if self.workers > 256 {
-            return Err(field_error("workers", "at most 256 threads"));
-        }
-        if self.envs_per_worker > 1024 {
-            return Err(field_error(
-                "envs_per_worker",
-                format!("at most 1024, got {}", self.envs_per_worker),
-            ));
-        }
-        self.validate_methods()?;
-        let positive = [
-            ("actor_lr", self.actor_lr),
-            ("critic_lr", self.critic_lr),
-            ("init_std", self.init_std),
-            ("reward_scale", self.reward_scale),
-            ("rmsprop_eps", self.rmsprop_eps),
-        ];
-        if let Some((name, why)) = checks::first_not_positive(&positive) {
-            return Err(field_error(name, why));
-        }
-        let non_negative = [
-            ("entropy_beta", self.entropy_beta),
-            ("max_grad_norm", self.max_grad_norm),
-            ("difficulty", self.difficulty),
-            ("difficulty_start", self.difficulty_start),
-        ];
-        if let Some((name, why)) = checks::first_negative(&non_negative) {
-            return Err(field_error(name, why));
-        }
-        if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
-            return Err(field_error(
-                "gamma",
-                format!("must lie in [0, 1], got {}", self.gamma),
-            ));
-        }
-        if !(self.rmsprop_decay.is_finite() && (0.0..1.0).contains(&self.rmsprop_decay)) {
-            return Err(field_error(
-                "rmsprop_decay",
-                format!("must lie in [0, 1), got {}", self.rmsprop_decay),
-            ));
-        }
-        if !self.reward_offset.is_finite() {
-            return Err(field_error("reward_offset", "must be a finite number"));
-        }
-        for (name, layers) in [
-            ("actor_hidden", &self.actor_hidden),
-            ("critic_hidden", &self.critic_hidden),
-        ] {
-            if layers.iter().any(|&n| n == 0 || n > 65536) {
-                return Err(field_error(
-                    name,
-                    format!("layer sizes must be 1..=65536, got {layers:?}"),
-                ));
-            }
-            // Refused before anything is allocated: every worker holds a copy of each network
-            // and its gradients, so a few wide layers would exhaust memory (an abort, not an
-            // error) long before training starts.
-            let weights: u128 = layers.windows(2).map(|w| w[0] as u128 * w[1] as u128).sum();
-            if weights > MAX_HIDDEN_WEIGHTS {
-                return Err(field_error(
-                    name,
-                    format!("{layers:?} has {weights} weights between its hidden layers: at most {MAX_HIDDEN_WEIGHTS} per network (each worker keeps its own copy and gradients)"),
-                ));
-            }
-        }
-        Ok(())
-    }
-
-    /// The checks of the robust-training options (population, action-robust, adaptive
-    /// curriculum, domain randomisation, observation history).
-    fn validate_methods(&self) -> Result<()> {
-        use crate::algo::methods::MAX_ADVERSARIES;
-        if self.adversaries > MAX_ADVERSARIES {
-            return Err(field_error(
-                "adversaries",
-                format!("at most {MAX_ADVERSARIES}, got {}", self.adversaries),
-            ));
-        }
-        // Two workers (or environments) on one rig would both command and reset one rod.
-        if crate::rig::is_rig(&self.env) && self.workers * self.envs_per_worker > 1 {
-            return Err(field_error(
-                if self.workers > 1 { "workers" } else { "envs_per_worker" },
-                format!(
-                    "a rig is one physical system, driven by one worker: train on {} with --workers 1 and envs_per_worker = 1 (got {} × {})",
-                    self.env, self.workers, self.envs_per_worker
-                ),
-            ));
-        }
-        if self.adversaries > 1 && self.has_adversary() && self.envs_per_worker > 1 {
-            return Err(field_error(
-                "envs_per_worker",
-                format!(
-                    "{} environments per worker act with one adversary's weights, but a population of {} adversaries draws one per episode (use envs_per_worker = 1 with adversaries > 1)",
-                    self.envs_per_worker, self.adversaries
-                ),
-            ));
-        }
-        if self.adversaries > 1 && !self.has_adversary() {
-            return Err(field_error(
-                "adversaries",
-                format!(
-                    "a population of {} needs adversaries (algo = ar-a3c)",
-                    self.adversaries
-                ),
-            ));
-        }
-        if self.obs_history > 64 {
-            return Err(field_error(
-                "obs_history",
-                format!("at most 64 observations, got {}", self.obs_history),
-            ));
-        }
-        if !(self.alpha.is_finite() && (0.0..=1.0).contains(&self.alpha)) {
-            return Err(field_error(
-                "alpha",
-                format!("must lie in [0, 1], got {}", self.alpha),
-            ));
-        }
-        if !(self.planned_adversary.is_finite() && (0.0..=1.0).contains(&self.planned_adversary)) {
-            return Err(field_error(
-                "planned_adversary",
-                format!("must lie in [0, 1], got {}", self.planned_adversary),
-            ));
-        }
-        if self.planned_adversary > 0.0 {
-            if let Some(why) = self.planned_adversary_unavailable() {
-                return Err(field_error("planned_adversary", why));
-            }
-            if !(self.planned_difficulty.is_finite() && self.planned_difficulty > 0.0) {
-                return Err(field_error(
-                    "planned_difficulty",
-                    format!(
-                        "the planned adversary pushes in ±D·max_torque: D must be above 0, got {}",
-                        self.planned_difficulty
-                    ),
-                ));
-            }
-            if self.plan_every == 0 {
-                return Err(field_error("plan_every", "must be at least 1".to_string()));
-            }
-        }
-        match self.adaptive_band[..] {
-            [low, high] if low.is_finite() && high.is_finite() && low < high => {}
-            [low, high] if low.is_finite() && high.is_finite() => {
-                return Err(field_error(
-                    "adaptive_band",
-                    format!(
-                        "[{low}, {high}] cannot be met: it must be [low, high] with low < high"
-                    ),
-                ))
-            }
-            _ => {
-                return Err(field_error(
-                    "adaptive_band",
-                    format!(
-                        "must be two finite numbers [low, high], got {:?}",
-                        self.adaptive_band
-                    ),
-                ))
-            }
-        }
-        if let Some((name, why)) =
-            checks::first_not_positive(&[("adaptive_step", self.adaptive_step)])
-        {
-            return Err(field_error(name, why));
-        }
-        if self.curriculum == Curriculum::Adaptive && self.difficulty_start > self.difficulty {
-            return Err(field_error(
-                "difficulty_start",
-                format!(
-                    "the adaptive curriculum keeps D in [difficulty_start, difficulty], but {} > {}",
-                    self.difficulty_start, self.difficulty
-                ),
-            ));
-        }
-        if self.action_robust != ActionRobust::None {
-            if !self.has_adversary() {
-                return Err(field_error(
-                    "action_robust",
-                    format!("{} needs an adversary (algo = ar-a3c)", self.action_robust),
-                ));
-            }
-            if self.curriculum != Curriculum::Constant {
-                return Err(field_error(
-                    "curriculum",
-                    format!(
-                        "action_robust = {} sets the adversary's strength with alpha, not D: use curriculum = constant",
-                        self.action_robust
-                    ),
-                ));
-            }
-        }
-        self.randomize
-            .validate(&self.env, &self.physics)
-            .map_err(|e| field_error("randomize", e))?;
-        Ok(())
     }
 
     /// Whether an adversary acts and learns in this run.
@@ -838,7 +585,7 @@ impl TrainConfig {
     /// run directory records it.
     pub fn resolved(&self) -> Result<Self> {
         let physics =
-            registry::resolve(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+            world::resolve(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
         Ok(TrainConfig {
             physics,
             ..self.clone()
@@ -909,170 +656,4 @@ fn diff_tables(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<Str
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn defaults_are_valid_and_round_trip_through_toml() {
-        let cfg = TrainConfig::default();
-        cfg.validate().unwrap();
-        let back = TrainConfig::from_toml_str(&cfg.to_toml()).unwrap();
-        assert_eq!(back, cfg);
-    }
-
-    #[test]
-    fn a_rig_is_driven_by_one_worker() {
-        let rig = |workers, envs_per_worker| TrainConfig {
-            env: "rig://ws://127.0.0.1:9090".into(),
-            algo: Algo::A3c,
-            workers,
-            envs_per_worker,
-            ..TrainConfig::default()
-        };
-        rig(1, 1).validate().unwrap();
-        for (w, k, field) in [(2, 1, "`workers`"), (1, 2, "`envs_per_worker`")] {
-            let err = rig(w, k).validate().unwrap_err().to_string();
-            assert!(err.contains(field) && err.contains("--workers 1"), "{err}");
-        }
-    }
-
-    #[test]
-    fn a_value_of_the_wrong_type_names_its_key_and_line_in_plain_words() {
-        let err = TrainConfig::from_toml_str("seed = 3\nepisodes = 1e30\n")
-            .unwrap_err()
-            .to_string();
-        assert!(err.starts_with("line 2: `episodes`: "), "{err}");
-        assert!(
-            err.contains("whole number") && !err.contains("usize"),
-            "{err}"
-        );
-        let err = TrainConfig::from_toml_str("gamma = \"high\"")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("`gamma`") && err.contains("a number"), "{err}");
-        let over = toml::Table::from_iter([("episodes".into(), toml::Value::Float(1e30))]);
-        let err = TrainConfig::default()
-            .with_overrides(over)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("`episodes`") && err.contains("whole number"),
-            "{err}"
-        );
-    }
-
-    #[test]
-    fn every_field_but_the_tables_has_a_flag_with_its_default() {
-        let fields = TrainConfig::fields();
-        let defaults = toml::Table::try_from(TrainConfig::default()).unwrap();
-        let names: Vec<&str> = fields.iter().map(|f| f.name).collect();
-        let keys: Vec<&str> = defaults
-            .iter()
-            .filter(|(_, v)| !v.is_table())
-            .map(|(k, _)| k.as_str())
-            .collect();
-        let (mut a, mut b) = (names.clone(), keys);
-        a.sort();
-        b.sort();
-        assert_eq!(a, b);
-        let f = |n: &str| fields::find(&fields, n, "config").unwrap().clone();
-        assert_eq!(f("actor_hidden").default, "200");
-        assert_eq!(f("rmsprop_eps").default, "1e-10");
-        assert_eq!(f("algo").default, "ar-a3c");
-        assert_eq!(f("freeze_protagonist").kind, Kind::Bool);
-        assert!(fields
-            .iter()
-            .all(|f| !f.help.is_empty() && !f.help.contains('\n')));
-        // Each flag's text, turned into a value, gives back the default.
-        let mut flags = toml::Table::new();
-        for f in &fields {
-            flags.insert(f.name.to_string(), f.to_value(&f.default).unwrap());
-        }
-        assert_eq!(
-            TrainConfig::default().with_overrides(flags).unwrap(),
-            TrainConfig::default()
-        );
-    }
-
-    #[test]
-    fn overrides_replace_keys_and_serde_names_bad_ones() {
-        let base = TrainConfig {
-            gamma: 0.8,
-            ..Default::default()
-        };
-        let over: toml::Table = toml::from_str("episodes = 7\nactor_hidden = [64, 64]").unwrap();
-        let cfg = base.with_overrides(over).unwrap();
-        assert_eq!((cfg.episodes, cfg.gamma), (7, 0.8));
-        assert_eq!(cfg.actor_hidden, vec![64, 64]);
-        for (toml, key) in [
-            ("algo = \"x\"", "ar-a3c"),
-            ("episodes = 1.5", "episodes"),
-            ("bogus = 1", "bogus"),
-        ] {
-            let over: toml::Table = toml::from_str(toml).unwrap();
-            let err = base.with_overrides(over).unwrap_err().to_string();
-            assert!(err.contains(key) && !err.contains('\n'), "{toml}: {err}");
-        }
-    }
-
-    #[test]
-    fn a_file_over_a_base_changes_only_what_it_sets() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("over.toml");
-        std::fs::write(&path, "difficulty = 0.4\n[physics]\nend_mass = 0.02\n").unwrap();
-        let base = TrainConfig {
-            env: "pendulum-v0".into(),
-            gamma: 0.8,
-            ..Default::default()
-        };
-        let cfg = TrainConfig::from_toml_file_over(&base, &path).unwrap();
-        assert_eq!(
-            (cfg.env.as_str(), cfg.gamma, cfg.difficulty),
-            ("pendulum-v0", 0.8, 0.4)
-        );
-        assert_eq!(
-            (cfg.physics.get("end_mass"), cfg.physics.get("m")),
-            (Some(&toml::Value::Float(0.02)), None)
-        );
-        std::fs::write(&path, "\nbogus = 1\n").unwrap();
-        let err = format!(
-            "{:#}",
-            TrainConfig::from_toml_file_over(&base, &path).unwrap_err()
-        );
-        assert!(err.contains("line 2") && err.contains("bogus"), "{err}");
-    }
-
-    #[test]
-    fn unknown_keys_and_bad_values_name_the_field() {
-        let err = TrainConfig::from_toml_str("episodez = 3")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("episodez"), "{err}");
-        let err = TrainConfig::from_toml_str("[perturb]\nnoise = 3")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("noise"), "{err}");
-        for (toml, field) in [
-            ("workers = 0", "workers"),
-            ("envs_per_worker = 0", "envs_per_worker"),
-            ("envs_per_worker = 4\nadversaries = 3", "envs_per_worker"),
-            ("actor_lr = -1e-4", "actor_lr"),
-            ("gamma = 1.5", "gamma"),
-            ("critic_lr = nan", "critic_lr"),
-            ("difficulty = -0.1", "difficulty"),
-            ("env = \"cartpole\"", "env"),
-            ("eval_every = 10\neval_episodes = 0", "eval_episodes"),
-            ("algo = \"a3c\"\nselect_on = \"adversary\"", "select_on"),
-            ("actor_hidden = [200, 0]", "actor_hidden"),
-            ("[physics]\nm = 0", "physics"),
-            ("[physics]\nmass = 3", "mass"),
-            ("[physics]\nobs_noise = 0.1", "[perturb]"),
-            ("env = \"bandit\"\n[physics]\ng = 9.8", "bandit"),
-            ("[perturb]\nobs_noise = -1", "perturb"),
-        ] {
-            let cfg = TrainConfig::from_toml_str(toml).unwrap();
-            let err = cfg.validate().unwrap_err().to_string();
-            assert!(err.contains(field), "{toml}: {err}");
-        }
-    }
-}
+mod tests;

@@ -24,9 +24,9 @@
 
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
-use crate::env::{registry, Env};
-use crate::experiments::eval::Controller;
-use crate::run::policy::{Actor, StoredAgent};
+use crate::env::Env;
+use crate::policy::{Actor, Controller, StoredAgent};
+use crate::world;
 use anyhow::{bail, Context, Result};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
@@ -93,15 +93,15 @@ impl Oracle {
     /// Whether the oracle can plan `env`: a local, registered pendulum (state `[θ, θ̇]`, one
     /// torque, a speed limit). Remote and external environments are never built here.
     pub fn can_plan(env: &str, physics: &EnvParams) -> bool {
-        if registry::entry(env).is_err() {
+        if world::entry(env).is_err() {
             return false;
         }
-        let has_speed = registry::resolve(env, physics)
+        let has_speed = world::resolve(env, physics)
             .ok()
             .and_then(|p| p.get("max_speed").and_then(|v| v.as_float()))
             .is_some();
         has_speed
-            && registry::make(env, physics, &Perturbations::default(), 0.0)
+            && world::make(env, physics, &Perturbations::default(), 0.0)
                 .is_ok_and(|m| m.state().len() == 2 && m.spec().action_dim == 1)
     }
 
@@ -202,8 +202,8 @@ impl Oracle {
 
     /// The oracle of `env` before planning: its model, grids and no values yet.
     fn unplanned(env: &str, physics: &EnvParams, difficulty: f64) -> Result<Oracle> {
-        let model = registry::make(env, physics, &Perturbations::default(), difficulty)?;
-        let resolved = registry::resolve(env, physics)?;
+        let model = world::make(env, physics, &Perturbations::default(), difficulty)?;
+        let resolved = world::resolve(env, physics)?;
         let max_speed = resolved
             .get("max_speed")
             .and_then(|v| v.as_float())
@@ -401,7 +401,7 @@ impl Controller for Oracle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::experiments::eval::{self, EvalSettings, Opponent};
+    use crate::rollout::{self as eval, EvalSettings, Opponent};
 
     fn settings(physics: EnvParams) -> EvalSettings {
         EvalSettings {

@@ -1,0 +1,106 @@
+//! Who acts: the [`Controller`] interface every player of an episode implements (a trained
+//! policy, the planner's oracle), and [`Actor`], a loaded agent ready to act.
+
+use super::agents::{f32_into, sample_actions};
+use super::file::StoredAgent;
+use crate::env::Env;
+use crate::nn::Workspace;
+use rand_chacha::ChaCha8Rng;
+
+/// A protagonist (or adversary) ready to act.
+pub struct Actor {
+    pub agent: StoredAgent,
+    ws: Workspace<f32>,
+    critic_ws: Workspace<f32>,
+    obs: Vec<f32>,
+    mu: Vec<f32>,
+    sigma: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+impl Actor {
+    pub fn new(agent: StoredAgent) -> Self {
+        let dim = agent.nets.actor.action_dim;
+        Actor {
+            ws: Workspace::new(&agent.nets.actor.mlp),
+            critic_ws: Workspace::new(&agent.nets.critic.mlp),
+            obs: Vec::new(),
+            mu: vec![0.0; dim],
+            sigma: vec![0.0; dim],
+            actions: Vec::with_capacity(dim),
+            agent,
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.agent.nets.actor.mlp.input_dim()
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.agent.nets.actor.action_dim
+    }
+
+    /// μ(s) (deterministic, `rng` = None) or a sample of π(·|s) clipped to the bound.
+    pub fn act(&mut self, obs: &[f64], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
+        self.obs.clear();
+        f32_into(obs, &mut self.obs);
+        let actor = &self.agent.nets.actor;
+        actor.act(
+            &self.agent.params.actor,
+            &self.obs,
+            &mut self.ws,
+            &mut self.mu,
+            &mut self.sigma,
+        );
+        self.actions.clear();
+        sample_actions(
+            &self.mu,
+            &self.sigma,
+            actor.bound as f32,
+            rng,
+            &mut self.actions,
+        );
+        for (o, &a) in out.iter_mut().zip(&self.actions) {
+            *o = a as f64;
+        }
+    }
+
+    /// V(s) of the agent's critic.
+    pub fn value(&mut self, obs: &[f64]) -> f64 {
+        self.obs.clear();
+        f32_into(obs, &mut self.obs);
+        self.agent
+            .nets
+            .critic
+            .value(&self.agent.params.critic, &self.obs, &mut self.critic_ws) as f64
+    }
+}
+
+/// Who plays the protagonist during evaluation: a trained policy ([`Actor`]) or a reference
+/// controller such as the card's oracle (`crate::planning`), which may read the
+/// environment's true state where a policy only sees its observation.
+pub trait Controller {
+    /// Called before every episode's first action.
+    fn begin_episode(&mut self) {}
+    /// Writes the action for `obs` into `out`; `env` is the world being played (after the
+    /// previous step), for controllers that are privileged to read its state.
+    fn act(&mut self, obs: &[f64], env: &dyn Env, rng: Option<&mut ChaCha8Rng>, out: &mut [f64]);
+    /// How many observations it reads stacked (1 = just the current one).
+    fn obs_history(&self) -> usize {
+        1
+    }
+    /// The observation and action sizes it was built for.
+    fn dims(&self) -> (usize, usize);
+}
+
+impl Controller for Actor {
+    fn act(&mut self, obs: &[f64], _env: &dyn Env, rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
+        Actor::act(self, obs, rng, out)
+    }
+    fn obs_history(&self) -> usize {
+        self.agent.obs_history
+    }
+    fn dims(&self) -> (usize, usize) {
+        (self.obs_dim(), self.action_dim())
+    }
+}
