@@ -89,7 +89,7 @@ pub fn register(desc: &Description, maker: Py<PyAny>, raised: Raised) -> PyResul
             Err(e) => Err(keep(py, &raised, e, "make_env()")),
         })
     });
-    external::register(spec, factory).map_err(|e| crate::Error::new_err(e.to_string()))
+    external::register(spec, factory).map_err(|e| crate::errors::Error::new_err(e.to_string()))
 }
 
 /// Keeps the first exception for `ara3c.train` to raise; the library gets its message.
@@ -140,7 +140,7 @@ impl GymEnv {
             self.obs.extend(a.as_array().iter().copied());
         }
         if self.obs.len() != self.spec.obs_dim {
-            return Err(crate::Error::new_err(format!(
+            return Err(crate::errors::Error::new_err(format!(
                 "the environment returned an observation of {} values, but its observation space has {}",
                 self.obs.len(),
                 self.spec.obs_dim
@@ -163,7 +163,7 @@ impl Env for GymEnv {
             let out = env.bind(py).call_method("reset", (), Some(&kwargs))?;
             let out = out
                 .cast::<PyTuple>()
-                .map_err(|_| crate::Error::new_err("reset() must return (observation, info)"))?;
+                .map_err(|_| crate::errors::Error::new_err("reset() must return (observation, info)"))?;
             self.read_obs(&out.get_item(0)?)
         });
         if let Err(e) = outcome {
@@ -190,12 +190,12 @@ impl Env for GymEnv {
             };
             let out = env.bind(py).call_method1("step", (action,))?;
             let out = out.cast::<PyTuple>().map_err(|_| {
-                crate::Error::new_err(
+                crate::errors::Error::new_err(
                     "step() must return (observation, reward, terminated, truncated, info)",
                 )
             })?;
             if out.len() != 5 {
-                return Err(crate::Error::new_err(format!(
+                return Err(crate::errors::Error::new_err(format!(
                     "step() must return 5 values (observation, reward, terminated, truncated, info), got {}",
                     out.len()
                 )));

@@ -1,5 +1,5 @@
-//! One agent of the global network as the workers share it: behind a lock (the default), or,
-//! with `hogwild = true`, lock-free as in the original A3C paper (Mnih et al. 2016, §4: "we
+//! The global network as the workers share it ([`Global`]: every agent), each agent behind a
+//! lock (the default), or, with `hogwild = true`, lock-free as in the original A3C paper (Mnih et al. 2016, §4: "we
 //! perform updates asynchronously without locking", after Recht et al. 2011, Hogwild!).
 //!
 //! Why atomics and not an unsafe racy cell: two workers writing the same `f32`s without
@@ -17,13 +17,75 @@
 //! same kernel (`RmsProp::step` and `step_into` share one per-weight function) on the same
 //! numbers (`tests/train.rs`: `hogwild_with_one_worker_is_the_locked_run_bit_for_bit`).
 
-use super::agents::{AgentParams, GlobalAgent};
+use super::agents::{Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST};
 use super::lock;
-use crate::config::TrainConfig;
 use crate::nn::optim::RmsProp;
+use crate::config::TrainConfig;
 use anyhow::Result;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Mutex;
+
+/// The global network as the workers share it, one lock per agent (or none: `hogwild`).
+pub(super) struct Global {
+    pub protagonist: SharedAgent,
+    /// The adversaries (none for A3C, one for AR-A3C, n for a population).
+    pub adversaries: Vec<SharedAgent>,
+    /// The agents' architectures and names, for the snapshots.
+    pub protagonist_nets: AgentNets,
+    pub adversary_nets: Option<AgentNets>,
+    adversary_names: Vec<&'static str>,
+}
+
+impl Global {
+    /// The protagonist and the adversaries of a state, shared as `cfg` says (see
+    /// [`SharedAgent::new`]). The adversaries share one architecture.
+    pub fn new(protagonist: Agent, adversaries: Vec<Agent>, cfg: &TrainConfig) -> Self {
+        Global {
+            protagonist: SharedAgent::new(protagonist.global, cfg),
+            protagonist_nets: protagonist.nets,
+            adversary_nets: adversaries.first().map(|a| a.nets.clone()),
+            adversary_names: adversaries.iter().map(|a| a.name).collect(),
+            adversaries: adversaries
+                .into_iter()
+                .map(|a| SharedAgent::new(a.global, cfg))
+                .collect(),
+        }
+    }
+
+    /// Every agent now, weights and optimisers, protagonist first: what a checkpoint holds.
+    pub fn agents(&self) -> Result<Vec<Agent>> {
+        let mut agents = vec![Agent {
+            name: PROTAGONIST,
+            nets: self.protagonist_nets.clone(),
+            global: self.protagonist.get()?,
+        }];
+        if let Some(nets) = &self.adversary_nets {
+            for (name, adv) in self.adversary_names.iter().copied().zip(&self.adversaries) {
+                agents.push(Agent {
+                    name,
+                    nets: nets.clone(),
+                    global: adv.get()?,
+                });
+            }
+        }
+        Ok(agents)
+    }
+
+    /// Every agent's weights now, without optimiser state: what an evaluation plays.
+    pub fn weights(&self) -> Result<Vec<(&'static str, AgentNets, AgentParams)>> {
+        let mut agents = vec![(
+            PROTAGONIST,
+            self.protagonist_nets.clone(),
+            self.protagonist.params()?,
+        )];
+        if let Some(nets) = &self.adversary_nets {
+            for (name, adv) in self.adversary_names.iter().copied().zip(&self.adversaries) {
+                agents.push((name, nets.clone(), adv.params()?));
+            }
+        }
+        Ok(agents)
+    }
+}
 
 /// One agent of the global network, shared by the workers.
 pub(super) enum SharedAgent {

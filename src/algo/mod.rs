@@ -8,23 +8,33 @@
 //!
 //! Adding an algorithm: a `config::Algo` variant, one module here that provides
 //! `initial_state(cfg, spec) -> TrainState` and `train(cfg, state, stop, events)`, and one arm in
-//! each match below. A3C is not a module of its own: it is AR-A3C with the adversary absent.
+//! each match below. What does not depend on the learner is there to reuse: the ledger
+//! (`ledger`), the episode slots and their setup (`slots`), the disturbers (`disturb`), the
+//! failure handling (`failure`) and the shared global network (`global`). A3C is not an
+//! algorithm of its own: it is AR-A3C with the adversary absent; `a3c` is the learner (the
+//! n-step actor-critic update) both use.
 
+mod a3c;
 pub mod agents;
 pub mod ar_a3c;
+pub mod disturb;
+mod failure;
 mod global;
-pub mod methods;
+mod ledger;
 pub mod schedule;
+mod slots;
 
-use crate::config::{Algo, TrainConfig};
+pub use failure::{env_backoff, EnvFailure, EnvGaveUp, MAX_ENV_BACKOFF};
+
 use crate::env::EnvSpec;
 use crate::world;
+use crate::config::{Algo, TrainConfig};
 use agents::{Agent, AgentNets, AgentParams};
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::Sender;
 use std::sync::{Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Everything needed to continue training: the agents' global networks and the run's counters.
 /// This is what a checkpoint holds; random streams need no state because they are derived from
@@ -155,76 +165,6 @@ pub enum Event {
     /// and the worker reconnects after a backoff.
     EnvFailure(EnvFailure),
 }
-
-/// A worker's environment lost its connection (a remote environment's server died, a robot
-/// rig went away). The worker's batch in progress is dropped unlearned and its episode is not
-/// booked: no record, no steps, no moving average. The worker waits `backoff`, then replays the
-/// same episode index (the same random streams) from a fresh `reset`, which reconnects.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EnvFailure {
-    pub worker: usize,
-    pub episode: usize,
-    /// Steps of the discarded episode (counted nowhere).
-    pub steps_discarded: usize,
-    /// This worker's failures in a row, this one included (a finished episode resets it).
-    pub consecutive: usize,
-    /// `max_env_failures`: the run stops at this many in a row.
-    pub max: usize,
-    pub backoff: Duration,
-    /// The environment's error, e.g. `environment connection failed: dm-env-rpc://…: …`.
-    pub error: String,
-}
-
-impl EnvFailure {
-    /// The one-line warning the run prints.
-    pub fn warning(&self) -> String {
-        format!(
-            "warning: worker {}: {}; episode {} discarded ({} steps), reconnecting in {:.1} s (failure {} of {} in a row)",
-            self.worker,
-            self.error,
-            self.episode,
-            self.steps_discarded,
-            self.backoff.as_secs_f64(),
-            self.consecutive,
-            self.max
-        )
-    }
-}
-
-/// The wait before reconnecting after the `consecutive`-th failure in a row: 100 ms, doubling,
-/// capped at [`MAX_ENV_BACKOFF`].
-pub fn env_backoff(consecutive: usize) -> Duration {
-    let doublings = consecutive.saturating_sub(1).min(16) as u32;
-    (Duration::from_millis(100) * 2u32.pow(doublings)).min(MAX_ENV_BACKOFF)
-}
-
-/// The longest wait between reconnection attempts of a worker.
-pub const MAX_ENV_BACKOFF: Duration = Duration::from_secs(5);
-
-/// Training stopped because a worker's environment failed `max_env_failures` times in a row.
-/// It carries the state to save (at the watermark, like any checkpoint), so the run directory
-/// keeps everything learned and `--resume` continues once the environment is back.
-#[derive(Debug)]
-pub struct EnvGaveUp {
-    pub state: Box<TrainState>,
-    pub env: String,
-    pub worker: usize,
-    pub failures: usize,
-    /// The last failure's error.
-    pub error: String,
-}
-
-impl std::fmt::Display for EnvGaveUp {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "environment {} failed {} times in a row (worker {}; last: {}): training stopped at episode {}",
-            self.env, self.failures, self.worker, self.error, self.state.next_episode
-        )
-    }
-}
-
-impl std::error::Error for EnvGaveUp {}
 
 /// A fresh run of `cfg.algo`: the agents it trains, with their initial weights.
 pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {

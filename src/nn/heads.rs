@@ -1,6 +1,11 @@
 //! The two heads on top of an [`Mlp`]: the Gaussian actor (μ, σ) and the critic (V).
 
-use super::*;
+use super::activation::Activation;
+use super::dispatch::{kernel_dispatch, kernels, Kernels};
+use super::math::{softplus_given_exp, HALF_LN_2PI, SIGMA_FLOOR};
+use super::mlp::Mlp;
+use super::scalar::{c, Scalar};
+use super::workspace::Workspace;
 
 /// Batch statistics returned by [`GaussianActor::loss_and_grad`].
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,6 +1,8 @@
-//! Optimisers and gradient utilities over flat parameter vectors.
+//! RMSProp exactly as TensorFlow 1 runs it (the A3C paper's optimiser), at every kernel level.
 
-use crate::nn::{kernel_dispatch, Scalar};
+use super::interface::{Optimizer, OptimizerState};
+use crate::nn::dispatch::kernel_dispatch;
+use crate::nn::scalar::Scalar;
 
 /// Default RMSProp decay (TF1 `RMSPropOptimizer`).
 pub const DEFAULT_DECAY: f64 = 0.9;
@@ -109,37 +111,6 @@ fn rms_update<T: Scalar, const F: bool>(
     p - lr * g / (ms + eps).sqrt()
 }
 
-/// Scales `grads` in place so that their L2 norm is at most `max_norm`;
-/// returns the norm before clipping. Gradients with a non-finite norm are
-/// left unchanged.
-pub fn clip_grad_norm<T: Scalar>(grads: &mut [T], max_norm: f64) -> f64 {
-    let norm = grads
-        .iter()
-        .map(|&g| {
-            let g = Scalar::to_f64(g);
-            g * g
-        })
-        .sum::<f64>()
-        .sqrt();
-    if norm.is_finite() && norm > max_norm {
-        let scale = T::from_f64(max_norm / norm);
-        for g in grads.iter_mut() {
-            *g = *g * scale;
-        }
-    }
-    norm
-}
-
-/// An optimiser's state as named tensors, so that a checkpoint stores and restores any
-/// optimiser without knowing it. Hyperparameters (learning rate, decay…) are not state: they
-/// come from the run's config.
-pub trait OptimizerState {
-    /// Every state tensor, by a name unique within this optimiser, in a fixed order.
-    fn state(&self) -> Vec<(&'static str, &[f32])>;
-    /// Replaces the state tensor `name` with `values` (same length as now).
-    fn load_state(&mut self, name: &str, values: &[f32]) -> Result<(), String>;
-}
-
 impl OptimizerState for RmsProp<f32> {
     fn state(&self) -> Vec<(&'static str, &[f32])> {
         vec![("ms", &self.ms)]
@@ -158,5 +129,99 @@ impl OptimizerState for RmsProp<f32> {
             )),
             _ => Err(format!("RMSProp has no state tensor `{name}`")),
         }
+    }
+}
+
+impl Optimizer for RmsProp<f32> {
+    fn name(&self) -> &'static str {
+        "rmsprop"
+    }
+
+    fn step(&mut self, params: &mut [f32], grads: &[f32]) {
+        RmsProp::step(self, params, grads);
+    }
+
+    fn step_into(&mut self, params: &mut [f32], grads: &[f32], copy: &mut [f32]) {
+        RmsProp::step_into(self, params, grads, copy);
+    }
+
+    fn lr(&self) -> f64 {
+        self.lr
+    }
+
+    fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    fn reset(&mut self) {
+        RmsProp::reset(self);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::dispatch::{with_kernels, Kernels};
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i as u32).wrapping_mul(2_654_435_761) ^ seed) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn rmsprop_through_the_trait_equals_rmsprop_directly_bit_for_bit() {
+        // 37 parameters: the vector loops' remainders run too.
+        let n = 37;
+        for level in Kernels::available_levels() {
+            with_kernels(level, || {
+                let mut direct = RmsProp::<f32>::with_defaults(n, 7e-4);
+                let mut boxed: Box<dyn Optimizer> = Box::new(direct.clone());
+                let (mut p_direct, mut p_trait) = (values(n, 1), values(n, 1));
+                let (mut c_direct, mut c_trait) = (vec![0.0; n], vec![0.0; n]);
+                for s in 0..6u32 {
+                    let g = values(n, 100 + s);
+                    if s % 2 == 0 {
+                        direct.step(&mut p_direct, &g);
+                        boxed.step(&mut p_trait, &g);
+                    } else {
+                        direct.step_into(&mut p_direct, &g, &mut c_direct);
+                        boxed.step_into(&mut p_trait, &g, &mut c_trait);
+                        assert_eq!(bits(&c_direct), bits(&c_trait), "copy, {level}, step {s}");
+                    }
+                    if s == 3 {
+                        direct.lr = 3e-4;
+                        boxed.set_lr(3e-4);
+                    }
+                    assert_eq!(bits(&p_direct), bits(&p_trait), "params, {level}, step {s}");
+                }
+                assert_eq!(boxed.lr(), 3e-4);
+                assert_eq!(boxed.name(), "rmsprop");
+                let state = boxed.state();
+                assert_eq!(state.len(), 1);
+                assert_eq!(state[0].0, "ms");
+                assert_eq!(bits(state[0].1), bits(&direct.ms), "state, {level}");
+                boxed.reset();
+                assert!(boxed.state()[0].1.iter().all(|&m| m == 1.0));
+            });
+        }
+    }
+
+    #[test]
+    fn rmsprop_state_round_trips_and_refuses_a_wrong_tensor() {
+        let mut a = RmsProp::<f32>::with_defaults(4, 1e-3);
+        let mut p = values(4, 3);
+        a.step(&mut p, &values(4, 4));
+        let mut b = RmsProp::<f32>::with_defaults(4, 1e-3);
+        for (name, v) in a.state() {
+            b.load_state(name, v).unwrap();
+        }
+        assert_eq!(a, b);
+        assert!(b.load_state("ms", &[1.0; 3]).is_err());
+        assert!(b.load_state("m", &[1.0; 4]).is_err());
     }
 }
