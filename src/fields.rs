@@ -27,7 +27,7 @@ pub enum Kind {
     /// A comma-separated list of whole numbers; `none` or empty = no entries.
     IntList,
     /// A value with its own syntax that the struct parses from a string (e.g. an impact
-    /// `TORQUE@STEP:STEPS`, or `none`): passed on as text.
+    /// `FORCE@STEP:STEPS`, or `none`): passed on as text.
     Parsed,
 }
 

@@ -213,7 +213,7 @@ impl Oracle {
             bail!("the oracle plans pendulums (state [θ, θ̇], one torque); {env} is not one");
         }
         let torques: Vec<f64> = (0..TORQUE_POINTS)
-            .map(|k| spec.action_bound * (2.0 * k as f64 / (TORQUE_POINTS - 1) as f64 - 1.0))
+            .map(|k| spec.action_bound() * (2.0 * k as f64 / (TORQUE_POINTS - 1) as f64 - 1.0))
             .collect();
         let pushes: Vec<f64> = if spec.adversary_bound > 0.0 {
             (0..PUSH_POINTS)

@@ -116,6 +116,16 @@ pub fn play_episode(
             );
         }
     }
+    if matches!(opponent, Opponent::Inverse { .. }) && spec.adversary_dim != spec.action_dim {
+        // The inverse opponent pushes against each of the protagonist's values: it needs one
+        // adversary value per protagonist value, not a silent zip of the shorter.
+        bail!(
+            "the inverse opponent needs an adversary input per protagonist action, but {} takes {} adversary values for {} actions",
+            spec.name,
+            spec.adversary_dim,
+            spec.action_dim
+        );
+    }
     let (bound, action_dim, adversary_dim) =
         (spec.adversary_bound, spec.action_dim, spec.adversary_dim);
     let mut obs = env.reset(Some(reset_rng.random()))?.to_vec();

@@ -593,7 +593,7 @@ fn environment_flags_and_toml_use_one_name_per_parameter() {
     assert_eq!(cfg.physics.get("g"), Some(&toml::Value::Float(-10.0)));
     assert_eq!(cfg.physics.get("length"), Some(&toml::Value::Float(2.0)));
     assert_eq!(cfg.perturb.obs_delay, 3);
-    assert_eq!(cfg.perturb.impact.unwrap().torque, -6.0);
+    assert_eq!(cfg.perturb.impact.unwrap().force.as_slice(), &[-6.0]);
     // The old TOML name `l` is still read.
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join("c.toml");
@@ -984,7 +984,7 @@ fn flag_value_errors_show_their_subcommands_usage_in_words() {
         ),
         (
             &["eval", "--policy", "x", "--impact", "5"][..],
-            "TORQUE@STEP:STEPS",
+            "FORCE@STEP:STEPS",
             "Usage: ara3c eval",
         ),
     ] {

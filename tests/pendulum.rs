@@ -159,7 +159,7 @@ fn the_spec_is_known_without_building_and_matches_the_built_one() {
     let p: EnvParams = toml::from_str("max_torque = 3.0\ndt = 0.01").unwrap();
     let spec = world::spec("pendulum-v0", &p).unwrap();
     assert_eq!(
-        (spec.action_bound, spec.seconds_per_step),
+        (spec.action_bound(), spec.seconds_per_step),
         (3.0, Some(0.01))
     );
     assert_eq!(spec.state_index("thetadot"), Some(1));

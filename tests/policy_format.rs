@@ -89,7 +89,7 @@ fn check_header(path: &Path, cfg: &TrainConfig, adversary: bool) {
         m("protagonist.action_bound").parse::<f64>().unwrap(),
         ara3c::world::spec(&cfg.env, &cfg.physics)
             .unwrap()
-            .action_bound
+            .action_bound()
     );
     if adversary {
         assert_eq!(m("adversary.action_bound").parse::<f64>().unwrap(), 1.0);

@@ -58,7 +58,7 @@ fn same(a: &[f64], b: &[f64]) -> bool {
 /// identical bits.
 fn assert_identical(remote: &mut dyn Env, local: &mut dyn Env, episodes: u64, steps: usize) {
     assert_eq!(remote.spec().obs_dim, local.spec().obs_dim);
-    assert_eq!(remote.spec().action_bound, local.spec().action_bound);
+    assert_eq!(remote.spec().action_bound(), local.spec().action_bound());
     assert_eq!(remote.spec().adversary_bound, local.spec().adversary_bound);
     assert_eq!(remote.spec().time_limit, local.spec().time_limit);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

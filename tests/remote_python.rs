@@ -75,7 +75,7 @@ fn gymnasiums_pendulum_served_from_python_is_compliant_and_a_working_remote_env(
         let s = env.spec().clone();
         assert_eq!((s.obs_dim, s.action_dim, s.adversary_dim), (3, 1, 1));
         assert_eq!(
-            (s.action_bound, s.adversary_bound, s.time_limit),
+            (s.action_bound(), s.adversary_bound, s.time_limit),
             (2.0, 0.5, 200)
         );
         let first = env.reset(Some(4)).unwrap().to_vec();

@@ -27,7 +27,7 @@ fn bare() -> RigConfig {
 fn registered_and_shaped_like_the_pendulum() {
     let spec = world::spec("rig-v0", &EnvParams::new()).unwrap();
     assert_eq!(
-        (spec.obs_dim, spec.action_dim, spec.action_bound),
+        (spec.obs_dim, spec.action_dim, spec.action_bound()),
         (3, 1, 2.0)
     );
     assert_eq!(spec.time_limit, 250);

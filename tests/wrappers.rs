@@ -159,11 +159,7 @@ fn noise_is_seeded_by_the_reset_and_has_the_asked_spread() {
 
 #[test]
 fn impact_pushes_only_during_its_steps_and_costs_no_action() {
-    let impact = Impact {
-        torque: 3.0,
-        start: 2,
-        steps: 2,
-    };
+    let impact = Impact::torque(3.0, 2, 2);
     let run = |impact: Option<Impact>| {
         let body = pendulum(PendulumConfig {
             g: 0.0,
@@ -191,11 +187,7 @@ fn impact_pushes_only_during_its_steps_and_costs_no_action() {
     assert_eq!(v[4], v[3]);
     let mut env = ImpactForce::new(
         pendulum(PendulumConfig::default()),
-        Impact {
-            torque: 3.0,
-            start: 0,
-            steps: 1,
-        },
+        Impact::torque(3.0, 0, 1),
     )
     .unwrap();
     env.set_state(&[0.0, 0.0]).unwrap();
@@ -211,11 +203,7 @@ fn the_impact_wrapper_equals_the_pendulums_external_torque_term() {
         friction: 0.05,
         ..Default::default()
     };
-    let impact = Impact {
-        torque: -6.0,
-        start: 20,
-        steps: 5,
-    };
+    let impact = Impact::torque(-6.0, 20, 5);
     let mut wrapped = ImpactForce::new(pendulum(cfg.clone()), impact).unwrap();
     let mut by_hand = pendulum(cfg);
     wrapped.reset(Some(8)).unwrap();
@@ -238,11 +226,7 @@ fn bad_values_are_errors_naming_the_field() {
     assert!(
         err(ActuatorNoise::new(p(), f64::NAN).map(|e| Box::new(e) as _)).contains("actuator_noise")
     );
-    let nan = Impact {
-        torque: f64::INFINITY,
-        start: 0,
-        steps: 1,
-    };
+    let nan = Impact::torque(f64::INFINITY, 0, 1);
     assert!(err(ImpactForce::new(p(), nan).map(|e| Box::new(e) as _)).contains("impact"));
     let negative = Perturbations {
         obs_noise: -1.0,

@@ -143,7 +143,9 @@ class Policy:
 
     @property
     def action_bound(self) -> float:
-        """Actions lie in ±action_bound (the actuator limit)."""
+        """The policy acts within ±action_bound (the actuator limit of a symmetric action box;
+        1 for an asymmetric box, which :meth:`act` maps onto ``metadata["action_low"]`` ..
+        ``metadata["action_high"]``)."""
         return self._agent.bound
 
     @property
@@ -243,8 +245,8 @@ def train(
     ``env`` is a registered environment's name or a callable returning a Gymnasium
     environment (``env=lambda: gymnasium.make("Pendulum-v1")``): the Rust learners then train
     on it, each worker stepping its own instance and taking the GIL only for ``reset`` and
-    ``step``. It needs 1-D ``Box`` spaces and an action space symmetric about 0 (:class:`Error`
-    says what is wrong otherwise), and its episodes must end (``gymnasium.make``'s time
+    ``step``. It needs 1-D ``Box`` spaces with a finite action box (an asymmetric one is
+    played in [-1, 1] and mapped onto it; :class:`Error` says what is wrong otherwise), and its episodes must end (``gymnasium.make``'s time
     limit); training is protagonist-only (``algo`` defaults to ``"a3c"``) and the run records the environment as ``py:<its id>`` (or
     ``env_name``). An exception the environment raises stops training and is raised here, with
     its own type and message. To resume such a run, pass the same ``env`` again.

@@ -5,8 +5,9 @@ The Rust workers step the environment themselves (each worker makes its own with
 learners can train on and describes it to Rust; the stepping is in ``python/src/gym_env.rs``.
 
 What is supported (the learners' own model): a 1-D ``Box`` observation space and a 1-D
-``Box`` action space symmetric about zero with one bound for every value (``low == -high``;
-wrap any other box in ``gymnasium.wrappers.RescaleAction(env, -1.0, 1.0)``). Episodes must
+finite ``Box`` action space. A box symmetric about zero with one bound for every value is
+played in its own units; any other (``low != -high``, bounds that differ by value) is played in
+[-1, 1] and mapped affinely onto the box, in training and by ``Policy.act`` alike. Episodes must
 end, by ``truncated`` from the time limit ``gymnasium.make`` adds or by the environment itself
 (a worker never cuts an episode). The environment has no adversary input, so training on it
 is protagonist-only (``algo="a3c"``, the default here).
@@ -56,13 +57,12 @@ def describe(env: Any) -> Dict[str, Any]:
         )
     low = np.asarray(act_space.low, dtype=np.float64)
     high = np.asarray(act_space.high, dtype=np.float64)
-    bound = float(high[0])
     finite = np.all(np.isfinite(low)) and np.all(np.isfinite(high))
-    if not finite or bound <= 0 or not np.all(high == bound) or not np.all(low == -bound):
+    if not finite or not np.all(low < high):
         raise Error(
-            f"env: the action space must be symmetric about 0 with one bound (low = -high, the "
-            f"same for every value), not low={low.tolist()} high={high.tolist()} (wrap the "
-            "environment in gymnasium.wrappers.RescaleAction(env, -1.0, 1.0))"
+            f"env: the action space must be a finite box with low < high in every value, not "
+            f"low={low.tolist()} high={high.tolist()} (wrap the environment in "
+            "gymnasium.wrappers.RescaleAction(env, -1.0, 1.0) or ClipAction)"
         )
     # Informational (the run's spec records it): the environment ends its own episodes, by
     # `truncated` from gymnasium.make's TimeLimit or its own; 0 = not known.
@@ -73,7 +73,8 @@ def describe(env: Any) -> Dict[str, Any]:
         "id": str(name),
         "obs_dim": int(obs_space.shape[0]),
         "action_dim": int(act_space.shape[0]),
-        "action_bound": bound,
+        "action_low": low.tolist(),
+        "action_high": high.tolist(),
         "time_limit": int(time_limit or 0),
         "action_float32": bool(np.dtype(act_space.dtype) == np.float32),
     }

@@ -39,9 +39,18 @@ def actor_module(tensors, metadata, prefix: str, bound: float):
     body = nn.Sequential(*layers)
     mu, sigma = linear("mu"), linear("sigma")
     sigma_floor = float(metadata.get("sigma_floor", "1e-4"))
+    # An asymmetric action box (metadata action_low/action_high, protagonist only): the policy
+    # acts in [-1, 1] and forward() maps that onto the box, as ara3c does.
+    box = None
+    if prefix == "protagonist" and "action_low" in metadata and "action_high" in metadata:
+        low = [float(v) for v in metadata["action_low"].split(",")]
+        high = [float(v) for v in metadata["action_high"].split(",")]
+        if not (all(h == high[0] for h in high) and all(l == -high[0] for l in low)):
+            box = (torch.tensor(low), torch.tensor(high))
 
     class Actor(nn.Module):
-        """μ(s) = bound · tanh(W_mu h + b_mu); ``distribution(obs)`` gives N(μ, σ²)."""
+        """μ(s) = bound · tanh(W_mu h + b_mu), mapped onto an asymmetric action box;
+        ``distribution(obs)`` gives N(μ, σ²) in the policy's own units."""
 
         def __init__(self):
             super().__init__()
@@ -49,7 +58,11 @@ def actor_module(tensors, metadata, prefix: str, bound: float):
             self.bound = float(bound)
 
         def forward(self, obs):
-            return self.bound * torch.tanh(self.mu(self.body(obs)))
+            a = self.bound * torch.tanh(self.mu(self.body(obs)))
+            if box is None:
+                return a
+            low, high = box
+            return low + (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * (high - low)
 
         def distribution(self, obs):
             h = self.body(obs)

@@ -81,9 +81,11 @@ class Ara3cEnv(gymnasium.Env):
         spec = self._env.spec
         self.name, self.difficulty, self.render_mode = name, d, None
         self.observation_space = observation_space(name, physics, perturb, spec["obs_dim"])
-        b = float(spec["action_bound"])
         self.action_space = spaces.Box(
-            low=-b, high=b, shape=(spec["action_dim"],), dtype=np.float32
+            low=np.asarray(spec["action_low"], dtype=np.float32),
+            high=np.asarray(spec["action_high"], dtype=np.float32),
+            shape=(spec["action_dim"],),
+            dtype=np.float32,
         )
         self._action_dim = spec["action_dim"]
 

@@ -72,7 +72,10 @@ pub(crate) fn opt_table(d: Option<&Bound<'_, PyDict>>) -> PyResult<toml::Table> 
 
 /// Serialisable data as plain Python objects (through JSON, which is what the CLI's `--json`
 /// prints, so the two agree key for key).
-pub(crate) fn to_py<'py>(py: Python<'py>, value: &impl serde::Serialize) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn to_py<'py>(
+    py: Python<'py>,
+    value: &impl serde::Serialize,
+) -> PyResult<Bound<'py, PyAny>> {
     let text = serde_json::to_string(value)
         .map_err(|e| PyRuntimeError::new_err(format!("cannot convert a result: {e}")))?;
     py.import("json")?.call_method1("loads", (text,))

@@ -5,8 +5,8 @@ use crate::convert::{opt_table, to_py};
 use crate::errors::{py_err, Error};
 use ara3c::env::perturb::Perturbations;
 use ara3c::env::{params::EnvParams, Env, EnvSpec};
-use ara3c::world;
 use ara3c::run::policy::{self, Actor};
+use ara3c::world;
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -31,7 +31,10 @@ fn spec_dict<'py>(py: Python<'py>, s: &EnvSpec) -> PyResult<Bound<'py, PyDict>> 
     d.set_item("obs_dim", s.obs_dim)?;
     d.set_item("action_dim", s.action_dim)?;
     d.set_item("adversary_dim", s.adversary_dim)?;
-    d.set_item("action_bound", s.action_bound)?;
+    // The policy's bound (±this on every value) and the environment's box it maps onto.
+    d.set_item("action_bound", s.action_bound())?;
+    d.set_item("action_low", &s.action.low)?;
+    d.set_item("action_high", &s.action.high)?;
     d.set_item("adversary_bound", s.adversary_bound)?;
     d.set_item("time_limit", s.time_limit)?;
     d.set_item("seconds_per_step", s.seconds_per_step)?;

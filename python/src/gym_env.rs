@@ -12,7 +12,7 @@
 //!   is an error (`check_step`).
 
 use ara3c::env::external::{self, Factory, Registration};
-use ara3c::env::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use ara3c::env::{check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step};
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -26,7 +26,8 @@ pub struct Description {
     pub name: String,
     pub obs_dim: usize,
     pub action_dim: usize,
-    pub action_bound: f64,
+    /// The action space's box (`action_low`, `action_high`).
+    pub action: ActionBox,
     pub time_limit: usize,
     pub action_float32: bool,
 }
@@ -42,7 +43,11 @@ impl Description {
             name,
             obs_dim: get("obs_dim")?.extract()?,
             action_dim: get("action_dim")?.extract()?,
-            action_bound: get("action_bound")?.extract()?,
+            action: ActionBox::new(
+                get("action_low")?.extract()?,
+                get("action_high")?.extract()?,
+            )
+            .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("env: {e}")))?,
             time_limit: get("time_limit")?.extract()?,
             action_float32: get("action_float32")?.extract()?,
         })
@@ -55,7 +60,7 @@ impl Description {
             obs_dim: self.obs_dim,
             action_dim: self.action_dim,
             adversary_dim: 0,
-            action_bound: self.action_bound,
+            action: self.action.clone(),
             adversary_bound: 0.0,
             time_limit: self.time_limit,
             seconds_per_step: None,
@@ -161,9 +166,9 @@ impl Env for GymEnv {
             let kwargs = PyDict::new(py);
             kwargs.set_item("seed", seed)?;
             let out = env.bind(py).call_method("reset", (), Some(&kwargs))?;
-            let out = out
-                .cast::<PyTuple>()
-                .map_err(|_| crate::errors::Error::new_err("reset() must return (observation, info)"))?;
+            let out = out.cast::<PyTuple>().map_err(|_| {
+                crate::errors::Error::new_err("reset() must return (observation, info)")
+            })?;
             self.read_obs(&out.get_item(0)?)
         });
         if let Err(e) = outcome {
@@ -176,9 +181,9 @@ impl Env for GymEnv {
 
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
-        let bound = self.spec.action_bound;
-        for (a, &p) in self.action.iter_mut().zip(protagonist) {
-            *a = p.clamp(-bound, bound);
+        let b = &self.spec.action;
+        for (i, (a, &p)) in self.action.iter_mut().zip(protagonist).enumerate() {
+            *a = p.clamp(b.low[i], b.high[i]);
         }
         let outcome = Python::attach(|py| -> PyResult<(f64, bool, bool)> {
             let env = self.env.as_ref().expect("not dropped").clone_ref(py);

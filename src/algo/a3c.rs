@@ -12,9 +12,9 @@ use super::agents::{sample_actions, AgentNets, AgentParams};
 use super::global::{Scratch, SharedAgent};
 use super::slots::LocalAgent;
 use super::LearnStats;
+use crate::config::TrainConfig;
 use crate::nn::optim::clip_grad_norm;
 use crate::nn::Workspace;
-use crate::config::TrainConfig;
 use anyhow::{bail, Result};
 use rand_chacha::ChaCha8Rng;
 

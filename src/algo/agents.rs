@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 impl AgentNets {
     /// The protagonist's networks for `spec`: actions bounded by the actuator's limit.
     pub fn protagonist(cfg: &TrainConfig, spec: &EnvSpec) -> Self {
-        Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
+        Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound())
     }
 
     /// The adversary's networks: normalised actions in [−1, 1], scaled by D·max_torque; under
@@ -27,7 +27,7 @@ impl AgentNets {
         if cfg.action_robust == ActionRobust::None {
             Self::with_bound(cfg, spec.obs_dim, spec.adversary_dim, 1.0)
         } else {
-            Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound)
+            Self::with_bound(cfg, spec.obs_dim, spec.action_dim, spec.action_bound())
         }
     }
 

@@ -34,9 +34,9 @@ use super::ledger::{Ledger, Snapshots};
 use super::schedule::is_adaptive;
 use super::slots::{episode_rng, start_episodes, LocalAgent, Setup, Slot};
 use super::{joined, EpisodeRecord, Event, LearnStats, TrainState};
+use crate::config::{TrainConfig, Truncation};
 use crate::env::EnvSpec;
 use crate::world;
-use crate::config::{TrainConfig, Truncation};
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;
 use std::sync::mpsc::Sender;
@@ -144,6 +144,9 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
     let mut a_p = vec![0.0f64; k * p_dim];
     let mut a_a = vec![0.0f64; k * adv_dim];
     let mut disturbers = Disturbers::new(cfg, spec, adversary.is_some());
+    // An asymmetric action box: the protagonist acts in [-1, 1], the environment gets the box.
+    let rescale = spec.action.rescaling();
+    let mut env_action: Vec<f64> = Vec::with_capacity(p_dim);
     let mut claiming = true;
     let mut failures = Failures::new(id, cfg);
 
@@ -201,6 +204,10 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                         .expect("a playing slot has its environment");
                     let (applied, adv_action) =
                         disturbers.actions(&mut slot.disturb, env.current(), a_p, a_a)?;
+                    let applied = match &rescale {
+                        None => applied,
+                        Some(b) => b.rescale_into(applied, &mut env_action),
+                    };
                     let step = env_call!('batch, env.current().step(applied, adv_action));
                     slot.done = step.terminated || step.truncated;
                     slot.terminated = step.terminated;

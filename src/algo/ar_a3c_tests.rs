@@ -2,11 +2,11 @@
 //! calls: any environment returning `EnvError::Connection` gets the same treatment.
 use super::*;
 use crate::algo::{EnvFailure, EnvGaveUp};
+use crate::config::Algo;
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::EnvError;
 use crate::env::{Env, Step};
-use crate::config::Algo;
 use std::sync::mpsc;
 use std::time::Duration;
 

@@ -9,8 +9,8 @@
 
 use super::ledger::Ledger;
 use super::{Event, TrainState};
-use crate::env::EnvError;
 use crate::config::TrainConfig;
+use crate::env::EnvError;
 use anyhow::Result;
 use std::time::Duration;
 

@@ -19,8 +19,8 @@
 
 use super::agents::{Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST};
 use super::lock;
-use crate::nn::optim::RmsProp;
 use crate::config::TrainConfig;
+use crate::nn::optim::RmsProp;
 use anyhow::Result;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Mutex;

@@ -26,9 +26,9 @@ mod slots;
 
 pub use failure::{env_backoff, EnvFailure, EnvGaveUp, MAX_ENV_BACKOFF};
 
+use crate::config::{Algo, TrainConfig};
 use crate::env::EnvSpec;
 use crate::world;
-use crate::config::{Algo, TrainConfig};
 use agents::{Agent, AgentNets, AgentParams};
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;

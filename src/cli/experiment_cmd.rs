@@ -227,24 +227,20 @@ pub struct RecoverCmd {
 }
 
 /// The impact of `ara3c recover` when `--impact` is not given.
-const DEFAULT_IMPACT: Impact = Impact {
-    torque: 6.0,
-    start: 300,
-    steps: 5,
-};
+const DEFAULT_IMPACT: Impact = Impact::torque(6.0, 300, 5);
 
 pub fn run_recover(cmd: RecoverCmd) -> Result<ExitCode> {
     cmd.eval.check()?;
     let (mut actor, settings, mut opponent) = prepare(&cmd.policy, &cmd.eval)?;
-    // `--impact TORQUE@STEP:STEPS` (a perturbation flag) says which impact; default 6@300:5.
+    // `--impact FORCE@STEP:STEPS` (a perturbation flag) says which impact; default 6@300:5.
     let impact = cmd.eval.physics.impact().unwrap_or(DEFAULT_IMPACT);
     let r = recover::recover(&mut actor, &mut opponent, &settings, impact, cmd.steps)?;
     let csv = r.per_step_csv();
     write(&cmd.out.join("recover.csv"), &csv)?;
     let chart = Chart {
         title: format!(
-            "reward after an impact of {} N m at step {}",
-            r.impact.torque, r.impact.start
+            "reward after an external force of {} at step {}",
+            r.impact.force, r.impact.start
         ),
         x_label: "step".into(),
         y_label: "reward".into(),

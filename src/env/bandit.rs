@@ -6,7 +6,7 @@
 
 use super::params::EnvParams;
 use super::EnvEntry;
-use super::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use super::{check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step};
 use crate::fields::Field;
 
 /// The best action; far enough inside ±2 that clipping the sampled actions biases nothing.
@@ -32,7 +32,7 @@ fn spec(name: &str) -> EnvSpec {
         obs_dim: 1,
         action_dim: 1,
         adversary_dim: 1,
-        action_bound: 2.0,
+        action: ActionBox::symmetric(2.0, 1),
         adversary_bound: 0.0,
         time_limit: 1,
         seconds_per_step: None,
@@ -60,6 +60,7 @@ pub const ENTRY: EnvEntry = EnvEntry {
         Ok(Box::new(Bandit::new("bandit")))
     },
     resolve: |p| check_params(p).map(|_| EnvParams::new()),
+    card: None,
 };
 
 impl Bandit {

@@ -22,18 +22,22 @@ pub mod bandit;
 pub mod calibrate;
 pub mod external;
 pub mod golden;
+pub mod hover;
 pub mod impact;
 pub mod params;
 pub mod pendulum;
 pub mod perturb;
 pub mod point_mass;
+pub mod profile;
 pub mod randomize;
 pub mod registry;
 pub mod rig;
+pub mod space;
 pub mod wrappers;
 
 use crate::fields::Field;
 use params::EnvParams;
+pub use space::ActionBox;
 use thiserror::Error;
 
 /// The prefix of the names the Python package registers (`py:Pendulum-v1`): a run directory
@@ -53,6 +57,9 @@ pub struct EnvEntry {
     /// The parameters with every default filled in (aliases under their own names): what a
     /// run directory records, so that its `config.toml` says every value the run used.
     pub resolve: fn(&EnvParams) -> Result<EnvParams, EnvError>,
+    /// Its robustness profile from its nominal (resolved default) parameters: what the card
+    /// shifts and how hard it pushes. `None`: the task has no card.
+    pub card: Option<fn() -> profile::CardProfile>,
 }
 
 /// The error for environment parameter `name` set to a value it cannot take.
@@ -121,9 +128,13 @@ pub struct EnvSpec {
     pub action_dim: usize,
     /// Adversary action dimension (may differ from the protagonist's, as in RARL's 2-D forces).
     pub adversary_dim: usize,
-    /// Protagonist actions are clipped to ±`action_bound`.
-    pub action_bound: f64,
-    /// Adversary actions are clipped to ±`adversary_bound` (= difficulty × max torque).
+    /// The protagonist's action box in the environment's units: actions are clipped to it.
+    /// A policy acts within ±[`EnvSpec::action_bound`] and [`ActionBox::to_env`] maps that
+    /// onto the box (the identity for a symmetric box such as the pendulum's).
+    pub action: ActionBox,
+    /// Adversary actions are clipped to ±`adversary_bound` on every dimension (= difficulty ×
+    /// the task's full strength); a task whose disturbance axes differ in strength scales them
+    /// itself.
     pub adversary_bound: f64,
     /// Steps after which an episode is truncated (`truncated = true`, not a termination).
     pub time_limit: usize,
@@ -140,6 +151,11 @@ pub struct EnvSpec {
 }
 
 impl EnvSpec {
+    /// The bound a protagonist's policy acts within on every dimension (see [`ActionBox`]).
+    pub fn action_bound(&self) -> f64 {
+        self.action.policy_bound()
+    }
+
     /// The index of the state value called `name`, if the environment has one.
     pub fn state_index(&self, name: &str) -> Option<usize> {
         self.state_names.iter().position(|n| n == name)

@@ -38,8 +38,11 @@
 
 use super::invalid_parameter as invalid;
 use super::params::EnvParams;
+use super::profile::{CardProfile, ImpulseProfile, Levels, Shift};
 use super::EnvEntry;
-use super::{check_action, check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use super::{
+    check_action, check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step,
+};
 use crate::checks;
 use crate::fields::{Field, Kind};
 use rand::{Rng, SeedableRng};
@@ -255,7 +258,7 @@ impl PendulumConfig {
             obs_dim: 3,
             action_dim: 1,
             adversary_dim: 1,
-            action_bound: self.max_torque,
+            action: ActionBox::symmetric(self.max_torque, 1),
             adversary_bound: 0.0,
             time_limit: self.time_limit,
             seconds_per_step: Some(self.dt),
@@ -557,7 +560,62 @@ pub const V1: EnvEntry = EnvEntry {
     spec: spec_v1,
     make: make_v1,
     resolve: |p| PendulumConfig::from_params(p, "pendulum-v1").map(|c| EnvParams::of(&c)),
+    card: Some(card),
 };
+
+/// Viscous damping levels of the card as the damping torque at the speed limit, in units of the
+/// actuator limit: at 1.2 the damping at full speed exceeds what the motor can give.
+pub const DAMPING_AT_MAX_SPEED: [f64; 6] = [0.2, 0.4, 0.6, 0.8, 1.0, 1.2];
+/// Coulomb friction levels of the card as fractions of the actuator limit (up to 30 % of the
+/// motor lost to friction whenever the pendulum moves).
+pub const FRICTION_OF_MAX_TORQUE: [f64; 6] = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3];
+
+/// The pendulums' card profile: mass, length and gravity scaled, damping and friction in units
+/// of the actuator, impulses of the actuator's size on the rod.
+fn card() -> CardProfile {
+    let d = PendulumConfig::default();
+    let damping_unit = d.max_torque / d.max_speed;
+    let shift = |group, parameter, symbol, axis, levels| Shift {
+        group,
+        parameter,
+        symbol,
+        axis,
+        levels,
+    };
+    CardProfile {
+        shifts: vec![
+            shift("mass", "m", "m", "m / nominal", Levels::Scale),
+            shift("length", "length", "l", "length / nominal", Levels::Scale),
+            shift("gravity", "g", "g", "g / nominal", Levels::Scale),
+            shift(
+                "damping",
+                "damping",
+                "b",
+                "damping (N m s/rad)",
+                Levels::Values {
+                    values: DAMPING_AT_MAX_SPEED.map(|f| f * damping_unit).to_vec(),
+                    decimals: 3,
+                },
+            ),
+            shift(
+                "friction",
+                "friction",
+                "μ",
+                "friction (N m)",
+                Levels::Values {
+                    values: FRICTION_OF_MAX_TORQUE.map(|f| f * d.max_torque).to_vec(),
+                    decimals: 2,
+                },
+            ),
+        ],
+        impulse: Some(ImpulseProfile {
+            unit: d.max_torque,
+            direction: vec![1.0],
+            axis: "torque (N m)",
+            unit_label: "N m",
+        }),
+    }
+}
 
 /// gym's 2017 `Pendulum-v0` (the paper's) in the registry.
 pub const V0: EnvEntry = EnvEntry {
@@ -567,6 +625,7 @@ pub const V0: EnvEntry = EnvEntry {
     spec: spec_v0,
     make: make_v0,
     resolve: |p| PendulumConfig::from_params(p, "pendulum-v0").map(|c| EnvParams::of(&c)),
+    card: Some(card),
 };
 
 #[cfg(test)]

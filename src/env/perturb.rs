@@ -86,7 +86,7 @@ impl Perturbations {
                 "impact",
                 Kind::Parsed,
                 "none",
-                "external force TORQUE@STEP:STEPS, e.g. 6@100:5 (bypasses the actuator)",
+                "external force FORCE@STEP:STEPS, e.g. 6@100:5 (bypasses the actuator)",
             ),
             Field::new(
                 "obs_delay",
@@ -114,8 +114,8 @@ impl Perturbations {
             return Err(invalid(name, why));
         }
         if let Some(i) = &self.impact {
-            if !i.torque.is_finite() {
-                return Err(invalid("impact", "torque must be a finite number"));
+            if !i.force.is_finite() {
+                return Err(invalid("impact", "the force must be finite numbers"));
             }
         }
         for (name, k) in [
@@ -227,7 +227,7 @@ mod tests {
     #[test]
     fn impact_parses_and_rejects() {
         let i: Impact = "6.5@100:5".parse().unwrap();
-        assert_eq!((i.torque, i.start, i.steps), (6.5, 100, 5));
+        assert_eq!((i.force.as_slice(), i.start, i.steps), (&[6.5][..], 100, 5));
         assert!(i.active(100) && i.active(104) && !i.active(105) && !i.active(99));
         for bad in ["6", "6@1", "x@1:2", "6@-1:2", "nan@1:1"] {
             assert!(bad.parse::<Impact>().is_err(), "{bad}");
@@ -269,7 +269,7 @@ mod tests {
                 "{bad}: {err}"
             );
             assert!(
-                err.contains("TORQUE@STEP:STEPS") || err.contains("torque"),
+                err.contains("FORCE@STEP:STEPS") || err.contains("torque"),
                 "{bad}: {err}"
             );
         }
@@ -280,7 +280,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(
-            err.contains("expected TORQUE@STEP:STEPS, e.g. 6@100:5"),
+            err.contains("expected FORCE@STEP:STEPS, e.g. 6@100:5"),
             "{err}"
         );
     }

@@ -10,7 +10,7 @@
 
 use super::params::EnvParams;
 use super::EnvEntry;
-use super::{check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use super::{check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step};
 use crate::checks;
 use crate::fields::{Field, Kind};
 use rand::{Rng, SeedableRng};
@@ -114,7 +114,7 @@ impl PointMassConfig {
             obs_dim: 4,
             action_dim: 2,
             adversary_dim: 2,
-            action_bound: self.max_force,
+            action: ActionBox::symmetric(self.max_force, 2),
             adversary_bound: 0.0,
             time_limit: self.time_limit,
             seconds_per_step: Some(self.dt),
@@ -181,7 +181,7 @@ impl Env for PointMass {
 
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
-        let (bp, ba) = (self.spec.action_bound, self.spec.adversary_bound);
+        let (bp, ba) = (self.cfg.max_force, self.spec.adversary_bound);
         for (i, p) in protagonist.iter().enumerate() {
             self.applied_p[i] = p.clamp(-bp, bp);
             self.applied_a[i] = adversary.get(i).map_or(0.0, |a| a.clamp(-ba, ba));
@@ -241,4 +241,5 @@ pub const ENTRY: EnvEntry = EnvEntry {
     spec: |p| PointMassConfig::from_params(p).map(|c| c.spec()),
     make: |p| Ok(Box::new(PointMass::new(PointMassConfig::from_params(p)?))),
     resolve: |p| PointMassConfig::from_params(p).map(|c| EnvParams::of(&c)),
+    card: None,
 };

@@ -22,6 +22,7 @@ pub const ENVIRONMENTS: &[EnvEntry] = &[
     super::pendulum::V0,
     super::bandit::ENTRY,
     super::point_mass::ENTRY,
+    super::hover::ENTRY,
     super::rig::ENTRY,
 ];
 

@@ -50,7 +50,9 @@ use super::invalid_parameter as invalid;
 use super::params::EnvParams;
 use super::pendulum::angle_normalize;
 use super::EnvEntry;
-use super::{check_action, check_difficulty, check_step, names, Env, EnvError, EnvSpec, Step};
+use super::{
+    check_action, check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step,
+};
 use crate::checks;
 use crate::fields::{Field, Kind};
 use rand::{Rng, SeedableRng};
@@ -338,7 +340,7 @@ impl RigConfig {
             obs_dim: 3,
             action_dim: 1,
             adversary_dim: 1,
-            action_bound: self.max_action,
+            action: ActionBox::symmetric(self.max_action, 1),
             adversary_bound: 0.0,
             time_limit: self.time_limit,
             seconds_per_step: Some(self.dt),
@@ -753,4 +755,5 @@ pub const ENTRY: EnvEntry = EnvEntry {
             })
         })
     },
+    card: None,
 };

@@ -218,7 +218,7 @@ impl Env for ActuatorGain {
     }
 }
 
-/// An external force `impact.torque` on the steps of `impact` (counted from the reset), through
+/// An external force `impact.force` on the steps of `impact` (counted from the reset), through
 /// [`Env::set_external_force`]: it bypasses the actuator, so it is neither clipped nor in the
 /// action cost. An environment that takes no external force refuses the wrapper when it is built.
 pub struct ImpactForce {
@@ -230,14 +230,15 @@ pub struct ImpactForce {
 
 impl ImpactForce {
     pub fn new(mut inner: Box<dyn Env>, impact: Impact) -> Result<Self, EnvError> {
-        if !impact.torque.is_finite() {
+        if !impact.force.is_finite() {
             return Err(EnvError::InvalidPerturbation {
                 name: "impact".into(),
-                reason: format!("torque must be a finite number, got {}", impact.torque),
+                reason: format!("the force must be finite numbers, got {}", impact.force),
             });
         }
-        // Asks now, so that an environment without external forces fails before an episode.
-        inner.set_external_force(&[0.0])?;
+        // Asks now, so that an environment without external forces, or with another number of
+        // them, fails before an episode.
+        inner.set_external_force(impact.force.zero().as_slice())?;
         Ok(ImpactForce {
             inner,
             impact,
@@ -256,11 +257,11 @@ impl Env for ImpactForce {
 
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         let force = if self.impact.active(self.steps) {
-            self.impact.torque
+            self.impact.force
         } else {
-            0.0
+            self.impact.force.zero()
         };
-        self.inner.set_external_force(&[force])?;
+        self.inner.set_external_force(force.as_slice())?;
         let step = self.inner.step(protagonist, adversary)?;
         self.steps += 1;
         Ok(step)

@@ -195,6 +195,9 @@ pub fn bench_once(cfg: &TrainConfig) -> Result<BenchRun> {
             nets: agent.nets.clone(),
             params: agent.global.params.clone(),
             obs_history: cfg.obs_history,
+            action: crate::world::spec(&cfg.env, &cfg.physics)?
+                .action
+                .rescaling(),
         });
         let report = eval::evaluate(&mut actor, &mut Opponent::None, &settings)?;
         if report.stats.mean >= SOLVED_RETURN {

@@ -6,7 +6,9 @@ use rand_distr::StandardNormal;
 
 use super::activation::Activation;
 use super::dispatch::kernel_dispatch;
-use super::fused_heads::{fused_backward_heads, fused_backward_one_layer, fused_rows, sum_in_order};
+use super::fused_heads::{
+    fused_backward_heads, fused_backward_one_layer, fused_rows, sum_in_order,
+};
 use super::kernels::{linear_backward_input, linear_backward_params, linear_forward};
 use super::scalar::{c, Scalar};
 use super::workspace::Workspace;

@@ -16,6 +16,9 @@ pub struct Actor {
     mu: Vec<f32>,
     sigma: Vec<f32>,
     actions: Vec<f32>,
+    /// The rescaled action when the agent acts on an asymmetric box.
+    env_action: Vec<f64>,
+    scratch: Vec<f64>,
 }
 
 impl Actor {
@@ -28,6 +31,8 @@ impl Actor {
             mu: vec![0.0; dim],
             sigma: vec![0.0; dim],
             actions: Vec::with_capacity(dim),
+            env_action: Vec::with_capacity(dim),
+            scratch: Vec::with_capacity(dim),
             agent,
         }
     }
@@ -40,7 +45,8 @@ impl Actor {
         self.agent.nets.actor.action_dim
     }
 
-    /// μ(s) (deterministic, `rng` = None) or a sample of π(·|s) clipped to the bound.
+    /// μ(s) (deterministic, `rng` = None) or a sample of π(·|s) clipped to the bound, in the
+    /// environment's units (rescaled onto the action box when the agent has one).
     pub fn act(&mut self, obs: &[f64], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
         self.obs.clear();
         f32_into(obs, &mut self.obs);
@@ -60,8 +66,18 @@ impl Actor {
             rng,
             &mut self.actions,
         );
-        for (o, &a) in out.iter_mut().zip(&self.actions) {
-            *o = a as f64;
+        match &self.agent.action {
+            None => {
+                for (o, &a) in out.iter_mut().zip(&self.actions) {
+                    *o = a as f64;
+                }
+            }
+            Some(b) => {
+                self.scratch.clear();
+                self.scratch.extend(self.actions.iter().map(|&a| a as f64));
+                let env = b.to_env(&self.scratch, &mut self.env_action);
+                out.iter_mut().zip(env).for_each(|(o, &a)| *o = a);
+            }
         }
     }
 

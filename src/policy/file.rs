@@ -9,6 +9,7 @@
 use super::agents::{AgentNets, AgentParams};
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
+use crate::env::ActionBox;
 use crate::nn::{Activation, Critic, GaussianActor, Mlp};
 use anyhow::{anyhow, bail, Context, Result};
 use safetensors::tensor::{Dtype, TensorView};
@@ -188,6 +189,10 @@ pub struct StoredAgent {
     /// Observations the networks read stacked (metadata `obs_history`, 1 when absent): the
     /// environment must be wrapped in `ObsHistory` with this many (evaluation does so).
     pub obs_history: usize,
+    /// The environment's action box when the agent acts in [-1, 1] and its actions are
+    /// rescaled onto the box ([`ActionBox::to_env`]); `None` when it acts in the environment's
+    /// units (a symmetric box, every adversary, every file written before boxes).
+    pub action: Option<ActionBox>,
 }
 
 /// A policy file's contents.
@@ -390,11 +395,38 @@ fn read_agent(
         actor: fill_params(&actor.mlp, &a_layers),
         critic: fill_params(&critic.mlp, &c_layers),
     };
+    let action = if agent == "protagonist" {
+        action_box(meta, bound)?
+    } else {
+        None
+    };
     Ok(StoredAgent {
         nets: AgentNets { actor, critic },
         params,
         obs_history,
+        action,
     })
+}
+
+/// The protagonist's action box from metadata `action_low` / `action_high` (comma-separated,
+/// in the environment's units): `Some` when it rescales, which needs `action_bound = 1`. Files
+/// without them (written before boxes) act in the environment's units, as they always did.
+fn action_box(meta: &HashMap<String, String>, bound: f64) -> Result<Option<ActionBox>> {
+    let (Some(low), Some(high)) = (meta.get("action_low"), meta.get("action_high")) else {
+        return Ok(None);
+    };
+    let parse = |key: &str, text: &str| {
+        ActionBox::split(text)
+            .ok_or_else(|| anyhow!("metadata `{key}` is {text:?}, not comma-separated numbers"))
+    };
+    let b = ActionBox::new(parse("action_low", low)?, parse("action_high", high)?)
+        .map_err(|e| anyhow!("metadata `action_low` / `action_high`: {e}"))?;
+    match b.symmetric_bound() {
+        Some(s) if s == bound => Ok(None),
+        Some(s) => bail!("metadata `action_low` / `action_high` bound ±{s} but `protagonist.action_bound` is {bound}"),
+        None if bound == 1.0 => Ok(Some(b)),
+        None => bail!("metadata `action_low` / `action_high` are an asymmetric box, which a policy plays in [-1, 1], but `protagonist.action_bound` is {bound}"),
+    }
 }
 
 /// Reads a policy file, or `DIR/policy.safetensors` when given a run directory.

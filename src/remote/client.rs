@@ -19,7 +19,7 @@ use super::proto::environment_response::Payload as Resp;
 use super::proto::tensor::{FloatArray, Payload as TPayload};
 use super::proto::*;
 use super::{names, tensors, RemoteUrl, TOKEN_VAR};
-use crate::env::{check_difficulty, check_step, Env, EnvError, EnvSpec, Step};
+use crate::env::{check_difficulty, check_step, ActionBox, Env, EnvError, EnvSpec, Step};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
@@ -260,13 +260,19 @@ fn layout(specs: &ActionObservationSpecs, name: &str) -> Result<(EnvSpec, Layout
     let applied_p = optional(names::APPLIED_PROTAGONIST, false, action_dim)?;
     let adversary_dim = adversary.as_ref().map_or(0, |(n, _)| *n);
     let applied_a = optional(names::APPLIED_ADVERSARY, false, adversary_dim)?;
-    // The protagonist's bound: its own, else what the actuator applies at most.
-    let applied_bound = find(&specs.observations, names::APPLIED_PROTAGONIST)
-        .and_then(|(_, s)| max_bound(&tensors::spec_bounds(s, action_dim)));
-    let action_bound = max_bound(&protagonist.bounds)
-        .or(applied_bound)
-        .filter(|b| b.is_finite() && *b > 0.0)
-        .ok_or("the server's specs bound neither `protagonist` nor `applied_protagonist`")?;
+    // The protagonist's box: its own bounds, else what the actuator applies at most.
+    let applied_bounds = find(&specs.observations, names::APPLIED_PROTAGONIST)
+        .and_then(|(_, s)| tensors::spec_bounds(s, action_dim));
+    let action = protagonist
+        .bounds
+        .clone()
+        .or(applied_bounds)
+        .ok_or_else(|| {
+            "the server's specs bound neither `protagonist` nor `applied_protagonist`".to_string()
+        })
+        .and_then(|(lo, hi)| {
+            ActionBox::new(lo, hi).map_err(|e| format!("the server's protagonist bounds: {e}"))
+        })?;
     let adversary_bound = match &adversary {
         None => 0.0,
         Some((_, s)) => max_bound(&s.bounds)
@@ -287,7 +293,7 @@ fn layout(specs: &ActionObservationSpecs, name: &str) -> Result<(EnvSpec, Layout
         obs_dim,
         action_dim,
         adversary_dim,
-        action_bound,
+        action,
         adversary_bound,
         time_limit,
         seconds_per_step: None,
@@ -415,7 +421,7 @@ impl RemoteEnv {
                 obs_dim: 0,
                 action_dim: 0,
                 adversary_dim: 0,
-                action_bound: 0.0,
+                action: ActionBox::symmetric(1.0, 0),
                 adversary_bound: 0.0,
                 time_limit: 0,
                 seconds_per_step: None,

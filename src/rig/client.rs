@@ -235,7 +235,7 @@ impl RigEnv {
             .build()
             .map_err(|e| conn_err(&parsed, format!("cannot start a runtime: {e}")))?;
         let mut env = RigEnv {
-            scale: super::units_per_ma(spec.action_bound),
+            scale: super::units_per_ma(spec.action_bound()),
             theta_i: spec.state_index("theta").unwrap_or(0),
             thetadot_i: spec.state_index("thetadot").unwrap_or(1),
             state: model.state(),
@@ -526,7 +526,7 @@ impl Env for RigEnv {
             self.started = false;
             return Err(e);
         }
-        let bound = self.spec.action_bound;
+        let bound = self.spec.action_bound();
         let adv_bound = self.spec.adversary_bound;
         let p = protagonist[0].clamp(-bound, bound);
         let a = adversary

@@ -88,7 +88,9 @@ fn settings(cfg: &TrainConfig, difficulty: f64) -> EvalSettings {
     }
 }
 
-fn actor_of(snap: &PolicySnapshot, name: &str, obs_history: usize) -> Result<Actor> {
+/// The agent `name` of a snapshot, ready to act on `cfg`'s task (the protagonist on its
+/// action box).
+fn actor_of(snap: &PolicySnapshot, name: &str, cfg: &TrainConfig) -> Result<Actor> {
     let (_, nets, params) = snap
         .agents
         .iter()
@@ -98,7 +100,13 @@ fn actor_of(snap: &PolicySnapshot, name: &str, obs_history: usize) -> Result<Act
         nets: nets.clone(),
         params: params.clone(),
         // The evaluation environment stacks observations as training did.
-        obs_history,
+        obs_history: cfg.obs_history,
+        action: match name {
+            PROTAGONIST => crate::world::spec(&cfg.env, &cfg.physics)?
+                .action
+                .rescaling(),
+            _ => None,
+        },
     }))
 }
 
@@ -122,13 +130,12 @@ impl Evaluator {
     /// Evaluates `snap`; writes `best.safetensors` (atomically) when it beats the best so far.
     pub fn evaluate(&mut self, snap: &PolicySnapshot) -> Result<EvalRecord> {
         let cfg = &self.cfg;
-        let mut protagonist = actor_of(snap, PROTAGONIST, cfg.obs_history)?;
+        let mut protagonist = actor_of(snap, PROTAGONIST, cfg)?;
         let clean = evaluate(&mut protagonist, &mut Opponent::None, &settings(cfg, 0.0))?.stats;
         let (selected, difficulty) = match cfg.select_on {
             SelectOn::Clean => (clean, 0.0),
             SelectOn::Adversary => {
-                let mut opp =
-                    Opponent::Trained(Box::new(actor_of(snap, ADVERSARY, cfg.obs_history)?));
+                let mut opp = Opponent::Trained(Box::new(actor_of(snap, ADVERSARY, cfg)?));
                 let s = settings(cfg, cfg.difficulty);
                 (
                     evaluate(&mut protagonist, &mut opp, &s)?.stats,

@@ -11,7 +11,7 @@
 
 use crate::algo::{self, TrainState};
 use crate::config::TrainConfig;
-use crate::env::EnvSpec;
+use crate::env::{ActionBox, EnvSpec};
 use crate::run::policy::{self, sha256_hex, CHECKPOINT_FILE};
 use crate::run::read_run_config;
 use crate::world;
@@ -71,15 +71,17 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> Result<(TrainState, O
             );
         }
     }
-    if origin_spec.action_bound != spec.action_bound {
+    if origin_spec.action != spec.action {
         bail!(
-            "cannot fine-tune {} ({}) on {}: its protagonist acts in ±{}, {} expects ±{}",
+            "cannot fine-tune {} ({}) on {}: its protagonist acts in [{}] to [{}], {} expects [{}] to [{}]",
             dir.display(),
             origin_cfg.env,
             cfg.env,
-            origin_spec.action_bound,
+            ActionBox::join(&origin_spec.action.low),
+            ActionBox::join(&origin_spec.action.high),
             cfg.env,
-            spec.action_bound
+            ActionBox::join(&spec.action.low),
+            ActionBox::join(&spec.action.high),
         );
     }
     let ckpt = dir.join(CHECKPOINT_FILE);

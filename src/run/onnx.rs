@@ -23,6 +23,7 @@
 //! The model's `metadata_props` repeat what a deployment needs (environment, bounds, history,
 //! ara3c version); `docs/deploy.md` shows how to run it.
 
+use crate::env::ActionBox;
 use crate::nn::{Activation, Mlp, SIGMA_FLOOR};
 use crate::run::policy::{write_atomic, PolicyFile};
 use anyhow::{bail, Result};
@@ -187,13 +188,34 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
     let z_mu = b.linear(mlp, params, "mu", &h);
     let t = b.op("Tanh", &[&z_mu], "mu.tanh");
     let bound_c = b.constant("action_bound", &[], &[bound]);
-    b.op("Mul", &[&t, &bound_c], mu_out);
     let dim = actor.action_dim;
-    let mut outputs = vec![batch_value(
-        mu_out,
-        dim,
-        format!("mean action mu = {bound} * tanh(.), in [-{bound}, {bound}]"),
-    )];
+    let mu_doc = match &agent.action {
+        None => {
+            b.op("Mul", &[&t, &bound_c], mu_out);
+            format!("mean action mu = {bound} * tanh(.), in [-{bound}, {bound}]")
+        }
+        // An asymmetric box: the policy's mean in [-1, 1] mapped onto it, as ara3c plays it
+        // (ActionBox::to_env; tanh keeps it inside [-1, 1], so no clip is needed).
+        Some(boxed) => {
+            let m = b.op("Mul", &[&t, &bound_c], "mu.policy");
+            let one = b.constant("box.one", &[], &[1.0]);
+            let half: Vec<f32> = (0..dim)
+                .map(|i| (0.5 * (boxed.high[i] - boxed.low[i])) as f32)
+                .collect();
+            let low: Vec<f32> = boxed.low.iter().map(|&v| v as f32).collect();
+            let half = b.constant("box.half_range", &[dim], &half);
+            let low_c = b.constant("box.low", &[dim], &low);
+            let shifted = b.op("Add", &[&m, &one], "mu.shifted");
+            let scaled = b.op("Mul", &[&shifted, &half], "mu.scaled");
+            b.op("Add", &[&scaled, &low_c], mu_out);
+            format!(
+                "mean action: low + (tanh(.) + 1) / 2 * (high - low), on the box [{}] to [{}]",
+                ActionBox::join(&boxed.low),
+                ActionBox::join(&boxed.high)
+            )
+        }
+    };
+    let mut outputs = vec![batch_value(mu_out, dim, mu_doc)];
     if heads == Heads::Stochastic {
         let z_sig = b.linear(mlp, params, "sigma", &h);
         let sp = b.op("Softplus", &[&z_sig], "sigma.softplus");
@@ -202,7 +224,10 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
         outputs.push(batch_value(
             SIGMA,
             dim,
-            format!("standard deviation sigma = softplus(.) + {SIGMA_FLOOR}; ara3c samples N(mu, sigma^2) and clips to [-{bound}, {bound}]"),
+            match &agent.action {
+                None => format!("standard deviation sigma = softplus(.) + {SIGMA_FLOOR}; ara3c samples N(mu, sigma^2) and clips to [-{bound}, {bound}]"),
+                Some(_) => format!("standard deviation sigma = softplus(.) + {SIGMA_FLOOR} in the policy's units [-1, 1]: ara3c samples there, clips to [-1, 1] and maps onto the box (sigma times (high - low) / 2 in the box's units)"),
+            },
         ));
     }
     let obs_dim = mlp.input_dim();

@@ -15,6 +15,7 @@ pub use crate::policy::*;
 
 use crate::algo::TrainState;
 use crate::config::{ActionRobust, TrainConfig};
+use crate::env::ActionBox;
 use crate::policy::file::{f32_bytes, f32_from_view, network_tensors, serialize, toml_text};
 use anyhow::{anyhow, bail, Context, Result};
 use safetensors::SafeTensors;
@@ -43,6 +44,7 @@ pub fn save_policy_with(
         bail!("a policy file needs at least one agent");
     };
     let mut tensors = Vec::new();
+    let spec = crate::world::spec(&cfg.env, &cfg.physics).ok();
     let mut metadata = HashMap::from([
         ("format".to_string(), POLICY_FORMAT.to_string()),
         ("format_version".to_string(), FORMAT_VERSION.to_string()),
@@ -58,11 +60,11 @@ pub fn save_policy_with(
             env!("CARGO_PKG_VERSION").to_string(),
         ),
         // The protagonist's bound (the pendulum's max torque), from the spec: the file does not
-        // know the environment's parameters.
+        // know the environment's parameters. Its action box follows.
         (
             "max_torque".to_string(),
-            crate::world::spec(&cfg.env, &cfg.physics)
-                .map(|s| s.action_bound.to_string())
+            spec.as_ref()
+                .map(|s| s.action_bound().to_string())
                 .unwrap_or_default(),
         ),
         ("difficulty".to_string(), cfg.difficulty.to_string()),
@@ -84,6 +86,10 @@ pub fn save_policy_with(
             format!("{agent}.action_bound"),
             nets.actor.bound.to_string(),
         );
+    }
+    if let Some(s) = &spec {
+        metadata.insert("action_low".to_string(), ActionBox::join(&s.action.low));
+        metadata.insert("action_high".to_string(), ActionBox::join(&s.action.high));
     }
     metadata.extend(extra.iter().cloned());
     if agents.iter().any(|(name, _, _)| *name == ADVERSARY) {

@@ -346,7 +346,6 @@ def check_gymnasium_env_errors_and_ctrl_c():
     # Spaces the learners cannot train on, and AR-A3C (there is no adversary input): clear errors.
     for make, words in [
         (lambda: gymnasium.make("CartPole-v1"), "1-D Box action space"),
-        (lambda: gymnasium.wrappers.RescaleAction(gymnasium.make("Pendulum-v1"), 0.0, 1.0), "symmetric about 0"),
         (lambda: 42, "not a Gymnasium environment"),
     ]:
         try:
@@ -354,6 +353,13 @@ def check_gymnasium_env_errors_and_ctrl_c():
             raise AssertionError(f"accepted: {words}")
         except ara3c.Error as e:
             assert words in str(e), e
+    # An asymmetric action box trains, and the policy's actions land in it.
+    shifted = lambda: gymnasium.wrappers.RescaleAction(gymnasium.make("Pendulum-v1"), 0.0, 1.0)
+    run = ara3c.train(env=shifted, out=WORK / "gym-box", episodes=2, workers=1, quiet=True)
+    pi = run.policy
+    assert pi.metadata["action_low"] == "0" and pi.metadata["action_high"] == "1", pi.metadata
+    acts = pi.act(np.random.default_rng(0).normal(size=(64, 3)) * 3)
+    assert acts.min() >= 0.0 and acts.max() <= 1.0 and acts.std() > 0, acts
     try:
         ara3c.train(env=lambda: gymnasium.make("Pendulum-v1"), algo="ar-a3c", out=WORK / "gym-bad", episodes=1, quiet=True)
         raise AssertionError("AR-A3C accepted on an environment without adversary input")

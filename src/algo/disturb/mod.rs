@@ -30,8 +30,8 @@ pub use action_robust::robust_action;
 pub use population::{adversary_name, draw_adversary, population, MAX_ADVERSARIES};
 pub use randomize::{registry_env, training_spec, MakeEnv, TrainingEnv};
 
-use crate::env::{Env, EnvSpec};
 use crate::config::{ActionRobust, TrainConfig};
+use crate::env::{Env, EnvSpec};
 use anyhow::Result;
 use planned::PlannedAdversary;
 use rand_chacha::ChaCha8Rng;

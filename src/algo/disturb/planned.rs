@@ -13,8 +13,8 @@
 
 use crate::algo::agents::{AgentNets, AgentParams};
 use crate::algo::global::SharedAgent;
-use crate::planning::{Oracle, PlanValues};
 use crate::config::TrainConfig;
+use crate::planning::{Oracle, PlanValues};
 use crate::policy::StoredAgent;
 use anyhow::{bail, Result};
 use rand::Rng;
@@ -39,6 +39,8 @@ fn plan_against(cfg: &TrainConfig, nets: &AgentNets, against: &AgentParams) -> R
         nets: nets.clone(),
         params: against.clone(),
         obs_history: cfg.obs_history,
+        // The planner plays pendulums, whose box is symmetric.
+        action: None,
     };
     Oracle::plan_against(&cfg.env, &cfg.physics, cfg.planned_difficulty, agent)
 }

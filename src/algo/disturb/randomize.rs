@@ -5,11 +5,11 @@
 //! - **Observation history** (`obs_history = k`; [`crate::env::wrappers::ObsHistory`]): the
 //!   agents read the last k observations; [`training_spec`] is the spec they see.
 
+use crate::config::TrainConfig;
 use crate::env::params::EnvParams;
 use crate::env::wrappers::{stacked_spec, ObsHistory};
 use crate::env::{Env, EnvError, EnvSpec};
 use crate::world;
-use crate::config::TrainConfig;
 use anyhow::Result;
 use rand_chacha::ChaCha8Rng;
 

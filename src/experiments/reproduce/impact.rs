@@ -70,7 +70,7 @@ pub(super) fn recovery(c: &mut Ctx<'_>) -> Result<()> {
     plot::line_chart(
         &s.out.join("fig7-impact.png"),
         &Chart {
-            title: format!("figure 7: reward after an impact of {} N m at step {} for {} steps (mean over seeds)", IMPACT.torque, IMPACT.start, IMPACT.steps),
+            title: format!("figure 7: reward after an impact of {} N m at step {} for {} steps (mean over seeds)", IMPACT.force, IMPACT.start, IMPACT.steps),
             x_label: "step".into(),
             y_label: "reward".into(),
             series: rec_series,

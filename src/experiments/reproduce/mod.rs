@@ -88,11 +88,7 @@ const ALGOS: [Algo; 2] = [Algo::A3c, Algo::ArA3c];
 /// Difficulty of the adversary during AR-A3C training and of the attacks [code: last D 0.2].
 const DIFFICULTY: f64 = 0.2;
 /// The impact of figure 7: twice the actuator's limit for half a second, once balanced.
-const IMPACT: Impact = Impact {
-    torque: 4.0,
-    start: 300,
-    steps: 10,
-};
+const IMPACT: Impact = Impact::torque(4.0, 300, 10);
 
 /// The paper's simulation settings: gym's Pendulum-v0, the original code's hyperparameters.
 pub fn paper_config(algo: Algo, seed: u64, episodes: usize) -> TrainConfig {

@@ -370,12 +370,12 @@ pub fn rig_stage(s: &RigSettings, stop: &AtomicBool) -> Result<PathBuf> {
     std::fs::create_dir_all(&s.out)
         .with_context(|| format!("cannot create {}", s.out.display()))?;
     let rig_cfg = RigConfig::from_params(&s.rig_physics)?;
-    let impact = Impact {
-        // The adversary motor's limit: the strongest impact the rig can deliver.
-        torque: (rig_cfg.max_motor_torque() * 1e4).round() / 1e4,
-        start: s.impact_steps / 2,
-        steps: 10,
-    };
+    // The adversary motor's limit: the strongest impact the rig can deliver.
+    let impact = Impact::torque(
+        (rig_cfg.max_motor_torque() * 1e4).round() / 1e4,
+        s.impact_steps / 2,
+        10,
+    );
     let started = std::time::Instant::now();
 
     // 1–3: the runs.
@@ -754,7 +754,7 @@ fn write_report(
     let _ = writeln!(
         r,
         "## Figure 7 on the rig: impact\n\n{impact}: {:.3} N·m (the adversary motor's limit) from step {} for {} steps of {}-step episodes, {} episodes per policy. Recovered: episodes that settle upright (|θ| < 0.1 rad for 1 s) after the impact, summed over seeds; seconds to settle: mean across seeds [95% CI], an episode that never settles counting as the rest of it.\n\n| method | policy | recovered | seconds to settle |\n|---|---|---|---|",
-        impact.torque, impact.start, impact.steps, s.impact_steps, s.impact_episodes
+        impact.force, impact.start, impact.steps, s.impact_steps, s.impact_episodes
     );
     for (m, rs) in RIG_METHODS.iter().zip(results) {
         for (label, zs) in [("zero-shot", true), ("fine-tuned", false)] {

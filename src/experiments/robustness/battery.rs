@@ -4,8 +4,9 @@
 
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
+use crate::env::profile::Levels;
 use crate::world;
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -19,9 +20,6 @@ use serde::{Deserialize, Serialize};
 /// and took a run's γ, learning rates and schedule).
 pub const CARD_VERSION: u32 = 4;
 
-/// The environments the card has a battery for (both pendulums share the parameter table).
-pub const CARD_ENVIRONMENTS: &[&str] = &["pendulum-v1", "pendulum-v0"];
-
 /// Multipliers of mass, length and gravity: 2^(k/3) for k = −3 … 3 without 1, symmetric on a
 /// log scale from half to twice nominal (a training range is rarely wider than ±50 %).
 pub fn scale_factors() -> Vec<f64> {
@@ -31,12 +29,8 @@ pub fn scale_factors() -> Vec<f64> {
         .collect()
 }
 
-/// Viscous damping levels as the damping torque at the speed limit, in units of the actuator
-/// limit: at 1.2 the damping at full speed exceeds what the motor can give.
-pub const DAMPING_AT_MAX_SPEED: [f64; 6] = [0.2, 0.4, 0.6, 0.8, 1.0, 1.2];
-/// Coulomb friction levels as fractions of the actuator limit (up to 30 % of the motor lost to
-/// friction whenever the pendulum moves).
-pub const FRICTION_OF_MAX_TORQUE: [f64; 6] = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3];
+/// The pendulum's damping and friction levels (its card profile, `env::pendulum`).
+pub use crate::env::pendulum::{DAMPING_AT_MAX_SPEED, FRICTION_OF_MAX_TORQUE};
 /// Random parameter combinations of the joint grid (fixed seed [`JOINT_SEED`]).
 pub const JOINT_POINTS: usize = 16;
 pub const JOINT_SEED: u64 = 0xca4d_0001;
@@ -93,14 +87,22 @@ pub enum Adversary {
     Inverse,
 }
 
-/// An external torque of `torque` (sign drawn per episode) for `steps` steps, starting at a
-/// step drawn per episode from `earliest .. latest`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// An external force of `torque` × `direction` (sign drawn per episode) for `steps` steps,
+/// starting at a step drawn per episode from `earliest .. latest`. `torque` is the force's size
+/// in the task's units (N·m on the pendulum, whose direction is `[1]`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Impulse {
     pub torque: f64,
     pub steps: usize,
     pub earliest: usize,
     pub latest: usize,
+    /// One value per dimension of the task's external force.
+    #[serde(default = "scalar_direction")]
+    pub direction: Vec<f64>,
+}
+
+fn scalar_direction() -> Vec<f64> {
+    vec![1.0]
 }
 
 /// One world of the battery.
@@ -121,105 +123,66 @@ pub struct Condition {
     pub impulse: Option<Impulse>,
 }
 
-/// The tests in figure order: name, category, axis label, and where the nominal world (the
-/// clean return) sits on that axis (none for the joint grid, whose axis is a count).
-pub const GROUPS: &[(&str, Category, &str, Option<f64>)] = &[
-    ("mass", Category::ParameterShifts, "m / nominal", Some(1.0)),
-    (
-        "length",
-        Category::ParameterShifts,
-        "length / nominal",
-        Some(1.0),
-    ),
-    (
-        "gravity",
-        Category::ParameterShifts,
-        "g / nominal",
-        Some(1.0),
-    ),
-    (
-        "damping",
-        Category::ParameterShifts,
-        "damping (N m s/rad)",
-        Some(0.0),
-    ),
-    (
-        "friction",
-        Category::ParameterShifts,
-        "friction (N m)",
-        Some(0.0),
-    ),
-    ("joint", Category::ParameterShifts, "combination", None),
-    ("random torque", Category::Disturbances, "D", Some(0.0)),
-    ("inverse force", Category::Disturbances, "D", Some(0.0)),
-    ("impulse", Category::Disturbances, "torque (N m)", Some(0.0)),
-    (
-        "observation noise",
-        Category::SensingActuation,
-        "std",
-        Some(0.0),
-    ),
-    (
-        "observation delay",
-        Category::SensingActuation,
-        "steps",
-        Some(0.0),
-    ),
-    (
-        "action delay",
-        Category::SensingActuation,
-        "steps",
-        Some(0.0),
-    ),
-    (
-        "actuator gain",
-        Category::SensingActuation,
-        "gain",
-        Some(1.0),
-    ),
-];
+/// One test of the battery (a panel of the figure): its name, category, axis label, and where
+/// the nominal world (the clean return) sits on that axis (none for the joint grid, whose axis
+/// is a count).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Group {
+    pub name: String,
+    pub category: Category,
+    pub axis: String,
+    pub nominal: Option<f64>,
+}
+
+impl Group {
+    fn new(name: &str, category: Category, axis: &str, nominal: Option<f64>) -> Self {
+        Group {
+            name: name.into(),
+            category,
+            axis: axis.into(),
+            nominal,
+        }
+    }
+}
 
 /// The battery of one environment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Battery {
     pub env: String,
     pub conditions: Vec<Condition>,
+    /// Its tests in figure order.
+    pub groups: Vec<Group>,
 }
 
-/// The default of float parameter `name` in `env`'s table.
-fn nominal(env: &str, name: &str) -> Result<f64> {
-    let fields = world::parameters(env)?;
-    let field = fields
-        .iter()
-        .find(|f| f.name == name)
-        .with_context(|| format!("the robustness card needs parameter `{name}` of {env}"))?;
-    field
-        .default
-        .parse()
-        .with_context(|| format!("parameter `{name}` of {env} has no numeric default"))
-}
-
-fn refuse_env(env: &str) -> anyhow::Error {
-    anyhow::anyhow!(
-        "the robustness card has no battery for {env} (it has one for {})",
-        CARD_ENVIRONMENTS.join(", ")
-    )
-}
-
-/// The battery for `env`; an environment without one is refused in one line.
+/// The battery for `env`, from its card profile ([`crate::env::profile::CardProfile`]); a task
+/// without one is refused in one line.
 pub fn battery(env: &str) -> Result<Battery> {
-    if !CARD_ENVIRONMENTS.contains(&env) {
-        world::check_name(env)?;
-        return Err(refuse_env(env));
-    }
-    let (m, length, g) = (
-        nominal(env, "m")?,
-        nominal(env, "length")?,
-        nominal(env, "g")?,
-    );
-    let (max_torque, max_speed) = (nominal(env, "max_torque")?, nominal(env, "max_speed")?);
-    let time_limit = nominal(env, "time_limit")? as usize;
+    let entry = world::entry(env)?;
+    let profile = match entry.card {
+        Some(card) => card(),
+        None => {
+            let with: Vec<&str> = world::ENVIRONMENTS
+                .iter()
+                .filter(|e| e.card.is_some())
+                .map(|e| e.name)
+                .collect();
+            bail!(
+                "the robustness card has no battery for {env} (its task has no card profile; {} have one)",
+                with.join(", ")
+            );
+        }
+    };
+    let spec = world::spec(env, &EnvParams::new())?;
+    let time_limit = spec.time_limit;
+    let nominal = world::resolve(env, &EnvParams::new())?;
+    let nominal_of = |name: &str| -> Result<f64> {
+        nominal
+            .get(name)
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            .with_context(|| format!("the card profile of {env} names parameter `{name}`, which has no numeric default"))
+    };
     let mut out = vec![];
+    let mut groups = vec![];
     let base = |category, group: &str, label: String, x: f64| Condition {
         category,
         group: group.into(),
@@ -232,87 +195,116 @@ pub fn battery(env: &str) -> Result<Battery> {
         impulse: None,
     };
     let shifts = Category::ParameterShifts;
-    for (group, key, value) in [
-        ("mass", "m", m),
-        ("length", "length", length),
-        ("gravity", "g", g),
-    ] {
-        for f in scale_factors() {
-            let mut c = base(shifts, group, format!("×{f:.2}"), f);
-            c.physics.set(key, value * f);
+    for shift in &profile.shifts {
+        match &shift.levels {
+            Levels::Scale => {
+                let value = nominal_of(shift.parameter)?;
+                groups.push(Group::new(shift.group, shifts, shift.axis, Some(1.0)));
+                for f in scale_factors() {
+                    let mut c = base(shifts, shift.group, format!("×{f:.2}"), f);
+                    c.physics.set(shift.parameter, value * f);
+                    out.push(c);
+                }
+            }
+            Levels::Values { values, decimals } => {
+                groups.push(Group::new(shift.group, shifts, shift.axis, Some(0.0)));
+                for &v in values {
+                    let mut c = base(shifts, shift.group, format!("{v:.decimals$}"), v);
+                    c.physics.set(shift.parameter, v);
+                    out.push(c);
+                }
+            }
+        }
+    }
+    // The joint grid: every parameter moved at once, drawn in the per-parameter ranges (log-
+    // uniform for the scales, uniform for the values) from a fixed seed, in the profile's order.
+    if !profile.shifts.is_empty() {
+        groups.push(Group::new("joint", shifts, "combination", None));
+        let mut rng = ChaCha8Rng::seed_from_u64(JOINT_SEED);
+        for k in 0..JOINT_POINTS {
+            let mut c = base(shifts, "joint", String::new(), (k + 1) as f64);
+            let mut label = vec![];
+            for shift in &profile.shifts {
+                match &shift.levels {
+                    Levels::Scale => {
+                        let f = 2f64.powf(rng.random_range(-1.0..=1.0));
+                        label.push(format!("{}×{f:.2}", shift.symbol));
+                        c.physics
+                            .set(shift.parameter, nominal_of(shift.parameter)? * f);
+                    }
+                    Levels::Values { values, decimals } => {
+                        let top = values.iter().copied().fold(0.0, f64::max);
+                        let v = rng.random_range(0.0..=top);
+                        label.push(format!("{}={v:.decimals$}", shift.symbol));
+                        c.physics.set(shift.parameter, v);
+                    }
+                }
+            }
+            c.label = label.join(" ");
             out.push(c);
         }
     }
-    let damping_unit = max_torque / max_speed;
-    for f in DAMPING_AT_MAX_SPEED {
-        let b = f * damping_unit;
-        let mut c = base(shifts, "damping", format!("{b:.3}"), b);
-        c.physics.set("damping", b);
-        out.push(c);
-    }
-    for f in FRICTION_OF_MAX_TORQUE {
-        let mu = f * max_torque;
-        let mut c = base(shifts, "friction", format!("{mu:.2}"), mu);
-        c.physics.set("friction", mu);
-        out.push(c);
-    }
-    // The joint grid: every parameter moved at once, drawn in the per-parameter ranges (log-
-    // uniform for the scales, uniform for damping and friction) from a fixed seed.
-    let mut rng = ChaCha8Rng::seed_from_u64(JOINT_SEED);
-    let top_damping = DAMPING_AT_MAX_SPEED[DAMPING_AT_MAX_SPEED.len() - 1] * damping_unit;
-    let top_friction = FRICTION_OF_MAX_TORQUE[FRICTION_OF_MAX_TORQUE.len() - 1] * max_torque;
-    for k in 0..JOINT_POINTS {
-        let mut scale = || 2f64.powf(rng.random_range(-1.0..=1.0));
-        let (fm, fl, fg) = (scale(), scale(), scale());
-        let b = rng.random_range(0.0..=top_damping);
-        let mu = rng.random_range(0.0..=top_friction);
-        let label = format!("m×{fm:.2} l×{fl:.2} g×{fg:.2} b={b:.3} μ={mu:.2}");
-        let mut c = base(shifts, "joint", label, (k + 1) as f64);
-        c.physics.set("m", m * fm);
-        c.physics.set("length", length * fl);
-        c.physics.set("g", g * fg);
-        c.physics.set("damping", b);
-        c.physics.set("friction", mu);
-        out.push(c);
-    }
     let dist = Category::Disturbances;
-    for d in RANDOM_TORQUE_D {
-        let mut c = base(dist, "random torque", format!("D = {d}"), d);
-        (c.adversary, c.difficulty) = (Adversary::Random, d);
-        out.push(c);
+    // The opponents need an adversary input; the inverse one, one per protagonist action.
+    if spec.adversary_dim > 0 {
+        groups.push(Group::new("random torque", dist, "D", Some(0.0)));
+        for d in RANDOM_TORQUE_D {
+            let mut c = base(dist, "random torque", format!("D = {d}"), d);
+            (c.adversary, c.difficulty) = (Adversary::Random, d);
+            out.push(c);
+        }
     }
-    for d in INVERSE_D {
-        let mut c = base(dist, "inverse force", format!("D = {d}"), d);
-        (c.adversary, c.difficulty) = (Adversary::Inverse, d);
-        out.push(c);
+    if spec.adversary_dim > 0 && spec.adversary_dim == spec.action_dim {
+        groups.push(Group::new("inverse force", dist, "D", Some(0.0)));
+        for d in INVERSE_D {
+            let mut c = base(dist, "inverse force", format!("D = {d}"), d);
+            (c.adversary, c.difficulty) = (Adversary::Inverse, d);
+            out.push(c);
+        }
     }
-    for f in IMPULSE_OF_MAX_TORQUE {
-        let torque = f * max_torque;
-        let mut c = base(dist, "impulse", format!("±{torque} N m"), torque);
-        c.impulse = Some(Impulse {
-            torque,
-            steps: IMPULSE_STEPS,
-            earliest: time_limit / 4,
-            latest: (3 * time_limit / 4).max(time_limit / 4 + 1),
-        });
-        out.push(c);
+    if let Some(imp) = &profile.impulse {
+        if imp.direction.is_empty() || imp.direction.len() > crate::env::impact::MAX_FORCE_DIM {
+            bail!(
+                "the card profile of {env} gives its impulses a direction of {} values (1 to {})",
+                imp.direction.len(),
+                crate::env::impact::MAX_FORCE_DIM
+            );
+        }
+        groups.push(Group::new("impulse", dist, imp.axis, Some(0.0)));
+        for f in IMPULSE_OF_MAX_TORQUE {
+            let torque = f * imp.unit;
+            let label = format!("±{torque} {}", imp.unit_label);
+            let mut c = base(dist, "impulse", label, torque);
+            c.impulse = Some(Impulse {
+                torque,
+                steps: IMPULSE_STEPS,
+                earliest: time_limit / 4,
+                latest: (3 * time_limit / 4).max(time_limit / 4 + 1),
+                direction: imp.direction.clone(),
+            });
+            out.push(c);
+        }
     }
     let sense = Category::SensingActuation;
+    groups.push(Group::new("observation noise", sense, "std", Some(0.0)));
     for s in OBS_NOISE {
         let mut c = base(sense, "observation noise", format!("σ = {s}"), s);
         c.perturb.obs_noise = s;
         out.push(c);
     }
+    groups.push(Group::new("observation delay", sense, "steps", Some(0.0)));
     for k in DELAYS {
         let mut c = base(sense, "observation delay", format!("{k} steps"), k as f64);
         c.perturb.obs_delay = k;
         out.push(c);
     }
+    groups.push(Group::new("action delay", sense, "steps", Some(0.0)));
     for k in DELAYS {
         let mut c = base(sense, "action delay", format!("{k} steps"), k as f64);
         c.perturb.action_delay = k;
         out.push(c);
     }
+    groups.push(Group::new("actuator gain", sense, "gain", Some(1.0)));
     for gain in ACTUATOR_GAIN {
         let mut c = base(
             sense,
@@ -326,6 +318,7 @@ pub fn battery(env: &str) -> Result<Battery> {
     Ok(Battery {
         env: env.to_string(),
         conditions: out,
+        groups,
     })
 }
 

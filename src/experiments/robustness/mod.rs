@@ -36,10 +36,10 @@ mod score;
 mod tests;
 
 pub use battery::{
-    battery, scale_factors, Adversary, Battery, Category, Condition, Impulse, ACTUATOR_GAIN,
-    ATTACK_DIFFICULTY, CARD_ENVIRONMENTS, CARD_VERSION, DAMPING_AT_MAX_SPEED, DELAYS,
-    FRICTION_OF_MAX_TORQUE, GROUPS, IMPULSE_OF_MAX_TORQUE, IMPULSE_STEPS, INVERSE_D, JOINT_POINTS,
-    JOINT_SEED, OBS_NOISE, RANDOM_TORQUE_D,
+    battery, scale_factors, Adversary, Battery, Category, Condition, Group, Impulse, ACTUATOR_GAIN,
+    ATTACK_DIFFICULTY, CARD_VERSION, DAMPING_AT_MAX_SPEED, DELAYS, FRICTION_OF_MAX_TORQUE,
+    IMPULSE_OF_MAX_TORQUE, IMPULSE_STEPS, INVERSE_D, JOINT_POINTS, JOINT_SEED, OBS_NOISE,
+    RANDOM_TORQUE_D,
 };
 pub use pairing::{assemble, metrics, Card, Comparison, MethodSummary, MetricSummary};
 pub use play::CardSettings;

@@ -1,7 +1,7 @@
 //! Methods and baselines: the whole card assembled from measured policies, each method's metrics
 //! with 95 % intervals across its runs, and every method paired by seed against each baseline.
 
-use super::battery::{Condition, ATTACK_DIFFICULTY, CARD_VERSION};
+use super::battery::{Condition, Group, ATTACK_DIFFICULTY, CARD_VERSION};
 use super::play::CardSettings;
 use super::reference::{OracleReference, Reference};
 use super::score::PolicyCard;
@@ -46,8 +46,11 @@ pub struct Card {
     pub settings: CardSettings,
     pub attack_difficulty: f64,
     pub battery: Vec<Condition>,
-    /// The oracle's returns: what was achievable in each world.
-    pub oracle: OracleReference,
+    /// Its tests in figure order.
+    #[serde(default)]
+    pub groups: Vec<Group>,
+    /// The oracle's returns: what was achievable in each world (tasks it can plan).
+    pub oracle: Option<OracleReference>,
     pub policies: Vec<PolicyCard>,
     pub methods: Vec<MethodSummary>,
     pub comparisons: Vec<Comparison>,
@@ -59,7 +62,7 @@ pub fn metrics(p: &PolicyCard) -> Vec<(&'static str, Option<f64>, bool)> {
         ("clean", Some(p.clean.mean), true),
         ("score", Some(p.score), true),
         ("worst", Some(p.worst), true),
-        ("worst gap", Some(p.worst_gap), false),
+        ("worst gap", p.worst_gap, false),
     ];
     for c in &p.categories {
         out.push((c.category.label(), Some(c.score.mean), true));
@@ -175,6 +178,7 @@ pub fn assemble(
         settings: s.clone(),
         attack_difficulty: ATTACK_DIFFICULTY,
         battery: battery.conditions.clone(),
+        groups: battery.groups.clone(),
         oracle: oracle.clone(),
         policies,
         methods,

@@ -2,6 +2,7 @@
 //! and impulses of the disturbances, and every episode's return of a controller there.
 
 use super::battery::{clean_condition, Adversary, Condition, Impulse};
+use crate::env::impact::Force;
 use crate::env::perturb::Impact;
 use crate::experiments::eval::{self, EvalSettings, Opponent};
 use crate::policy::Controller;
@@ -61,8 +62,14 @@ pub(super) fn impulse_of(imp: &Impulse, seed: u64, i: usize) -> Impact {
     rng.set_stream(i as u64);
     let start = rng.random_range(imp.earliest..imp.latest);
     let sign = if rng.random::<bool>() { 1.0 } else { -1.0 };
+    let force: Vec<f64> = imp
+        .direction
+        .iter()
+        .map(|d| sign * imp.torque * d)
+        .collect();
     Impact {
-        torque: sign * imp.torque,
+        // `battery` checks that the direction has 1 to MAX_FORCE_DIM values.
+        force: Force::new(&force).unwrap_or(Force::scalar(sign * imp.torque)),
         start,
         steps: imp.steps,
     }

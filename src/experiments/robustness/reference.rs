@@ -7,8 +7,8 @@ use super::battery::{
 use super::play::{attack_settings, condition_returns, mean, CardSettings};
 use crate::env::params::EnvParams;
 use crate::experiments::eval::{self, Opponent};
-use crate::planning::{Oracle, Protagonist};
 use crate::experiments::reproduce::cached_json;
+use crate::planning::{Oracle, Protagonist};
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -97,17 +97,22 @@ pub fn oracle_reference(battery: &Battery, s: &CardSettings) -> Result<OracleRef
     })
 }
 
-/// What every policy is measured against: the battery and the oracle's returns on it.
+/// What every policy is measured against: the battery and, where the oracle can plan the task
+/// (`planning::Oracle::can_plan`: the pendulums), the oracle's returns on it.
 pub struct Reference {
     pub battery: Battery,
-    pub oracle: OracleReference,
+    pub oracle: Option<OracleReference>,
 }
 
 impl Reference {
     /// The battery of `env` and its oracle (cached in `out/oracle.json`).
     pub fn new(env: &str, s: &CardSettings, out: &Path, quiet: bool) -> Result<Reference> {
         let battery = battery(env)?;
-        let oracle = oracle_reference_cached(&battery, s, out, quiet)?;
+        let oracle = if Oracle::can_plan(env, &EnvParams::new()) {
+            Some(oracle_reference_cached(&battery, s, out, quiet)?)
+        } else {
+            None
+        };
         Ok(Reference { battery, oracle })
     }
 }

@@ -1,14 +1,13 @@
 //! The card's layout: the Markdown tables (also printed), `conditions.csv`, the figure's panels,
 //! and the files `Card::write` puts in the output folder (`card.json` is the card serialised).
 
-use super::battery::GROUPS;
 use super::pairing::{Card, Comparison, MethodSummary, MetricSummary};
 use super::play::mean;
 use super::score::{GroupScore, PolicyCard};
 use crate::experiments::plot::{self, Chart, Series};
 use crate::experiments::reproduce::Difference;
-use crate::stats::{mean_ci95, unique_in_order};
 use crate::run::policy::write_atomic;
+use crate::stats::{mean_ci95, unique_in_order};
 use anyhow::{Context, Result};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -73,7 +72,18 @@ impl Card {
              each world's physics and state; lower is better), and where. Exploitability = return lost to the learned attacker; \
              planned = return lost to the attacker that plans its pushes against the policy (lower is better).\n"
         );
-        if let Some(g) = &self.oracle.game {
+        if self.oracle.is_none() {
+            let _ = writeln!(
+                o,
+                "No oracle plans {}: the worst gap and the oracle's line are left out.\n",
+                self.env
+            );
+        }
+        if let Some((g, oracle)) = self
+            .oracle
+            .as_ref()
+            .and_then(|r| r.game.as_ref().map(|g| (g, r)))
+        {
             let _ = writeln!(
                 o,
                 "Planned attack at D = {}: a controller that plans the game (max over its torques of min over the pushes) scores {} clean and {} against it (drop {}); the oracle scores {} clean.\n",
@@ -81,7 +91,7 @@ impl Card {
                 f1(g.clean),
                 f1(g.attacked),
                 f1(g.drop),
-                f1(self.oracle.clean)
+                f1(oracle.clean)
             );
         }
         let _ = writeln!(
@@ -111,7 +121,7 @@ impl Card {
                 cats.join(" | "),
                 f1(p.score),
                 f1(p.worst),
-                f1(p.worst_gap),
+                p.worst_gap.map_or("-".into(), f1),
                 p.worst_gap_at,
                 p.exploitability.as_ref().map_or("-".into(), |e| f1(e.drop)),
                 p.planned_exploitability
@@ -126,7 +136,8 @@ impl Card {
             names.join(" | "),
             "---|".repeat(names.len())
         );
-        for &(group, cat, _, _) in GROUPS {
+        for g in &self.groups {
+            let (group, cat) = (g.name.as_str(), g.category);
             let cells: Vec<String> = names
                 .iter()
                 .map(|m| {
@@ -215,12 +226,13 @@ impl Card {
         let mut o =
             String::from("run,method,seed,category,test,level,x,mean_return,oracle_return\n");
         for p in &self.policies {
-            for ((c, r), or) in self
-                .battery
-                .iter()
-                .zip(&p.conditions)
-                .zip(&self.oracle.conditions)
-            {
+            let oracle = |i: usize| {
+                self.oracle
+                    .as_ref()
+                    .map_or(String::new(), |o| o.conditions[i].to_string())
+            };
+            for (i, (c, r)) in self.battery.iter().zip(&p.conditions).enumerate() {
+                let or = oracle(i);
                 let _ = writeln!(
                     o,
                     "{},{},{},{},{},\"{}\",{},{},{}",
@@ -239,14 +251,16 @@ impl Card {
         o
     }
 
-    /// The figure's panels: one per test, in [`GROUPS`] order, a line per method (the mean over
+    /// The figure's panels: one per test, in the battery's order, a line per method (the mean over
     /// its runs) with a 95 % band across runs; each line starts from the clean return at the
     /// nominal world's place on the axis, so the panel shows the fall from nominal.
     pub fn charts(&self) -> Vec<Chart> {
         let names = unique_in_order(self.policies.iter().map(|p| p.method.as_str()));
-        GROUPS
+        self.groups
             .iter()
-            .filter_map(|&(group, cat, axis, nominal)| {
+            .filter_map(|g| {
+                let (group, cat, axis, nominal) =
+                    (g.name.as_str(), g.category, g.axis.as_str(), g.nominal);
                 let idx: Vec<usize> = (0..self.battery.len())
                     .filter(|&i| self.battery[i].group == group)
                     .collect();
@@ -308,20 +322,22 @@ impl Card {
                     .collect();
                 // The oracle's line: what was achievable in each world (no band: it is one
                 // controller, the same for every method).
-                let mut reference: Vec<(f64, f64)> = idx
-                    .iter()
-                    .map(|&i| (self.battery[i].x, self.oracle.conditions[i]))
-                    .collect();
-                if let Some(x) = nominal {
-                    reference.push((x, self.oracle.clean));
+                if let Some(oracle) = &self.oracle {
+                    let mut reference: Vec<(f64, f64)> = idx
+                        .iter()
+                        .map(|&i| (self.battery[i].x, oracle.conditions[i]))
+                        .collect();
+                    if let Some(x) = nominal {
+                        reference.push((x, oracle.clean));
+                    }
+                    reference.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    series.push(Series {
+                        label: "oracle (knows the physics)".into(),
+                        x: reference.iter().map(|p| p.0).collect(),
+                        y: reference.iter().map(|p| p.1).collect(),
+                        band: None,
+                    });
                 }
-                reference.sort_by(|a, b| a.0.total_cmp(&b.0));
-                series.push(Series {
-                    label: "oracle (knows the physics)".into(),
-                    x: reference.iter().map(|p| p.0).collect(),
-                    y: reference.iter().map(|p| p.1).collect(),
-                    band: None,
-                });
                 let title = match nominal {
                     Some(_) => format!("{}: {group} (incl. nominal)", cat.label()),
                     None => format!("{}: {group}", cat.label()),

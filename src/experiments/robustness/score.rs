@@ -6,9 +6,9 @@ use super::play::{attack_settings, condition_returns, mean, CardSettings};
 use super::reference::Reference;
 use crate::experiments::attack::{self, AttackSettings};
 use crate::experiments::reproduce::{cached_json, fingerprint};
-use crate::stats::{quantile_sorted, unique_in_order};
 use crate::run::policy::{self, Actor};
 use crate::run::{self, Summary, SUMMARY_FILE};
+use crate::stats::{quantile_sorted, unique_in_order};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -91,9 +91,12 @@ pub struct PolicyCard {
     /// The worst condition mean of the whole battery.
     pub worst: f64,
     /// The largest gap to the oracle (its mean return minus the policy's) over the nominal
-    /// world and every condition: the card's worst case since v2 (lower is better).
-    pub worst_gap: f64,
-    /// Where that gap is (`test: level`).
+    /// world and every condition: the card's worst case since v2 (lower is better). None on a
+    /// task the oracle cannot plan.
+    #[serde(default)]
+    pub worst_gap: Option<f64>,
+    /// Where that gap is (`test: level`; empty without an oracle).
+    #[serde(default)]
     pub worst_gap_at: String,
     pub exploitability: Option<Exploitability>,
     /// The planned attacker's drop (card v3).
@@ -190,19 +193,25 @@ pub fn policy_card(
         .collect();
     let score = mean(&categories.iter().map(|c| c.score.mean).collect::<Vec<_>>());
     // The gap to the oracle in every world, the nominal one first.
-    let (mut worst_gap, mut worst_gap_at) =
-        (oracle.clean - clean.mean, "clean: nominal".to_string());
-    for ((c, r), o) in battery
-        .conditions
-        .iter()
-        .zip(&returns)
-        .zip(&oracle.conditions)
-    {
-        let gap = o - mean(r);
-        if gap > worst_gap {
-            (worst_gap, worst_gap_at) = (gap, format!("{}: {}", c.group, c.label));
+    let (worst_gap, worst_gap_at) = match oracle {
+        None => (None, String::new()),
+        Some(oracle) => {
+            let (mut worst_gap, mut worst_gap_at) =
+                (oracle.clean - clean.mean, "clean: nominal".to_string());
+            for ((c, r), o) in battery
+                .conditions
+                .iter()
+                .zip(&returns)
+                .zip(&oracle.conditions)
+            {
+                let gap = o - mean(r);
+                if gap > worst_gap {
+                    (worst_gap, worst_gap_at) = (gap, format!("{}: {}", c.group, c.label));
+                }
+            }
+            (Some(worst_gap), worst_gap_at)
         }
-    }
+    };
     let worst = categories
         .iter()
         .map(|c| c.score.worst)

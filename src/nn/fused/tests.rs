@@ -150,15 +150,7 @@ fn forward_rows_equal_forward_row_row_for_row() {
             let (mut zr, mut ar) = (vec![0.0; h], vec![0.0; h]);
             // SAFETY: as above.
             let want = unsafe {
-                forward_row::<K, NI>(
-                    &w,
-                    &b,
-                    &x[r * NI..(r + 1) * NI],
-                    &mut zr,
-                    &mut ar,
-                    &hw,
-                    act,
-                )
+                forward_row::<K, NI>(&w, &b, &x[r * NI..(r + 1) * NI], &mut zr, &mut ar, &hw, act)
             };
             let what = format!("h {h}, inputs {NI}, row {r} of {R}");
             assert_eq!(bits(&z[r * h..(r + 1) * h]), bits(&zr), "z, {what}");

@@ -174,11 +174,7 @@ impl OptimizerState for Adam<f32> {
                 };
                 match (part(values[0]), part(values[1])) {
                     (Some(hi), Some(lo)) => self.set_steps(hi * STEP_PART + lo),
-                    _ => {
-                        return Err(format!(
-                            "Adam state `step` is not a step count: {values:?}"
-                        ))
-                    }
+                    _ => return Err(format!("Adam state `step` is not a step count: {values:?}")),
                 }
             }
         }
@@ -360,7 +356,11 @@ mod tests {
         }
         // Through the state tensors, as a checkpoint stores them.
         let mut b = Adam::<f32>::with_defaults(n, 1e-2);
-        let saved: Vec<(&str, Vec<f32>)> = a.state().into_iter().map(|(k, v)| (k, v.to_vec())).collect();
+        let saved: Vec<(&str, Vec<f32>)> = a
+            .state()
+            .into_iter()
+            .map(|(k, v)| (k, v.to_vec()))
+            .collect();
         for (name, values) in &saved {
             b.load_state(name, values).unwrap();
         }

@@ -11,7 +11,6 @@ pub trait OptimizerState {
     fn load_state(&mut self, name: &str, values: &[f32]) -> Result<(), String>;
 }
 
-
 /// An optimiser of a flat `f32` parameter vector, as a caller that need not know which one sees
 /// it. Its state goes through the supertrait [`OptimizerState`]; hyperparameters other than the
 /// learning rate (which a schedule may change during training) are fixed when it is built.

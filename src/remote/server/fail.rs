@@ -18,4 +18,3 @@ pub(super) type Reply = Result<Resp, Fail>;
 pub(super) fn fail<T>(code: i32, msg: impl Into<String>) -> Result<T, Fail> {
     Err(Fail(code, msg.into()))
 }
-

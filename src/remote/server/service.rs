@@ -200,5 +200,4 @@ mod tests {
         drop(s);
         assert_eq!(svc.world_count(), 0);
     }
-
 }

@@ -243,4 +243,3 @@ impl Drop for Session {
         }
     }
 }
-

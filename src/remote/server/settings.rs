@@ -21,7 +21,10 @@ pub(super) struct Settings {
 
 /// Splits settings into seed, difficulty, perturbations and physics. `allow_physics = false`
 /// refuses the last two (Reset carries only per-sequence settings).
-pub(super) fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool) -> Result<Settings, Fail> {
+pub(super) fn parse_settings(
+    raw: &HashMap<String, Tensor>,
+    allow_physics: bool,
+) -> Result<Settings, Fail> {
     let mut s = Settings {
         seed: None,
         difficulty: None,
@@ -36,9 +39,9 @@ pub(super) fn parse_settings(raw: &HashMap<String, Tensor>, allow_physics: bool)
         // at i64::MAX, so a uint64 seed is taken as it is.
         if let (
             "seed",
-            Some(crate::remote::proto::tensor::Payload::Uint64s(crate::remote::proto::tensor::Uint64Array {
-                array,
-            })),
+            Some(crate::remote::proto::tensor::Payload::Uint64s(
+                crate::remote::proto::tensor::Uint64Array { array },
+            )),
         ) = (name.as_str(), &raw[name].payload)
         {
             if let ([seed], true) = (array.as_slice(), raw[name].shape.iter().all(|&d| d == 1)) {
@@ -98,4 +101,3 @@ pub(super) fn build(
     let built = registry::make(env, &physics, &perturb, difficulty).map_err(invalid)?;
     Ok((built, physics, perturb))
 }
-

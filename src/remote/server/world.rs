@@ -154,7 +154,7 @@ impl World {
                 tensors::double_spec(
                     names::APPLIED_PROTAGONIST,
                     &dim(np),
-                    bound(s.action_bound, np),
+                    Some((s.action.low.clone(), s.action.high.clone())),
                 ),
             ),
             // Bounded by D·max_torque in exact arithmetic, but v1's float32 rounding can pass it
@@ -212,7 +212,10 @@ impl World {
     }
 
     /// Decodes and checks the actions, then steps. On error nothing has changed.
-    pub(super) fn step(&mut self, actions: &HashMap<u64, Tensor>) -> Result<EnvironmentStateType, Fail> {
+    pub(super) fn step(
+        &mut self,
+        actions: &HashMap<u64, Tensor>,
+    ) -> Result<EnvironmentStateType, Fail> {
         let s = self.env.spec().clone();
         let mut have_p = false;
         let mut have_a = false;

@@ -82,7 +82,7 @@ impl Rig {
             heat_i: spec.state_index("motor_heat"),
             cooldown_s,
             paused_periods: 0.0,
-            scale: crate::rig::units_per_ma(spec.action_bound),
+            scale: crate::rig::units_per_ma(spec.action_bound()),
             theta_i: spec.state_index("theta").unwrap_or(0),
             thetadot_i: spec.state_index("thetadot").unwrap_or(1),
             env,

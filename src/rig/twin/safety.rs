@@ -260,5 +260,4 @@ mod tests {
         s.cool(100.0);
         assert_eq!(s.state(), RigState::EStop);
     }
-
 }
