@@ -227,16 +227,16 @@ impl Env for Hover {
     fn step(&mut self, protagonist: &[f64], adversary: &[f64]) -> Result<Step<'_>, EnvError> {
         check_step(&self.spec, protagonist, adversary, self.started, self.done)?;
         let spec = &self.spec;
-        for i in 0..3 {
-            self.applied_p[i] = protagonist[i].clamp(spec.action.low[i], spec.action.high[i]);
-            let b = spec.adversary_bound;
+        let b = spec.adversary_bound;
+        for (i, &p) in protagonist.iter().enumerate() {
+            self.applied_p[i] = p.clamp(spec.action.low[i], spec.action.high[i]);
             self.applied_a[i] = adversary.get(i).map_or(0.0, |a| a.clamp(-b, b));
         }
         let c = &self.cfg;
         let hover = [0.0, 0.0, c.mass * c.g];
         let mut cost = 0.0;
-        for i in 0..3 {
-            let off = self.applied_p[i] - hover[i];
+        for (i, h) in hover.iter().enumerate() {
+            let off = self.applied_p[i] - h;
             cost += self.state[i] * self.state[i] + c.action_cost * off * off;
         }
         // Semi-implicit Euler: the velocity first, then the position with the new velocity.

@@ -216,7 +216,11 @@ mod tests {
     fn grads(n: usize, step: usize) -> Vec<f64> {
         (0..n)
             .map(|i| {
-                let sign = if (i + step) % 3 == 0 { -1.0 } else { 1.0 };
+                let sign = if (i + step).is_multiple_of(3) {
+                    -1.0
+                } else {
+                    1.0
+                };
                 let magnitude = 10f64.powi((i % 5) as i32 - 3) * (1.0 + 0.37 * step as f64);
                 sign * magnitude * (1.0 + 0.1 * i as f64)
             })
