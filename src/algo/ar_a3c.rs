@@ -35,7 +35,7 @@ use super::schedule::is_adaptive;
 use super::slots::{episode_rng, start_episodes, LocalAgent, Setup, Slot};
 use super::{joined, EpisodeRecord, Event, LearnStats, TrainState};
 use crate::config::{TrainConfig, Truncation};
-use crate::env::EnvSpec;
+use crate::env::{ActionBox, EnvSpec};
 use crate::world;
 use anyhow::{anyhow, Result};
 use std::sync::atomic::AtomicBool;
@@ -89,7 +89,8 @@ impl Snapshots for Shared<'_> {
     }
 }
 
-/// One worker: claims episodes until the run is done, acting and learning.
+/// One worker: claims episodes until the run is done, each round collecting a batch and
+/// learning from it.
 ///
 /// With `envs_per_worker = k` the worker plays k episodes at once, one per environment, each
 /// with its own claimed index, random streams, difficulty and schedule. Every step it acts on
@@ -109,154 +110,240 @@ impl Snapshots for Shared<'_> {
 /// applied before the failure stay applied: they were real transitions of the policy, and the
 /// global network has moved on with other workers' updates since.
 fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Result<()> {
-    let cfg = shared.cfg;
-    let global = &shared.global;
-    let mut protagonist = Learner::new(global.protagonist_nets.clone(), &global.protagonist, cfg)?;
-    // One adversary learner whatever the population: a population member's weights are
-    // pulled into it when the member is drawn (one environment per worker only: validated).
-    let mut adversary = match (global.adversaries.first(), &global.adversary_nets) {
-        (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), a, cfg)?),
-        _ => None,
-    };
-    let k = cfg.envs_per_worker;
-    let (obs_dim, p_dim) = (spec.obs_dim, spec.action_dim);
-    let adv_dim = global
-        .adversary_nets
-        .as_ref()
-        .map_or(spec.adversary_dim, |n| n.actor.action_dim);
-    let setup = Setup {
-        cfg,
-        ledger: &shared.ledger,
-        global,
-        plans: &shared.plans,
-        make,
-    };
-    let mut slots: Vec<Slot> = (0..k).map(|_| Slot::idle(obs_dim)).collect();
-    // The environments in play this batch (indices into `slots`), and per batch row buffers.
-    let mut active: Vec<usize> = Vec::with_capacity(k);
-    let mut act_obs: Vec<f32> = Vec::with_capacity(k * obs_dim);
-    let mut batch_obs: Vec<f32> = Vec::with_capacity(cfg.t_max * k * obs_dim);
-    let mut rewards: Vec<f32> = Vec::with_capacity(cfg.t_max * k);
-    let mut next_obs: Vec<f32> = Vec::with_capacity(k * obs_dim);
-    let mut bootstrap: Vec<bool> = Vec::with_capacity(k);
-    let mut keep: Vec<bool> = Vec::with_capacity(k);
-    let mut subset = Subset::default();
-    let mut a_p = vec![0.0f64; k * p_dim];
-    let mut a_a = vec![0.0f64; k * adv_dim];
-    let mut disturbers = Disturbers::new(cfg, spec, adversary.is_some());
-    // An asymmetric action box: the protagonist acts in [-1, 1], the environment gets the box.
-    let rescale = spec.action.rescaling();
-    let mut env_action: Vec<f64> = Vec::with_capacity(p_dim);
-    let mut claiming = true;
-    let mut failures = Failures::new(id, cfg);
-
+    let mut w = Worker::new(id, shared, spec, make)?;
     loop {
-        // The environment whose call failed, for the failure's report.
-        let mut at = 0usize;
-        let played: Result<(), String> = 'batch: {
-            // Every idle environment claims an episode; every episode not yet played starts.
-            let (adv, planned) = (adversary.as_mut(), &mut disturbers.planned);
-            if let Err((i, error)) =
-                start_episodes(&mut slots, &mut claiming, &setup, adv, planned)?
-            {
-                at = i;
-                break 'batch Err(error);
-            }
-            active.clear();
-            active.extend((0..k).filter(|&i| slots[i].playing));
-            if active.is_empty() {
-                break 'batch Ok(());
-            }
-            let m = active.len();
-            // Step every environment until an update is due.
-            let mut ticks = 0;
-            loop {
-                act_obs.clear();
-                for &i in &active {
-                    act_obs.extend_from_slice(&slots[i].obs);
-                }
-                protagonist.forward(&act_obs, m);
-                for (j, &i) in active.iter().enumerate() {
-                    let rng = (!cfg.freeze_protagonist).then_some(&mut slots[i].p_rng);
-                    protagonist.sample(j, rng, &mut a_p[j * p_dim..(j + 1) * p_dim]);
-                }
-                // The learned adversary acts unless the plan pushes in every episode; it does
-                // not learn from an episode it sat out (its batch is skipped).
-                let acts = active
-                    .iter()
-                    .any(|&i| slots[i].disturb.learned_adversary_acts());
-                if let (Some(adv), true) = (adversary.as_mut(), acts) {
-                    adv.forward(&act_obs, m);
-                    for (j, &i) in active.iter().enumerate() {
-                        let out = &mut a_a[j * adv_dim..(j + 1) * adv_dim];
-                        adv.sample(j, Some(&mut slots[i].a_rng), out);
-                    }
-                }
-                next_obs.clear();
-                for (j, &i) in active.iter().enumerate() {
-                    at = i;
-                    let slot = &mut slots[i];
-                    let a_p = &a_p[j * p_dim..(j + 1) * p_dim];
-                    let a_a = &a_a[j * adv_dim..(j + 1) * adv_dim];
-                    let env = slot
-                        .env
-                        .as_mut()
-                        .expect("a playing slot has its environment");
-                    let (applied, adv_action) =
-                        disturbers.actions(&mut slot.disturb, env.current(), a_p, a_a)?;
-                    let applied = match &rescale {
-                        None => applied,
-                        Some(b) => b.rescale_into(applied, &mut env_action),
-                    };
-                    let step = env_call!('batch, env.current().step(applied, adv_action));
-                    slot.done = step.terminated || step.truncated;
-                    slot.terminated = step.terminated;
-                    slot.ret += step.reward;
-                    slot.steps += 1;
-                    rewards.push(cfg.scale_reward(step.reward) as f32);
-                    f32_into(step.obs, &mut next_obs);
-                }
-                batch_obs.extend_from_slice(&act_obs);
-                ticks += 1;
-                if ticks >= cfg.t_max || active.iter().any(|&i| slots[i].done) {
-                    break;
-                }
-                for (j, &i) in active.iter().enumerate() {
-                    let o = &mut slots[i].obs;
-                    o.clear();
-                    o.extend_from_slice(&next_obs[j * obs_dim..(j + 1) * obs_dim]);
-                }
-            }
-            Ok(())
-        };
-        if let Err(error) = played {
-            // Discard the episodes in play: the batch in progress is never learned from, and
-            // the local copies restart from the global network.
-            protagonist.skip_batch();
-            batch_obs.clear();
-            rewards.clear();
-            protagonist.pull(&global.protagonist)?;
-            let member = global.adversaries.get(slots[at].disturb.member);
-            if let (Some(adv), Some(g)) = (adversary.as_mut(), member) {
-                adv.skip_batch();
-                adv.pull(g)?;
-            }
-            let (episode, steps) = (slots[at].episode.map_or(0, |e| e.0), slots[at].steps);
-            if !failures.after(&shared.ledger, episode, steps, error)? {
+        if let Err(error) = w.collect()? {
+            if !w.discard(error)? {
                 break;
-            }
-            for slot in &mut slots {
-                slot.playing = false;
             }
             continue;
         }
-        if active.is_empty() {
+        if w.active.is_empty() {
             break;
         }
-        // The update: each agent once, from the environments whose episode lets it learn.
+        w.learn()?;
+        w.book()?;
+    }
+    Ok(())
+}
+
+/// A worker's agents, episode slots and batch buffers.
+struct Worker<'w> {
+    id: usize,
+    cfg: &'w TrainConfig,
+    shared: &'w Shared<'w>,
+    setup: Setup<'w>,
+    protagonist: Learner,
+    /// One adversary learner whatever the population: a population member's weights are
+    /// pulled into it when the member is drawn (one environment per worker only: validated).
+    adversary: Option<Learner>,
+    obs_dim: usize,
+    p_dim: usize,
+    adv_dim: usize,
+    slots: Vec<Slot<'w>>,
+    /// The environments in play this batch (indices into `slots`), and per batch row buffers.
+    active: Vec<usize>,
+    act_obs: Vec<f32>,
+    batch_obs: Vec<f32>,
+    rewards: Vec<f32>,
+    next_obs: Vec<f32>,
+    bootstrap: Vec<bool>,
+    keep: Vec<bool>,
+    subset: Subset,
+    a_p: Vec<f64>,
+    a_a: Vec<f64>,
+    disturbers: Disturbers,
+    /// An asymmetric action box: the protagonist acts in [-1, 1], the environment gets the box.
+    rescale: Option<ActionBox>,
+    env_action: Vec<f64>,
+    claiming: bool,
+    failures: Failures,
+    /// The environment whose call failed, for the failure's report.
+    at: usize,
+}
+
+impl<'w> Worker<'w> {
+    fn new(
+        id: usize,
+        shared: &'w Shared<'w>,
+        spec: &EnvSpec,
+        make: &'w MakeEnv<'w>,
+    ) -> Result<Self> {
+        let cfg = shared.cfg;
+        let global = &shared.global;
+        let protagonist = Learner::new(global.protagonist_nets.clone(), &global.protagonist, cfg)?;
+        let adversary = match (global.adversaries.first(), &global.adversary_nets) {
+            (Some(a), Some(nets)) => Some(Learner::new(nets.clone(), a, cfg)?),
+            _ => None,
+        };
+        let k = cfg.envs_per_worker;
+        let (obs_dim, p_dim) = (spec.obs_dim, spec.action_dim);
+        let adv_dim = global
+            .adversary_nets
+            .as_ref()
+            .map_or(spec.adversary_dim, |n| n.actor.action_dim);
+        Ok(Worker {
+            id,
+            cfg,
+            shared,
+            setup: Setup {
+                cfg,
+                ledger: &shared.ledger,
+                global,
+                plans: &shared.plans,
+                make,
+            },
+            disturbers: Disturbers::new(cfg, spec, adversary.is_some()),
+            protagonist,
+            adversary,
+            obs_dim,
+            p_dim,
+            adv_dim,
+            slots: (0..k).map(|_| Slot::idle(obs_dim)).collect(),
+            active: Vec::with_capacity(k),
+            act_obs: Vec::with_capacity(k * obs_dim),
+            batch_obs: Vec::with_capacity(cfg.t_max * k * obs_dim),
+            rewards: Vec::with_capacity(cfg.t_max * k),
+            next_obs: Vec::with_capacity(k * obs_dim),
+            bootstrap: Vec::with_capacity(k),
+            keep: Vec::with_capacity(k),
+            subset: Subset::default(),
+            a_p: vec![0.0f64; k * p_dim],
+            a_a: vec![0.0f64; k * adv_dim],
+            rescale: spec.action.rescaling(),
+            env_action: Vec::with_capacity(p_dim),
+            claiming: true,
+            failures: Failures::new(id, cfg),
+            at: 0,
+        })
+    }
+
+    /// Collects a batch: every idle environment claims an episode and every episode not yet
+    /// played starts; then every environment steps until an update is due (`t_max` steps, or
+    /// an episode's end). `Ok(Err(text))`: an environment lost its connection (`self.at`).
+    fn collect(&mut self) -> Result<Result<(), String>> {
+        let cfg = self.cfg;
+        self.at = 0;
+        let (adv, planned) = (self.adversary.as_mut(), &mut self.disturbers.planned);
+        let started = start_episodes(
+            &mut self.slots,
+            &mut self.claiming,
+            &self.setup,
+            adv,
+            planned,
+        )?;
+        if let Err((i, error)) = started {
+            self.at = i;
+            return Ok(Err(error));
+        }
+        let slots = &mut self.slots;
+        self.active.clear();
+        self.active
+            .extend((0..slots.len()).filter(|&i| slots[i].playing));
+        if self.active.is_empty() {
+            return Ok(Ok(()));
+        }
+        let (m, obs_dim, p_dim, adv_dim) =
+            (self.active.len(), self.obs_dim, self.p_dim, self.adv_dim);
+        let mut ticks = 0;
+        loop {
+            self.act_obs.clear();
+            for &i in &self.active {
+                self.act_obs.extend_from_slice(&slots[i].obs);
+            }
+            self.protagonist.forward(&self.act_obs, m);
+            for (j, &i) in self.active.iter().enumerate() {
+                let rng = (!cfg.freeze_protagonist).then_some(&mut slots[i].p_rng);
+                self.protagonist
+                    .sample(j, rng, &mut self.a_p[j * p_dim..(j + 1) * p_dim]);
+            }
+            // The learned adversary acts unless the plan pushes in every episode; it does
+            // not learn from an episode it sat out (its batch is skipped).
+            let acts = self
+                .active
+                .iter()
+                .any(|&i| slots[i].disturb.learned_adversary_acts());
+            if let (Some(adv), true) = (self.adversary.as_mut(), acts) {
+                adv.forward(&self.act_obs, m);
+                for (j, &i) in self.active.iter().enumerate() {
+                    let out = &mut self.a_a[j * adv_dim..(j + 1) * adv_dim];
+                    adv.sample(j, Some(&mut slots[i].a_rng), out);
+                }
+            }
+            self.next_obs.clear();
+            for (j, &i) in self.active.iter().enumerate() {
+                self.at = i;
+                let slot = &mut slots[i];
+                let a_p = &self.a_p[j * p_dim..(j + 1) * p_dim];
+                let a_a = &self.a_a[j * adv_dim..(j + 1) * adv_dim];
+                let env = slot
+                    .env
+                    .as_mut()
+                    .expect("a playing slot has its environment");
+                let (applied, adv_action) =
+                    self.disturbers
+                        .actions(&mut slot.disturb, env.current(), a_p, a_a)?;
+                let applied = match &self.rescale {
+                    None => applied,
+                    Some(b) => b.rescale_into(applied, &mut self.env_action),
+                };
+                let step = env_call!(return, env.current().step(applied, adv_action));
+                slot.done = step.terminated || step.truncated;
+                slot.terminated = step.terminated;
+                slot.ret += step.reward;
+                slot.steps += 1;
+                self.rewards.push(cfg.scale_reward(step.reward) as f32);
+                f32_into(step.obs, &mut self.next_obs);
+            }
+            self.batch_obs.extend_from_slice(&self.act_obs);
+            ticks += 1;
+            if ticks >= cfg.t_max || self.active.iter().any(|&i| slots[i].done) {
+                return Ok(Ok(()));
+            }
+            for (j, &i) in self.active.iter().enumerate() {
+                let o = &mut slots[i].obs;
+                o.clear();
+                o.extend_from_slice(&self.next_obs[j * obs_dim..(j + 1) * obs_dim]);
+            }
+        }
+    }
+
+    /// Discards the episodes in play after a lost connection: the batch in progress is never
+    /// learned from, and the local copies restart from the global network. `false`: the run
+    /// stops (too many failures in a row).
+    fn discard(&mut self, error: String) -> Result<bool> {
+        let global = &self.shared.global;
+        self.protagonist.skip_batch();
+        self.batch_obs.clear();
+        self.rewards.clear();
+        self.protagonist.pull(&global.protagonist)?;
+        let at = &self.slots[self.at];
+        let member = global.adversaries.get(at.disturb.member);
+        if let (Some(adv), Some(g)) = (self.adversary.as_mut(), member) {
+            adv.skip_batch();
+            adv.pull(g)?;
+        }
+        let (episode, steps) = (at.episode.map_or(0, |e| e.0), at.steps);
+        if !self
+            .failures
+            .after(&self.shared.ledger, episode, steps, error)?
+        {
+            return Ok(false);
+        }
+        for slot in &mut self.slots {
+            slot.playing = false;
+        }
+        Ok(true)
+    }
+
+    /// The update: each agent once, from the environments whose episode lets it learn (the
+    /// adversary from −r).
+    fn learn(&mut self) -> Result<()> {
+        let (cfg, global) = (self.cfg, &self.shared.global);
+        let (slots, active) = (&self.slots, &self.active);
         let m = active.len();
-        bootstrap.clear();
-        bootstrap.extend(active.iter().map(|&i| {
+        self.bootstrap.clear();
+        self.bootstrap.extend(active.iter().map(|&i| {
             let s = &slots[i];
             !(s.terminated || (s.done && cfg.truncation == Truncation::Terminal))
         }));
@@ -267,67 +354,75 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                 .min_by_key(|&&i| slots[i].episode.map(|e| e.0))
                 .copied()
         };
-        keep.clear();
-        keep.extend(active.iter().map(|&i| slots[i].p_learns));
+        self.keep.clear();
+        self.keep.extend(active.iter().map(|&i| slots[i].p_learns));
         if let Some(f) = first_episode(&|s| s.p_learns) {
             let batch = Batch {
-                obs: &batch_obs,
-                rewards: &rewards,
-                next_obs: &next_obs,
-                bootstrap: &bootstrap,
+                obs: &self.batch_obs,
+                rewards: &self.rewards,
+                next_obs: &self.next_obs,
+                bootstrap: &self.bootstrap,
                 m,
             };
             let (lr, g) = (slots[f].lr_scale, &global.protagonist);
-            protagonist.update_from(&batch, &keep, &mut subset, cfg, lr, g)?;
+            self.protagonist
+                .update_from(&batch, &self.keep, &mut self.subset, cfg, lr, g)?;
         } else {
-            protagonist.skip_batch();
+            self.protagonist.skip_batch();
         }
         let member = global.adversaries.get(slots[active[0]].disturb.member);
-        if let (Some(adv), Some(g)) = (adversary.as_mut(), member) {
-            keep.clear();
-            keep.extend(active.iter().map(|&i| slots[i].a_learns));
+        if let (Some(adv), Some(g)) = (self.adversary.as_mut(), member) {
+            self.keep.clear();
+            self.keep.extend(active.iter().map(|&i| slots[i].a_learns));
             if let Some(f) = first_episode(&|s| s.a_learns) {
-                for r in &mut rewards {
+                for r in &mut self.rewards {
                     *r = -*r;
                 }
                 let batch = Batch {
-                    obs: &batch_obs,
-                    rewards: &rewards,
-                    next_obs: &next_obs,
-                    bootstrap: &bootstrap,
+                    obs: &self.batch_obs,
+                    rewards: &self.rewards,
+                    next_obs: &self.next_obs,
+                    bootstrap: &self.bootstrap,
                     m,
                 };
                 let lr = slots[f].lr_scale;
-                adv.update_from(&batch, &keep, &mut subset, cfg, lr, g)?;
+                adv.update_from(&batch, &self.keep, &mut self.subset, cfg, lr, g)?;
             } else {
                 adv.skip_batch();
             }
         }
-        batch_obs.clear();
-        rewards.clear();
-        // Book the episodes that ended; the others go on from their next observation.
+        self.batch_obs.clear();
+        self.rewards.clear();
+        Ok(())
+    }
+
+    /// Books the episodes that ended; the others go on from their next observation.
+    fn book(&mut self) -> Result<()> {
+        let (shared, obs_dim) = (self.shared, self.obs_dim);
+        let global = &shared.global;
         let mut stats: Option<(Option<LearnStats>, Option<LearnStats>)> = None;
-        for (j, &i) in active.iter().enumerate() {
-            let slot = &mut slots[i];
+        for (j, &i) in self.active.iter().enumerate() {
+            let slot = &mut self.slots[i];
             if !slot.done {
                 slot.obs.clear();
                 slot.obs
-                    .extend_from_slice(&next_obs[j * obs_dim..(j + 1) * obs_dim]);
+                    .extend_from_slice(&self.next_obs[j * obs_dim..(j + 1) * obs_dim]);
                 continue;
             }
-            failures.reset();
+            self.failures.reset();
             let (episode, _) = slot.episode.take().expect("a playing slot has an episode");
             slot.playing = false;
             // The agent that did not learn in this episode may have been updated by other
             // workers.
             if !slot.p_learns {
-                protagonist.pull(&global.protagonist)?;
+                self.protagonist.pull(&global.protagonist)?;
             }
             let member = global.adversaries.get(slot.disturb.member);
-            if let (Some(adv), Some(g), false) = (adversary.as_mut(), member, slot.a_learns) {
+            if let (Some(adv), Some(g), false) = (self.adversary.as_mut(), member, slot.a_learns) {
                 adv.pull(g)?;
             }
             // Episodes that end together share the updates since the last one ended.
+            let (protagonist, adversary) = (&mut self.protagonist, &mut self.adversary);
             let (p_stats, a_stats) = *stats.get_or_insert_with(|| {
                 (
                     protagonist.take_stats(),
@@ -338,10 +433,10 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                 episode,
                 global_steps: 0,
                 wall_seconds: 0.0,
-                worker: id,
+                worker: self.id,
                 steps: slot.steps,
                 protagonist_return: slot.ret,
-                adversary_return: adversary.as_ref().map(|_| -slot.ret),
+                adversary_return: self.adversary.as_ref().map(|_| -slot.ret),
                 moving_average: 0.0,
                 difficulty: slot.difficulty,
                 protagonist_learning: p_stats,
@@ -352,8 +447,8 @@ fn worker(id: usize, shared: &Shared<'_>, spec: &EnvSpec, make: &MakeEnv) -> Res
                 .ledger
                 .finish(record, !slot.disturb.planned, shared)?;
         }
+        Ok(())
     }
-    Ok(())
 }
 
 /// The config's agents out of a state: the protagonist, then the adversaries when they play
