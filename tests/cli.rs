@@ -1132,6 +1132,36 @@ fn odd_evaluation_inputs_are_warned_about() {
         "{}",
         stderr(&o)
     );
+    // A difficulty that no disturber reads: A3C has no learned adversary (the README's example).
+    let o = ara3c(&[
+        "train",
+        "--algo",
+        "a3c",
+        "--difficulty",
+        "0.5",
+        "--print-config",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("warning: --difficulty 0.5 is read by nothing"),
+        "{}",
+        stderr(&o)
+    );
+    let o = ara3c(&[
+        "train",
+        "--algo",
+        "a3c",
+        "--adversary",
+        "learned",
+        "--difficulty",
+        "0.5",
+        "--print-config",
+    ]);
+    assert!(
+        o.status.success() && !stderr(&o).contains("warning"),
+        "{}",
+        stderr(&o)
+    );
 }
 
 /// A run listed twice would count as two seeds; a flag fixing the swept parameter would be

@@ -310,3 +310,67 @@ fn export_refuses_bad_input_in_one_line() {
     );
     assert!(!good.exists(), "no file is left by a failed export");
 }
+
+/// On an asymmetric action box (`hover-3d`: the lift in [0, max_lift]) the model's `action` is
+/// on the box, as `Actor::act` plays it: the policy's [-1, 1] mapped affinely.
+#[test]
+fn onnx_maps_the_action_onto_an_asymmetric_box() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("hover");
+    let run_s = run.to_str().unwrap();
+    ok(&[
+        "train",
+        "--env",
+        "hover-3d",
+        "--out",
+        run_s,
+        "--episodes",
+        "20",
+        "--workers",
+        "1",
+        "--quiet",
+    ]);
+    let policy = load_policy(&run).unwrap();
+    let boxed = policy.protagonist.action.clone().expect("the box rescales");
+    let model = tmp.path().join("policy.onnx");
+    ok(&[
+        "export",
+        "--policy",
+        run_s,
+        "--onnx",
+        model.to_str().unwrap(),
+    ]);
+    // Positions and velocities of a few metres (per second), some ten times larger.
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let obs: Vec<f64> = (0..N * 6)
+        .map(|i| rng.random_range(-3.0..3.0) * if (i / 6) % 10 == 9 { 10.0 } else { 1.0 })
+        .collect();
+    let (info, outputs) = run_onnx(&[&model], &obs, 6).into_iter().next().unwrap();
+    assert_eq!(
+        info["shapes"]["action"],
+        serde_json::json!([N, 3]),
+        "{info}"
+    );
+    let mut actor = Actor::new(policy.protagonist.clone());
+    let mut a = [0.0f64; 3];
+    let ours: Vec<f32> = obs
+        .chunks_exact(6)
+        .flat_map(|o| {
+            actor.act(o, None, &mut a);
+            a.map(|x| x as f32)
+        })
+        .collect();
+    // The lift's range is 19.62 N: the tolerance scales with it.
+    let d = max_diff(&ours, &outputs[0]);
+    assert!(d <= 20.0 * TOLERANCE, "max |diff| {d}");
+    for row in ours.chunks_exact(3) {
+        for k in 0..3 {
+            assert!(row[k] as f64 >= boxed.low[k] - 1e-4 && row[k] as f64 <= boxed.high[k] + 1e-4);
+        }
+    }
+    let lifts: Vec<f32> = ours.chunks_exact(3).map(|r| r[2]).collect();
+    assert!(
+        lifts.iter().any(|&l| l > 1.0),
+        "the lift is in newtons, not in [-1, 1]"
+    );
+}

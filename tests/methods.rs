@@ -694,3 +694,36 @@ fn obs_history_stacks_newest_first_and_pads_with_the_first_observation() {
     stacked.set_difficulty(0.5).unwrap();
     assert_eq!(stacked.spec().adversary_bound, 0.5 * 2.0);
 }
+
+/// The learned adversary is a disturber apart from the learner: `algo = "a3c"` with
+/// `adversary = "learned"` trains AR-A3C's weights bit for bit, and `algo = "ar-a3c"` with
+/// `adversary = "none"` trains A3C's.
+#[test]
+fn the_adversary_is_orthogonal_to_the_algorithm() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tensors = |toml: &str, name: &str| {
+        let dir = tmp.path().join(name);
+        train(&small(toml), &dir);
+        let file = policy::load_policy(&dir.join(policy::POLICY_FILE)).unwrap();
+        (
+            file.metadata["tensors_sha256"].clone(),
+            file.adversary.is_some(),
+        )
+    };
+    let ar = tensors("algo = \"ar-a3c\"", "ar");
+    assert_eq!(
+        tensors("algo = \"a3c\"\nadversary = \"learned\"", "a3c-learned"),
+        ar
+    );
+    assert!(ar.1, "AR-A3C stores its adversary");
+    let a3c = tensors("algo = \"a3c\"", "a3c");
+    assert_eq!(
+        tensors("algo = \"ar-a3c\"\nadversary = \"none\"", "ar-none"),
+        a3c
+    );
+    assert!(!a3c.1 && a3c.0 != ar.0);
+    let e = TrainConfig::from_toml_str("adversary = \"maybe\"")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("adversary") && e.contains("learned"), "{e}");
+}

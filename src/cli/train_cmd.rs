@@ -64,6 +64,48 @@ pub fn run_finetune(cmd: FinetuneCmd, stop: &AtomicBool) -> Result<ExitCode> {
 }
 
 pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
+    let (cfg, left_out) = config(&cmd)?;
+    let warnings = warnings(&cmd, &cfg);
+    if cmd.print_config {
+        for w in &warnings {
+            super::options::warn(w);
+        }
+        print!("{}", cfg.resolved()?.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = match (&cmd.resume, &cmd.out) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some(out)) => out.clone(),
+        (None, None) => run::default_out(&cfg),
+    };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: cmd.resume.is_some(),
+        quiet: cmd.quiet,
+        log_json: cmd.log_json,
+    };
+    let quiet = cmd.quiet || cmd.log_json;
+    let start_lines = if quiet {
+        Vec::new()
+    } else {
+        start_lines(&cfg, &left_out, &out, opts.resume)
+    };
+    // Printed once the run is open: a refused command prints only its error.
+    let announce = |_: &ara3c::config::TrainConfig| {
+        for w in &warnings {
+            super::options::warn(w);
+        }
+        for line in &start_lines {
+            eprintln!("{line}");
+        }
+    };
+    let s = run::train_run_announced(cfg, &opts, stop, None, Vec::new(), announce)?;
+    Ok(report(&s, &out, quiet))
+}
+
+/// The run's config: the preset (or file, or the run's own on resume) with the flags merged
+/// over it, validated; and the parts of the preset left out here.
+fn config(cmd: &TrainCmd) -> Result<(ara3c::config::TrainConfig, Vec<String>)> {
     let source = presets::ConfigSource {
         preset: cmd.preset.as_deref(),
         config: cmd.config.as_deref(),
@@ -83,8 +125,12 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
     if cmd.resume.is_none() || cmd.print_config {
         cfg.validate()?;
     }
-    // Warnings about the run itself, printed once it is open (a refused command prints only its
-    // error).
+    Ok((cfg, left_out))
+}
+
+/// Warnings about the run itself, printed once it is open (a refused command prints only its
+/// error): settings that are probably a mistake but may be meant.
+fn warnings(cmd: &TrainCmd, cfg: &ara3c::config::TrainConfig) -> Vec<String> {
     let mut warnings: Vec<String> = Vec::new();
     if !cfg.init_from.is_empty() && cmd.resume.is_none() {
         warnings.extend(super::options::unfinished(std::path::Path::new(
@@ -98,115 +144,112 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
         ));
     }
     if cfg.has_adversary() && cfg.difficulty > 1.0 {
-        super::options::warn(format!("difficulty {} is above 1: the adversary may push harder than the protagonist's actuator (its bound is D × max torque)", cfg.difficulty));
+        warnings.push(format!("difficulty {} is above 1: the adversary may push harder than the protagonist's actuator (its bound is D × max torque)", cfg.difficulty));
     }
-    if cmd.print_config {
-        print!("{}", cfg.resolved()?.to_toml());
-        return Ok(ExitCode::SUCCESS);
-    }
-    let out = match (&cmd.resume, &cmd.out) {
-        (Some(dir), _) => dir.clone(),
-        (None, Some(out)) => out.clone(),
-        (None, None) => run::default_out(&cfg),
-    };
-    let opts = RunOptions {
-        out: out.clone(),
-        resume: cmd.resume.is_some(),
-        quiet: cmd.quiet,
-        log_json: cmd.log_json,
-    };
-    let quiet = cmd.quiet || cmd.log_json;
-    let mut start_lines: Vec<String> = Vec::new();
-    if !quiet {
-        let adversary = if !cfg.has_adversary() {
-            if cfg.planned_adversary > 0.0 {
-                "no learned adversary".to_string()
-            } else {
-                "no adversary".to_string()
-            }
-        } else {
-            let d = match cfg.curriculum {
-                ara3c::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),
-                c => format!("D {c} from {} to {}", cfg.difficulty_start, cfg.difficulty),
-            };
-            let from = if cfg.adversary_start > 0 {
-                format!(" from episode {}", cfg.adversary_start)
-            } else {
-                String::new()
-            };
-            let frozen = if cfg.freeze_adversary {
-                ", adversary frozen"
-            } else {
-                ""
-            };
-            format!("{d}{from}{frozen}")
-        };
-        // The robust methods layered on top, so a user sees what the default trains.
-        let mut extras = Vec::new();
-        if cfg.planned_adversary > 0.0 {
-            extras.push(format!(
-                ", planned adversary in {}% of episodes (D = {})",
-                100.0 * cfg.planned_adversary,
-                cfg.planned_difficulty
-            ));
-        }
-        // What of the preset could not apply here, and why.
-        extras.extend(left_out.iter().map(|part| format!(", {part}")));
-        for (name, range) in &cfg.randomize.0 {
-            if let [lo, hi] = range[..] {
-                extras.push(format!(", {name} drawn from [{lo}, {hi}]"));
-            }
-        }
-        let adversary = adversary + &extras.concat();
-        let workers = match (cfg.workers, cfg.envs_per_worker) {
-            (1, 1) => "worker".to_string(),
-            (_, 1) => "workers".to_string(),
-            (1, k) => format!("worker × {k} environments"),
-            (_, k) => format!("workers × {k} environments"),
-        };
-        if !cfg.init_from.is_empty() && !opts.resume {
-            start_lines.push(format!("fine-tuning the agents of {}", cfg.init_from));
-        }
-        start_lines.push(format!(
-            "training {} on {} ({} episodes, {} {workers}, {adversary}, seed {}) into {}",
-            cfg.algo,
-            cfg.env,
-            cfg.episodes,
-            cfg.workers,
-            cfg.seed,
-            out.display()
+    // A difficulty set on the command line that no disturber reads.
+    let difficulty_given = cmd.fields.0.contains_key("difficulty");
+    if difficulty_given && !cfg.has_adversary() && cfg.difficulty > 0.0 {
+        warnings.push(format!(
+            "--difficulty {} is read by nothing: {} trains no learned adversary (add --adversary learned, or use --algo ar-a3c)",
+            cfg.difficulty, cfg.algo
         ));
-        if !cfg.tensorboard.is_empty() {
-            start_lines.push(format!(
-                "TensorBoard event files into {0} (watch with: tensorboard --logdir {0})",
-                cfg.tensorboard
-            ));
+    }
+    warnings
+}
+
+/// What the run is, in a line or three: the algorithm, the task, the disturbers and what of
+/// the preset was left out, the workers, the seed and where it goes.
+fn start_lines(
+    cfg: &ara3c::config::TrainConfig,
+    left_out: &[String],
+    out: &std::path::Path,
+    resume: bool,
+) -> Vec<String> {
+    let mut start_lines = Vec::new();
+    let adversary = if !cfg.has_adversary() {
+        if cfg.planned_adversary > 0.0 {
+            "no learned adversary".to_string()
+        } else {
+            "no adversary".to_string()
+        }
+    } else {
+        let d = match cfg.curriculum {
+            ara3c::config::Curriculum::Constant => format!("D = {}", cfg.difficulty),
+            c => format!("D {c} from {} to {}", cfg.difficulty_start, cfg.difficulty),
+        };
+        let from = if cfg.adversary_start > 0 {
+            format!(" from episode {}", cfg.adversary_start)
+        } else {
+            String::new()
+        };
+        let frozen = if cfg.freeze_adversary {
+            ", adversary frozen"
+        } else {
+            ""
+        };
+        format!("{d}{from}{frozen}")
+    };
+    // The robust methods layered on top, so a user sees what the default trains.
+    let mut extras = Vec::new();
+    if cfg.planned_adversary > 0.0 {
+        extras.push(format!(
+            ", planned adversary in {}% of episodes (D = {})",
+            100.0 * cfg.planned_adversary,
+            cfg.planned_difficulty
+        ));
+    }
+    // What of the preset could not apply here, and why.
+    extras.extend(left_out.iter().map(|part| format!(", {part}")));
+    for (name, range) in &cfg.randomize.0 {
+        if let [lo, hi] = range[..] {
+            extras.push(format!(", {name} drawn from [{lo}, {hi}]"));
         }
     }
-    // Printed once the run is open: a refused command prints only its error.
-    let announce = |_: &ara3c::config::TrainConfig| {
-        for w in &warnings {
-            super::options::warn(w);
-        }
-        for line in &start_lines {
-            eprintln!("{line}");
-        }
+    let adversary = adversary + &extras.concat();
+    let workers = match (cfg.workers, cfg.envs_per_worker) {
+        (1, 1) => "worker".to_string(),
+        (_, 1) => "workers".to_string(),
+        (1, k) => format!("worker × {k} environments"),
+        (_, k) => format!("workers × {k} environments"),
     };
-    let s = run::train_run_announced(cfg, &opts, stop, None, Vec::new(), announce)?;
+    if !cfg.init_from.is_empty() && !resume {
+        start_lines.push(format!("fine-tuning the agents of {}", cfg.init_from));
+    }
+    start_lines.push(format!(
+        "training {} on {} ({} episodes, {} {workers}, {adversary}, seed {}) into {}",
+        cfg.algo,
+        cfg.env,
+        cfg.episodes,
+        cfg.workers,
+        cfg.seed,
+        out.display()
+    ));
+    if !cfg.tensorboard.is_empty() {
+        start_lines.push(format!(
+            "TensorBoard event files into {0} (watch with: tensorboard --logdir {0})",
+            cfg.tensorboard
+        ));
+    }
+    start_lines
+}
+
+/// How the run ended, for the user: nothing to do, interrupted (exit 130, how to continue) or
+/// done (the numbers and where the policies are).
+fn report(s: &run::Summary, out: &std::path::Path, quiet: bool) -> ExitCode {
     if s.nothing_to_do {
         eprintln!(
             "nothing to do: {} already finished {} episodes (ask for more with --episodes N); its files are unchanged",
             out.display(),
             s.episodes_finished
         );
-        return Ok(ExitCode::SUCCESS);
+        return ExitCode::SUCCESS;
     }
     if s.interrupted {
         eprintln!(
             "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c train --resume {}",
             s.episodes_finished, s.episodes_planned, out.display()
         );
-        return Ok(ExitCode::from(130));
+        return ExitCode::from(130);
     }
     if !quiet {
         eprintln!(
@@ -231,5 +274,5 @@ pub fn run(cmd: TrainCmd, stop: &AtomicBool) -> Result<ExitCode> {
             );
         }
     }
-    Ok(ExitCode::SUCCESS)
+    ExitCode::SUCCESS
 }

@@ -29,6 +29,17 @@ pub enum Algo {
     A3c,
 }
 
+/// Whether a learned adversary plays, apart from which learner trains: `auto` is the
+/// algorithm's own (AR-A3C has one, A3C none); `learned` or `none` sets it for any algorithm,
+/// so `algo = "a3c"` with `adversary = "learned"` is AR-A3C.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AdversaryChoice {
+    Auto,
+    Learned,
+    None,
+}
+
 /// How protagonist and adversary take turns learning.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -84,6 +95,7 @@ pub enum Truncation {
 }
 
 kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
+kebab_enum_text!(AdversaryChoice { Auto = "auto", Learned = "learned", None = "none" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
 kebab_enum_text!(Curriculum {
     Constant = "constant",
@@ -203,6 +215,13 @@ config_struct! {
         ///
         /// AR-A3C is the paper's; A3C is AR-A3C with the adversary absent [A3C].
         algo: Algo = Algo::ArA3c, Text;
+        /// Learned adversary: auto (the algorithm's: ar-a3c has one, a3c none) | learned | none.
+        ///
+        /// The adversary is not part of the learner: any algorithm trains with or without one
+        /// (`--algo a3c --adversary learned` is AR-A3C, bit for bit; `--algo ar-a3c --adversary
+        /// none` is A3C). The other disturbers (population, action-robust, planned,
+        /// randomisation) have their own fields.
+        adversary: AdversaryChoice = AdversaryChoice::Auto, Text;
         /// Environment (see `ara3c env list`).
         ///
         /// Default `pendulum-v1`, today's Gymnasium task, which is what users compare against;
@@ -563,7 +582,11 @@ impl TrainConfig {
 
     /// Whether an adversary acts and learns in this run.
     pub fn has_adversary(&self) -> bool {
-        self.algo == Algo::ArA3c
+        match self.adversary {
+            AdversaryChoice::Auto => self.algo == Algo::ArA3c,
+            AdversaryChoice::Learned => true,
+            AdversaryChoice::None => false,
+        }
     }
 
     /// TOML integers are signed 64-bit: a larger seed cannot be written into `config.toml`.

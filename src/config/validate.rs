@@ -3,7 +3,7 @@
 //! the planner can plan) ask [`crate::world`] and [`crate::planning`], both below this layer.
 
 use super::{
-    field_error, ActionRobust, Curriculum, SelectOn, TrainConfig, MAX_ADVERSARIES,
+    field_error, ActionRobust, AdversaryChoice, Curriculum, SelectOn, TrainConfig, MAX_ADVERSARIES,
     MAX_HIDDEN_WEIGHTS,
 };
 use crate::checks;
@@ -20,9 +20,13 @@ impl TrainConfig {
             && self.action_robust == ActionRobust::None
             && spec.adversary_dim == 0
         {
+            let (field, who) = match self.adversary {
+                AdversaryChoice::Learned => ("adversary", "adversary = learned".to_string()),
+                _ => ("algo", self.algo.to_string()),
+            };
             return Err(field_error(
-                "algo",
-                format!("{} trains an adversary, but {} has no adversary input (an external environment is protagonist-only): use algo = a3c", self.algo, self.env),
+                field,
+                format!("{who} trains an adversary, but {} has no adversary input (an external environment is protagonist-only): use algo = a3c and adversary = auto or none", self.env),
             ));
         }
         self.perturb

@@ -85,6 +85,8 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         envs_per_worker: recipe.envs_per_worker,
         hogwild: recipe.hogwild,
         algo: Algo::ArA3c,
+        // The attacker is a learned adversary, whatever the run's own `adversary` was.
+        adversary: crate::config::AdversaryChoice::Auto,
         difficulty: s.difficulty,
         adversaries: 1,
         action_robust: ActionRobust::None,
@@ -151,43 +153,7 @@ pub fn attack_announced(
     protagonist.global.params = file.protagonist.params.clone();
     // An attacker run of these settings already in `out` (stopped by a signal, or finished) is
     // continued or reused: the same command finishes an interrupted attack.
-    let resume = s.out.join(run::CONFIG_FILE).exists()
-        && {
-            let saved = run::read_run_config(&s.out)?;
-            // Another length is another attacker: a longer one would be reused as if it were
-            // this one, a shorter one extended.
-            if saved.episodes != cfg.episodes {
-                bail!(
-                    "{} holds an attack of {} attacker episodes, not {}: give --episodes {} to continue or reuse it, or choose another --out",
-                    s.out.display(),
-                    saved.episodes,
-                    cfg.episodes,
-                    saved.episodes
-                );
-            }
-            let changed = crate::config::changed_settings(&saved, &cfg)?;
-            if !changed.is_empty() {
-                bail!(
-                    "{} holds an attack with other settings ({}): choose another --out or delete it",
-                    s.out.display(),
-                    changed.join(", ")
-                );
-            }
-            // The frozen protagonist in its checkpoint must be this policy (the run may have been
-            // trained further since): an attack on another version is not continued.
-            let ckpt = s.out.join(policy::CHECKPOINT_FILE);
-            if ckpt.exists() {
-                let saved = policy::load_checkpoint(&ckpt, &cfg, state.clone())?;
-                let frozen = saved.agent(PROTAGONIST).map(|a| &a.global.params);
-                if frozen != Some(&file.protagonist.params) {
-                    bail!(
-                    "{} holds an attack on another policy (another run, or this run before it trained further): delete it or choose another --out",
-                    s.out.display()
-                );
-                }
-            }
-            true
-        };
+    let resume = continues_an_attack(s, &cfg, &state, &file)?;
     announce();
     let opts = RunOptions {
         out: s.out.clone(),
@@ -208,27 +174,7 @@ pub fn attack_announced(
         .into());
     }
 
-    // The attack's training curve: the frozen protagonist's return as the attacker learns.
-    let (mut series, csv) =
-        crate::experiments::figures::training_curves(std::slice::from_ref(&s.out), 10)?;
-    for ser in &mut series {
-        ser.label = "protagonist under the learning attacker".into();
-    }
-    policy::write_atomic(&s.out.join("attack-curve.csv"), csv.as_bytes())?;
-    crate::experiments::plot::line_chart(
-        &s.out.join("attack-curve.png"),
-        &crate::experiments::plot::Chart {
-            title: format!(
-                "best-response attack on {} (D = {})",
-                s.run.display(),
-                s.difficulty
-            ),
-            x_label: "attacker training episode".into(),
-            y_label: "moving average of the protagonist's return".into(),
-            series,
-        },
-    )?;
-
+    attack_curve(s)?;
     let settings = EvalSettings {
         env: run_cfg.env.clone(),
         physics: run_cfg.physics.clone(),
@@ -269,6 +215,77 @@ pub fn attack_announced(
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     Ok(report)
+}
+
+/// Whether `s.out` holds this attack, to continue or reuse: the same settings and length, on
+/// this very policy. Another attack there is refused, saying what differs.
+fn continues_an_attack(
+    s: &AttackSettings,
+    cfg: &TrainConfig,
+    state: &algo::TrainState,
+    file: &policy::PolicyFile,
+) -> Result<bool> {
+    if !s.out.join(run::CONFIG_FILE).exists() {
+        return Ok(false);
+    }
+    let saved = run::read_run_config(&s.out)?;
+    // Another length is another attacker: a longer one would be reused as if it were this
+    // one, a shorter one extended.
+    if saved.episodes != cfg.episodes {
+        bail!(
+            "{} holds an attack of {} attacker episodes, not {}: give --episodes {} to continue or reuse it, or choose another --out",
+            s.out.display(),
+            saved.episodes,
+            cfg.episodes,
+            saved.episodes
+        );
+    }
+    let changed = crate::config::changed_settings(&saved, cfg)?;
+    if !changed.is_empty() {
+        bail!(
+            "{} holds an attack with other settings ({}): choose another --out or delete it",
+            s.out.display(),
+            changed.join(", ")
+        );
+    }
+    // The frozen protagonist in its checkpoint must be this policy (the run may have been
+    // trained further since): an attack on another version is not continued.
+    let ckpt = s.out.join(policy::CHECKPOINT_FILE);
+    if ckpt.exists() {
+        let saved = policy::load_checkpoint(&ckpt, cfg, state.clone())?;
+        let frozen = saved.agent(PROTAGONIST).map(|a| &a.global.params);
+        if frozen != Some(&file.protagonist.params) {
+            bail!(
+                "{} holds an attack on another policy (another run, or this run before it trained further): delete it or choose another --out",
+                s.out.display()
+            );
+        }
+    }
+    Ok(true)
+}
+
+/// The attack's training curve: the frozen protagonist's return as the attacker learns
+/// (`attack-curve.csv`, `attack-curve.png` in the attacker's run).
+fn attack_curve(s: &AttackSettings) -> Result<()> {
+    let (mut series, csv) =
+        crate::experiments::figures::training_curves(std::slice::from_ref(&s.out), 10)?;
+    for ser in &mut series {
+        ser.label = "protagonist under the learning attacker".into();
+    }
+    policy::write_atomic(&s.out.join("attack-curve.csv"), csv.as_bytes())?;
+    crate::experiments::plot::line_chart(
+        &s.out.join("attack-curve.png"),
+        &crate::experiments::plot::Chart {
+            title: format!(
+                "best-response attack on {} (D = {})",
+                s.run.display(),
+                s.difficulty
+            ),
+            x_label: "attacker training episode".into(),
+            y_label: "moving average of the protagonist's return".into(),
+            series,
+        },
+    )
 }
 
 /// The protagonist's returns under the **planned** best response: an adversary that plans,

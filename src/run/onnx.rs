@@ -275,7 +275,16 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
             .into(),
         ),
     ];
-    for key in ["algo", "physics", "perturb", "tensors_sha256"] {
+    // What the file knows (the action box: not in files written before boxes).
+    let keys = [
+        "algo",
+        "physics",
+        "perturb",
+        "tensors_sha256",
+        "action_low",
+        "action_high",
+    ];
+    for key in keys {
         if let Some(v) = policy.metadata.get(key) {
             let name = if key == "tensors_sha256" {
                 "policy_tensors_sha256"

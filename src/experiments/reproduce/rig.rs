@@ -378,7 +378,33 @@ pub fn rig_stage(s: &RigSettings, stop: &AtomicBool) -> Result<PathBuf> {
     );
     let started = std::time::Instant::now();
 
-    // 1–3: the runs.
+    // 1–3: the runs; 4–6: the measurements.
+    train_runs(s, stop)?;
+    let mut results: Vec<Vec<SeedResult>> = vec![];
+    for m in RIG_METHODS {
+        let mut per_seed = vec![];
+        for seed in 0..s.seeds {
+            stopped(stop)?;
+            per_seed.push(measure_seed(s, m, seed, impact)?);
+        }
+        results.push(per_seed);
+    }
+
+    let report = write_report(
+        s,
+        &rig_cfg,
+        impact,
+        &results,
+        started.elapsed().as_secs_f64(),
+    )?;
+    let path = s.out.join("REPORT.md");
+    write_atomic(&path, report.as_bytes())?;
+    Ok(path)
+}
+
+/// Stages 1–3 of every method and seed: trained in simulation, fine-tuned on the rig, and
+/// from scratch on the rig (each skipped when its run is already complete).
+fn train_runs(s: &RigSettings, stop: &AtomicBool) -> Result<()> {
     for m in RIG_METHODS {
         for seed in 0..s.seeds {
             stopped(stop)?;
@@ -413,113 +439,87 @@ pub fn rig_stage(s: &RigSettings, stop: &AtomicBool) -> Result<PathBuf> {
         }
     }
 
-    // 4–6: the measurements.
-    let mut results: Vec<Vec<SeedResult>> = vec![];
-    for m in RIG_METHODS {
-        let mut per_seed = vec![];
-        for seed in 0..s.seeds {
-            stopped(stop)?;
-            note(
-                s,
-                &format!(
-                    "[4/{RIG_STAGES}] {} seed {seed}: returns on pendulum-v0 and {RIG}",
-                    m.name
-                ),
-            );
-            let dir = |k| rig_run_dir(s, k, m.name, seed);
-            let tag = |what: &str| format!("{}-seed{seed}-{what}", m.name);
-            let sim_cfg = run::read_run_config(&dir(Kind::Sim))?;
-            let mut r = SeedResult {
-                sim: measured_return(
-                    s,
-                    &dir(Kind::Sim),
-                    &sim_cfg.env,
-                    &sim_cfg.physics,
-                    &tag("sim"),
-                )?,
-                zero_shot: measured_return(
-                    s,
-                    &dir(Kind::Sim),
-                    RIG,
-                    &s.rig_physics,
-                    &tag("zero-shot"),
-                )?,
-                fine_tuned: measured_return(
-                    s,
-                    &dir(Kind::FineTuned),
-                    RIG,
-                    &s.rig_physics,
-                    &tag("fine-tuned"),
-                )?,
-                scratch: measured_return(
-                    s,
-                    &dir(Kind::Scratch),
-                    RIG,
-                    &s.rig_physics,
-                    &tag("scratch"),
-                )?,
-                ..Default::default()
-            };
-            if s.twin {
-                r.twin = Some(measured_on_twin(
-                    s,
-                    &dir(Kind::Sim),
-                    &tag("twin-zero-shot"),
-                )?);
-            }
-            note(
-                s,
-                &format!("[5/{RIG_STAGES}] {} seed {seed}: clog 20-80 g", m.name),
-            );
-            for &mass in &CLOGS {
-                let p = with_mass(&s.rig_physics, mass);
-                let g = (mass * 1000.0).round();
-                r.clog_zero_shot.push(measured_return(
-                    s,
-                    &dir(Kind::Sim),
-                    RIG,
-                    &p,
-                    &tag(&format!("zero-shot-clog{g}g")),
-                )?);
-                r.clog_fine_tuned.push(measured_return(
-                    s,
-                    &dir(Kind::FineTuned),
-                    RIG,
-                    &p,
-                    &tag(&format!("fine-tuned-clog{g}g")),
-                )?);
-            }
-            note(
-                s,
-                &format!("[6/{RIG_STAGES}] {} seed {seed}: impact {impact}", m.name),
-            );
-            r.impact_zero_shot = Some(measured_impact(
-                s,
-                &dir(Kind::Sim),
-                impact,
-                &tag("zero-shot-impact"),
-            )?);
-            r.impact_fine_tuned = Some(measured_impact(
-                s,
-                &dir(Kind::FineTuned),
-                impact,
-                &tag("fine-tuned-impact"),
-            )?);
-            per_seed.push(r);
-        }
-        results.push(per_seed);
-    }
+    Ok(())
+}
 
-    let report = write_report(
+/// Stages 4–6 of one method and seed: returns in simulation and on the rig (zero-shot,
+/// fine-tuned, from scratch, on the twin), under clogs, and after an impact.
+fn measure_seed(s: &RigSettings, m: &RigMethod, seed: usize, impact: Impact) -> Result<SeedResult> {
+    note(
         s,
-        &rig_cfg,
+        &format!(
+            "[4/{RIG_STAGES}] {} seed {seed}: returns on pendulum-v0 and {RIG}",
+            m.name
+        ),
+    );
+    let dir = |k| rig_run_dir(s, k, m.name, seed);
+    let tag = |what: &str| format!("{}-seed{seed}-{what}", m.name);
+    let sim_cfg = run::read_run_config(&dir(Kind::Sim))?;
+    let mut r = SeedResult {
+        sim: measured_return(
+            s,
+            &dir(Kind::Sim),
+            &sim_cfg.env,
+            &sim_cfg.physics,
+            &tag("sim"),
+        )?,
+        zero_shot: measured_return(s, &dir(Kind::Sim), RIG, &s.rig_physics, &tag("zero-shot"))?,
+        fine_tuned: measured_return(
+            s,
+            &dir(Kind::FineTuned),
+            RIG,
+            &s.rig_physics,
+            &tag("fine-tuned"),
+        )?,
+        scratch: measured_return(s, &dir(Kind::Scratch), RIG, &s.rig_physics, &tag("scratch"))?,
+        ..Default::default()
+    };
+    if s.twin {
+        r.twin = Some(measured_on_twin(
+            s,
+            &dir(Kind::Sim),
+            &tag("twin-zero-shot"),
+        )?);
+    }
+    note(
+        s,
+        &format!("[5/{RIG_STAGES}] {} seed {seed}: clog 20-80 g", m.name),
+    );
+    for &mass in &CLOGS {
+        let p = with_mass(&s.rig_physics, mass);
+        let g = (mass * 1000.0).round();
+        r.clog_zero_shot.push(measured_return(
+            s,
+            &dir(Kind::Sim),
+            RIG,
+            &p,
+            &tag(&format!("zero-shot-clog{g}g")),
+        )?);
+        r.clog_fine_tuned.push(measured_return(
+            s,
+            &dir(Kind::FineTuned),
+            RIG,
+            &p,
+            &tag(&format!("fine-tuned-clog{g}g")),
+        )?);
+    }
+    note(
+        s,
+        &format!("[6/{RIG_STAGES}] {} seed {seed}: impact {impact}", m.name),
+    );
+    r.impact_zero_shot = Some(measured_impact(
+        s,
+        &dir(Kind::Sim),
         impact,
-        &results,
-        started.elapsed().as_secs_f64(),
-    )?;
-    let path = s.out.join("REPORT.md");
-    write_atomic(&path, report.as_bytes())?;
-    Ok(path)
+        &tag("zero-shot-impact"),
+    )?);
+    r.impact_fine_tuned = Some(measured_impact(
+        s,
+        &dir(Kind::FineTuned),
+        impact,
+        &tag("fine-tuned-impact"),
+    )?);
+    Ok(r)
 }
 
 fn col(rs: &[SeedResult], f: impl Fn(&SeedResult) -> f64) -> Vec<f64> {

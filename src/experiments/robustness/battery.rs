@@ -4,7 +4,8 @@
 
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
-use crate::env::profile::Levels;
+use crate::env::profile::{CardProfile, Levels};
+use crate::env::EnvSpec;
 use crate::world;
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
@@ -157,9 +158,30 @@ pub struct Battery {
 /// The battery for `env`, from its card profile ([`crate::env::profile::CardProfile`]); a task
 /// without one is refused in one line.
 pub fn battery(env: &str) -> Result<Battery> {
-    let entry = world::entry(env)?;
-    let profile = match entry.card {
-        Some(card) => card(),
+    let profile = profile(env)?;
+    let spec = world::spec(env, &EnvParams::new())?;
+    let nominal = world::resolve(env, &EnvParams::new())?;
+    let nominal_of = |name: &str| -> Result<f64> {
+        nominal
+            .get(name)
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+            .with_context(|| format!("the card profile of {env} names parameter `{name}`, which has no numeric default"))
+    };
+    let mut b = Builder::default();
+    parameter_shifts(&mut b, &profile, &nominal_of)?;
+    disturbances(&mut b, env, &profile, &spec)?;
+    sensing_and_actuation(&mut b);
+    Ok(Battery {
+        env: env.to_string(),
+        conditions: b.conditions,
+        groups: b.groups,
+    })
+}
+
+/// The task's card profile, or a one-line refusal naming the tasks that have one.
+fn profile(env: &str) -> Result<CardProfile> {
+    match world::entry(env)?.card {
+        Some(card) => Ok(card()),
         None => {
             let with: Vec<&str> = world::ENVIRONMENTS
                 .iter()
@@ -171,167 +193,175 @@ pub fn battery(env: &str) -> Result<Battery> {
                 with.join(", ")
             );
         }
-    };
-    let spec = world::spec(env, &EnvParams::new())?;
-    let time_limit = spec.time_limit;
-    let nominal = world::resolve(env, &EnvParams::new())?;
-    let nominal_of = |name: &str| -> Result<f64> {
-        nominal
-            .get(name)
-            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-            .with_context(|| format!("the card profile of {env} names parameter `{name}`, which has no numeric default"))
-    };
-    let mut out = vec![];
-    let mut groups = vec![];
-    let base = |category, group: &str, label: String, x: f64| Condition {
-        category,
-        group: group.into(),
-        label,
-        x,
-        physics: EnvParams::new(),
-        perturb: Perturbations::default(),
-        adversary: Adversary::None,
-        difficulty: 0.0,
-        impulse: None,
-    };
+    }
+}
+
+/// The conditions and tests as they are made, in figure order.
+#[derive(Default)]
+struct Builder {
+    conditions: Vec<Condition>,
+    groups: Vec<Group>,
+}
+
+impl Builder {
+    fn group(&mut self, name: &str, category: Category, axis: &str, nominal: Option<f64>) {
+        self.groups.push(Group::new(name, category, axis, nominal));
+    }
+
+    /// A condition of the nominal world, to be changed by the caller.
+    fn base(category: Category, group: &str, label: String, x: f64) -> Condition {
+        Condition {
+            category,
+            group: group.into(),
+            label,
+            x,
+            physics: EnvParams::new(),
+            perturb: Perturbations::default(),
+            adversary: Adversary::None,
+            difficulty: 0.0,
+            impulse: None,
+        }
+    }
+}
+
+/// Each shifted parameter at its levels, then the joint grid: every parameter moved at once,
+/// drawn in the per-parameter ranges (log-uniform for the scales, uniform for the values) from
+/// a fixed seed, in the profile's order.
+fn parameter_shifts(
+    b: &mut Builder,
+    profile: &CardProfile,
+    nominal_of: &dyn Fn(&str) -> Result<f64>,
+) -> Result<()> {
     let shifts = Category::ParameterShifts;
     for shift in &profile.shifts {
         match &shift.levels {
             Levels::Scale => {
                 let value = nominal_of(shift.parameter)?;
-                groups.push(Group::new(shift.group, shifts, shift.axis, Some(1.0)));
+                b.group(shift.group, shifts, shift.axis, Some(1.0));
                 for f in scale_factors() {
-                    let mut c = base(shifts, shift.group, format!("×{f:.2}"), f);
+                    let mut c = Builder::base(shifts, shift.group, format!("×{f:.2}"), f);
                     c.physics.set(shift.parameter, value * f);
-                    out.push(c);
+                    b.conditions.push(c);
                 }
             }
             Levels::Values { values, decimals } => {
-                groups.push(Group::new(shift.group, shifts, shift.axis, Some(0.0)));
+                b.group(shift.group, shifts, shift.axis, Some(0.0));
                 for &v in values {
-                    let mut c = base(shifts, shift.group, format!("{v:.decimals$}"), v);
+                    let mut c = Builder::base(shifts, shift.group, format!("{v:.decimals$}"), v);
                     c.physics.set(shift.parameter, v);
-                    out.push(c);
+                    b.conditions.push(c);
                 }
             }
         }
     }
-    // The joint grid: every parameter moved at once, drawn in the per-parameter ranges (log-
-    // uniform for the scales, uniform for the values) from a fixed seed, in the profile's order.
-    if !profile.shifts.is_empty() {
-        groups.push(Group::new("joint", shifts, "combination", None));
-        let mut rng = ChaCha8Rng::seed_from_u64(JOINT_SEED);
-        for k in 0..JOINT_POINTS {
-            let mut c = base(shifts, "joint", String::new(), (k + 1) as f64);
-            let mut label = vec![];
-            for shift in &profile.shifts {
-                match &shift.levels {
-                    Levels::Scale => {
-                        let f = 2f64.powf(rng.random_range(-1.0..=1.0));
-                        label.push(format!("{}×{f:.2}", shift.symbol));
-                        c.physics
-                            .set(shift.parameter, nominal_of(shift.parameter)? * f);
-                    }
-                    Levels::Values { values, decimals } => {
-                        let top = values.iter().copied().fold(0.0, f64::max);
-                        let v = rng.random_range(0.0..=top);
-                        label.push(format!("{}={v:.decimals$}", shift.symbol));
-                        c.physics.set(shift.parameter, v);
-                    }
+    if profile.shifts.is_empty() {
+        return Ok(());
+    }
+    b.group("joint", shifts, "combination", None);
+    let mut rng = ChaCha8Rng::seed_from_u64(JOINT_SEED);
+    for k in 0..JOINT_POINTS {
+        let mut c = Builder::base(shifts, "joint", String::new(), (k + 1) as f64);
+        let mut label = vec![];
+        for shift in &profile.shifts {
+            match &shift.levels {
+                Levels::Scale => {
+                    let f = 2f64.powf(rng.random_range(-1.0..=1.0));
+                    label.push(format!("{}×{f:.2}", shift.symbol));
+                    c.physics
+                        .set(shift.parameter, nominal_of(shift.parameter)? * f);
+                }
+                Levels::Values { values, decimals } => {
+                    let top = values.iter().copied().fold(0.0, f64::max);
+                    let v = rng.random_range(0.0..=top);
+                    label.push(format!("{}={v:.decimals$}", shift.symbol));
+                    c.physics.set(shift.parameter, v);
                 }
             }
-            c.label = label.join(" ");
-            out.push(c);
         }
+        c.label = label.join(" ");
+        b.conditions.push(c);
     }
+    Ok(())
+}
+
+/// The opponents (they need an adversary input; the inverse one, one per protagonist action)
+/// and the task's impulses.
+fn disturbances(b: &mut Builder, env: &str, profile: &CardProfile, spec: &EnvSpec) -> Result<()> {
     let dist = Category::Disturbances;
-    // The opponents need an adversary input; the inverse one, one per protagonist action.
     if spec.adversary_dim > 0 {
-        groups.push(Group::new("random torque", dist, "D", Some(0.0)));
+        b.group("random torque", dist, "D", Some(0.0));
         for d in RANDOM_TORQUE_D {
-            let mut c = base(dist, "random torque", format!("D = {d}"), d);
+            let mut c = Builder::base(dist, "random torque", format!("D = {d}"), d);
             (c.adversary, c.difficulty) = (Adversary::Random, d);
-            out.push(c);
+            b.conditions.push(c);
         }
     }
     if spec.adversary_dim > 0 && spec.adversary_dim == spec.action_dim {
-        groups.push(Group::new("inverse force", dist, "D", Some(0.0)));
+        b.group("inverse force", dist, "D", Some(0.0));
         for d in INVERSE_D {
-            let mut c = base(dist, "inverse force", format!("D = {d}"), d);
+            let mut c = Builder::base(dist, "inverse force", format!("D = {d}"), d);
             (c.adversary, c.difficulty) = (Adversary::Inverse, d);
-            out.push(c);
+            b.conditions.push(c);
         }
     }
-    if let Some(imp) = &profile.impulse {
-        if imp.direction.is_empty() || imp.direction.len() > crate::env::impact::MAX_FORCE_DIM {
-            bail!(
-                "the card profile of {env} gives its impulses a direction of {} values (1 to {})",
-                imp.direction.len(),
-                crate::env::impact::MAX_FORCE_DIM
-            );
-        }
-        groups.push(Group::new("impulse", dist, imp.axis, Some(0.0)));
-        for f in IMPULSE_OF_MAX_TORQUE {
-            let torque = f * imp.unit;
-            let label = format!("±{torque} {}", imp.unit_label);
-            let mut c = base(dist, "impulse", label, torque);
-            c.impulse = Some(Impulse {
-                torque,
-                steps: IMPULSE_STEPS,
-                earliest: time_limit / 4,
-                latest: (3 * time_limit / 4).max(time_limit / 4 + 1),
-                direction: imp.direction.clone(),
-            });
-            out.push(c);
-        }
-    }
-    let sense = Category::SensingActuation;
-    groups.push(Group::new("observation noise", sense, "std", Some(0.0)));
-    for s in OBS_NOISE {
-        let mut c = base(sense, "observation noise", format!("σ = {s}"), s);
-        c.perturb.obs_noise = s;
-        out.push(c);
-    }
-    groups.push(Group::new("observation delay", sense, "steps", Some(0.0)));
-    for k in DELAYS {
-        let mut c = base(sense, "observation delay", format!("{k} steps"), k as f64);
-        c.perturb.obs_delay = k;
-        out.push(c);
-    }
-    groups.push(Group::new("action delay", sense, "steps", Some(0.0)));
-    for k in DELAYS {
-        let mut c = base(sense, "action delay", format!("{k} steps"), k as f64);
-        c.perturb.action_delay = k;
-        out.push(c);
-    }
-    groups.push(Group::new("actuator gain", sense, "gain", Some(1.0)));
-    for gain in ACTUATOR_GAIN {
-        let mut c = base(
-            sense,
-            "actuator gain",
-            format!("{:.0} %", gain * 100.0),
-            gain,
+    let Some(imp) = &profile.impulse else {
+        return Ok(());
+    };
+    if imp.direction.is_empty() || imp.direction.len() > crate::env::impact::MAX_FORCE_DIM {
+        bail!(
+            "the card profile of {env} gives its impulses a direction of {} values (1 to {})",
+            imp.direction.len(),
+            crate::env::impact::MAX_FORCE_DIM
         );
-        c.perturb.actuator_gain = gain;
-        out.push(c);
     }
-    Ok(Battery {
-        env: env.to_string(),
-        conditions: out,
-        groups,
-    })
+    b.group("impulse", dist, imp.axis, Some(0.0));
+    let time_limit = spec.time_limit;
+    for f in IMPULSE_OF_MAX_TORQUE {
+        let torque = f * imp.unit;
+        let label = format!("±{torque} {}", imp.unit_label);
+        let mut c = Builder::base(dist, "impulse", label, torque);
+        c.impulse = Some(Impulse {
+            torque,
+            steps: IMPULSE_STEPS,
+            earliest: time_limit / 4,
+            latest: (3 * time_limit / 4).max(time_limit / 4 + 1),
+            direction: imp.direction.clone(),
+        });
+        b.conditions.push(c);
+    }
+    Ok(())
+}
+
+/// Observation noise, observation and action delays, actuator gain: the same for every task.
+fn sensing_and_actuation(b: &mut Builder) {
+    let sense = Category::SensingActuation;
+    b.group("observation noise", sense, "std", Some(0.0));
+    for s in OBS_NOISE {
+        let mut c = Builder::base(sense, "observation noise", format!("σ = {s}"), s);
+        c.perturb.obs_noise = s;
+        b.conditions.push(c);
+    }
+    b.group("observation delay", sense, "steps", Some(0.0));
+    for k in DELAYS {
+        let mut c = Builder::base(sense, "observation delay", format!("{k} steps"), k as f64);
+        c.perturb.obs_delay = k;
+        b.conditions.push(c);
+    }
+    b.group("action delay", sense, "steps", Some(0.0));
+    for k in DELAYS {
+        let mut c = Builder::base(sense, "action delay", format!("{k} steps"), k as f64);
+        c.perturb.action_delay = k;
+        b.conditions.push(c);
+    }
+    b.group("actuator gain", sense, "gain", Some(1.0));
+    for gain in ACTUATOR_GAIN {
+        let label = format!("{:.0} %", gain * 100.0);
+        let mut c = Builder::base(sense, "actuator gain", label, gain);
+        c.perturb.actuator_gain = gain;
+        b.conditions.push(c);
+    }
 }
 
 pub(super) fn clean_condition() -> Condition {
-    Condition {
-        category: Category::ParameterShifts,
-        group: "clean".into(),
-        label: "nominal".into(),
-        x: 0.0,
-        physics: EnvParams::new(),
-        perturb: Perturbations::default(),
-        adversary: Adversary::None,
-        difficulty: 0.0,
-        impulse: None,
-    }
+    Builder::base(Category::ParameterShifts, "clean", "nominal".into(), 0.0)
 }

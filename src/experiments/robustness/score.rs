@@ -1,9 +1,9 @@
 //! Scoring one policy: its returns on the battery, the category and test scores, the gap to the
 //! oracle, and its exploitability by the learned and the planned attacker; cached per policy.
 
-use super::battery::{clean_condition, Category, ATTACK_DIFFICULTY, CARD_VERSION};
+use super::battery::{clean_condition, Battery, Category, ATTACK_DIFFICULTY, CARD_VERSION};
 use super::play::{attack_settings, condition_returns, mean, CardSettings};
-use super::reference::Reference;
+use super::reference::{OracleReference, Reference};
 use crate::experiments::attack::{self, AttackSettings};
 use crate::experiments::reproduce::{cached_json, fingerprint};
 use crate::run::policy::{self, Actor};
@@ -155,96 +155,14 @@ pub fn policy_card(
         .iter()
         .map(|c| condition_returns(&mut actor, env, c, s))
         .collect::<Result<Vec<_>>>()?;
-    let categories: Vec<CategoryScore> = Category::ALL
-        .iter()
-        .map(|&cat| {
-            let of_cat = |group: Option<&str>| -> Vec<&Vec<f64>> {
-                battery
-                    .conditions
-                    .iter()
-                    .zip(&returns)
-                    .filter(|(c, _)| c.category == cat && group.is_none_or(|g| c.group == g))
-                    .map(|(_, r)| r)
-                    .collect()
-            };
-            let groups = unique_in_order(
-                battery
-                    .conditions
-                    .iter()
-                    .filter(|c| c.category == cat)
-                    .map(|c| c.group.as_str()),
-            )
-            .into_iter()
-            .map(|g| {
-                let sc = Score::of(&of_cat(Some(g)));
-                GroupScore {
-                    group: g.to_string(),
-                    mean: sc.mean,
-                    worst: sc.worst,
-                }
-            })
-            .collect();
-            CategoryScore {
-                category: cat,
-                score: Score::of(&of_cat(None)),
-                groups,
-            }
-        })
-        .collect();
+    let categories = category_scores(battery, &returns);
     let score = mean(&categories.iter().map(|c| c.score.mean).collect::<Vec<_>>());
-    // The gap to the oracle in every world, the nominal one first.
-    let (worst_gap, worst_gap_at) = match oracle {
-        None => (None, String::new()),
-        Some(oracle) => {
-            let (mut worst_gap, mut worst_gap_at) =
-                (oracle.clean - clean.mean, "clean: nominal".to_string());
-            for ((c, r), o) in battery
-                .conditions
-                .iter()
-                .zip(&returns)
-                .zip(&oracle.conditions)
-            {
-                let gap = o - mean(r);
-                if gap > worst_gap {
-                    (worst_gap, worst_gap_at) = (gap, format!("{}: {}", c.group, c.label));
-                }
-            }
-            (Some(worst_gap), worst_gap_at)
-        }
-    };
+    let (worst_gap, worst_gap_at) = worst_gap(battery, oracle.as_ref(), clean.mean, &returns);
     let worst = categories
         .iter()
         .map(|c| c.score.worst)
         .fold(f64::INFINITY, f64::min);
-    let exploitability = if s.attack_episodes > 0 {
-        if attack_dir.exists() {
-            std::fs::remove_dir_all(attack_dir)
-                .with_context(|| format!("cannot clear {}", attack_dir.display()))?;
-        }
-        let r = attack::attack(
-            &AttackSettings {
-                run: run_dir.to_path_buf(),
-                difficulty: ATTACK_DIFFICULTY,
-                episodes: s.attack_episodes,
-                seed: s.seed,
-                eval_episodes: s.episodes,
-                eval_seed: s.seed,
-                out: attack_dir.to_path_buf(),
-                quiet: true,
-                workers: Some(1),
-                policy_choice: None,
-            },
-            stop,
-        )?;
-        Some(Exploitability {
-            clean: r.clean.mean,
-            best_response: r.best_response.mean,
-            drop: r.clean.mean - r.best_response.mean,
-            attacker_run: attack_dir.display().to_string(),
-        })
-    } else {
-        None
-    };
+    let exploitability = learned_exploitability(run_dir, s, attack_dir, stop)?;
     let planned_exploitability = {
         let settings = attack_settings(env, s, ATTACK_DIFFICULTY);
         attack::planned_attack(&file.protagonist, &settings)?.map(|attacked| {
@@ -275,6 +193,110 @@ pub fn policy_card(
         wall_seconds: summary.as_ref().map(|s| s.wall_seconds),
         env_steps: summary.as_ref().map(|s| s.global_steps),
     })
+}
+
+/// Each category's score and its tests' (groups') means and worst conditions.
+fn category_scores(battery: &Battery, returns: &[Vec<f64>]) -> Vec<CategoryScore> {
+    Category::ALL
+        .iter()
+        .map(|&cat| {
+            let of_cat = |group: Option<&str>| -> Vec<&Vec<f64>> {
+                battery
+                    .conditions
+                    .iter()
+                    .zip(returns)
+                    .filter(|(c, _)| c.category == cat && group.is_none_or(|g| c.group == g))
+                    .map(|(_, r)| r)
+                    .collect()
+            };
+            let groups = unique_in_order(
+                battery
+                    .conditions
+                    .iter()
+                    .filter(|c| c.category == cat)
+                    .map(|c| c.group.as_str()),
+            )
+            .into_iter()
+            .map(|g| {
+                let sc = Score::of(&of_cat(Some(g)));
+                GroupScore {
+                    group: g.to_string(),
+                    mean: sc.mean,
+                    worst: sc.worst,
+                }
+            })
+            .collect();
+            CategoryScore {
+                category: cat,
+                score: Score::of(&of_cat(None)),
+                groups,
+            }
+        })
+        .collect()
+}
+
+/// The largest gap to the oracle over the nominal world (first) and every condition, and
+/// where it is; none without an oracle.
+fn worst_gap(
+    battery: &Battery,
+    oracle: Option<&OracleReference>,
+    clean: f64,
+    returns: &[Vec<f64>],
+) -> (Option<f64>, String) {
+    let Some(oracle) = oracle else {
+        return (None, String::new());
+    };
+    let (mut worst_gap, mut worst_gap_at) = (oracle.clean - clean, "clean: nominal".to_string());
+    for ((c, r), o) in battery
+        .conditions
+        .iter()
+        .zip(returns)
+        .zip(&oracle.conditions)
+    {
+        let gap = o - mean(r);
+        if gap > worst_gap {
+            (worst_gap, worst_gap_at) = (gap, format!("{}: {}", c.group, c.label));
+        }
+    }
+    (Some(worst_gap), worst_gap_at)
+}
+
+/// The learned attacker's drop (one worker, so it repeats bit for bit), trained into
+/// `attack_dir` (replacing what is there); none with `attack_episodes = 0`.
+fn learned_exploitability(
+    run_dir: &Path,
+    s: &CardSettings,
+    attack_dir: &Path,
+    stop: &AtomicBool,
+) -> Result<Option<Exploitability>> {
+    if s.attack_episodes == 0 {
+        return Ok(None);
+    }
+    if attack_dir.exists() {
+        std::fs::remove_dir_all(attack_dir)
+            .with_context(|| format!("cannot clear {}", attack_dir.display()))?;
+    }
+    let r = attack::attack(
+        &AttackSettings {
+            run: run_dir.to_path_buf(),
+            difficulty: ATTACK_DIFFICULTY,
+            episodes: s.attack_episodes,
+            seed: s.seed,
+            eval_episodes: s.episodes,
+            eval_seed: s.seed,
+            out: attack_dir.to_path_buf(),
+            quiet: true,
+            workers: Some(1),
+            policy_choice: None,
+        },
+        stop,
+    )?;
+    Ok(Some(Exploitability {
+        clean: r.clean.mean,
+        best_response: r.best_response.mean,
+        drop: r.clean.mean - r.best_response.mean,
+        attacker_run: attack_dir.display().to_string(),
+    }))
 }
 
 /// [`policy_card`], cached in `out/policies/` under a key of everything it depends on (the
