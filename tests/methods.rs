@@ -487,6 +487,12 @@ fn the_command_line_takes_presets_and_the_method_flags() {
         stderr.lines().next().unwrap_or_default().to_string()
     };
     assert!(start_line(&[]).contains(note), "{}", start_line(&[]));
+    // The preset's randomisation left out is said too (it was silent).
+    let other_task = start_line(&["--env", "point-mass"]);
+    assert!(
+        other_task.contains("the preset's randomisation of damping, g, max_speed left out (its ranges were measured on pendulum-v1 and pendulum-v0 only)"),
+        "{other_task}"
+    );
     let off = start_line(&["--planned-adversary", "0"]);
     assert!(!off.contains("planned adversary left out"), "{off}");
     // The preset's adaptive band goes with the mix of episodes it was measured in (the

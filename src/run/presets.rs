@@ -180,48 +180,11 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     // The file's own table, read once (unreadable: empty; reading it for the config above
     // reported the error).
     let file = source.config.and_then(file_toml).unwrap_or_default();
-    let user_sets = |key: &str| overrides.contains_key(key) || file.contains_key(key);
-    let user_set_planned = user_sets("planned_adversary");
-    let user_set_band = user_sets("adaptive_band");
-    // The physics parameters the user gives (flags or the file's `[physics]`).
-    let mut user_physics: Vec<String> = overrides
-        .get("physics")
-        .and_then(|v| v.as_table())
-        .map(|t| t.keys().cloned().collect())
-        .unwrap_or_default();
-    if let Some(t) = file.get("physics").and_then(|v| v.as_table()) {
-        user_physics.extend(t.keys().cloned());
-    }
-    // The ranges the user gives (the flags' table or the file's `[randomize]`).
-    let mut user_randomize: Vec<String> = Vec::new();
-    for table in [overrides.get("randomize"), file.get("randomize")] {
-        if let Some(t) = table.and_then(|v| v.as_table()) {
-            user_randomize.extend(t.keys().cloned());
-        }
-    }
+    let user = UserChoices::of(&overrides, &file);
     // The fields given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(overrides)?;
-    // A preset's planned adversary where it cannot play (an environment the oracle cannot
-    // plan, several environments per worker, action-robust training) is left out, so the
-    // default trains everywhere (the run's config.toml records it off); asked for explicitly,
-    // it is validated as it is, and refused in one line where it cannot play.
-    if preset_name.is_some()
-        && source.resume.is_none()
-        && !user_set_planned
-        && cfg.planned_adversary > 0.0
-    {
-        if let Some(why) = cfg.planned_adversary_unavailable() {
-            cfg.planned_adversary = 0.0;
-            left_out.push(format!("the preset's planned adversary left out ({why})"));
-        }
-    }
-    // Likewise a preset's domain randomisation. A range the user gives (flags' table or the
-    // file's `[randomize]`) is theirs: merged over the preset's, validated as it is, and
-    // refused with a fixed value of the same parameter. The preset's own ranges are left out
-    // where they cannot apply: outside the environments they were measured on, for a
-    // parameter the user fixes, or one the environment refuses.
     if source.resume.is_none() {
-        if let Some(name) = user_physics.iter().find(|n| user_randomize.contains(n)) {
+        if let Some(name) = user.physics.iter().find(|n| user.randomize.contains(n)) {
             anyhow::bail!(
                 "invalid config field `randomize`: `{name}` is both fixed (by its flag or in \
                  [physics]) and drawn from [randomize] each episode; give one of the two"
@@ -229,43 +192,125 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
         }
     }
     if preset_name.is_some() && source.resume.is_none() {
-        // The ranges are the pendulum's (around its g = 10 and speed limit 8, where the study
-        // measured them): another environment, even one with parameters of the same names
-        // (rig-v0's g = 9.81 and speed limit 10), trains without them. Each parameter on its
-        // own: one the user fixes, or that a variant cannot take, leaves the others.
-        let (env, physics) = (&cfg.env, &cfg.physics);
-        let measured_on = RANDOMIZE_MEASURED_ON.contains(&env.as_str());
-        cfg.randomize.0.retain(|name, range| {
-            let alone = Randomize([(name.clone(), range.clone())].into());
-            user_randomize.contains(name)
-                || (measured_on
-                    && !user_physics.contains(name)
-                    && world::check_randomize(&alone, env, physics).is_ok())
-        });
-        // A preset's own adaptive band goes with what it was measured with: the robust preset's
-        // [−800, −600] with the planned adversary and its drawn worlds (the learned adversary's
-        // episodes, which the moving average runs over, play those worlds and score lower than
-        // the nominal game). With either left out the lower band trained worse policies: with
-        // `--envs-per-worker 8` (no planned adversary) three seeds ended at −342 to −478 clean,
-        // against −208 to −238 at the curriculum's own band.
+        leave_out_planned(&mut cfg, &user, &mut left_out);
+        leave_out_randomize(&mut cfg, &user, &mut left_out);
         if let Some((band, ranges)) = preset_band {
-            let default_band = TrainConfig::default().adaptive_band;
-            let mix_intact = cfg.planned_adversary > 0.0
-                && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
-            // (A constant curriculum never reads the band: nothing to say there.)
-            let adaptive = cfg.curriculum == crate::config::Curriculum::Adaptive;
-            if adaptive && band != default_band && !user_set_band && !mix_intact {
-                left_out.push(format!(
-                    "the preset's adaptive band {} left out (it was measured only with the \
-                     planned adversary and all its drawn ranges; the curriculum's own {} instead)",
-                    band_text(&band),
-                    band_text(&default_band)
-                ));
-                cfg.adaptive_band = default_band;
-            }
+            leave_out_band(&mut cfg, &user, &band, &ranges, &mut left_out);
         }
     }
     Ok(Resolved { cfg, left_out })
+}
+
+/// What the user gives themselves, by flag or in the `--config` file: a preset's part the user
+/// sets is theirs, never left out.
+struct UserChoices {
+    planned: bool,
+    band: bool,
+    /// The physics parameters given (flags or the file's `[physics]`).
+    physics: Vec<String>,
+    /// The ranges given (the flags' table or the file's `[randomize]`).
+    randomize: Vec<String>,
+}
+
+impl UserChoices {
+    fn of(overrides: &toml::Table, file: &toml::Table) -> Self {
+        let keys = |table: &str| -> Vec<String> {
+            [overrides.get(table), file.get(table)]
+                .into_iter()
+                .flatten()
+                .filter_map(|v| v.as_table())
+                .flat_map(|t| t.keys().cloned())
+                .collect()
+        };
+        let sets = |key: &str| overrides.contains_key(key) || file.contains_key(key);
+        UserChoices {
+            planned: sets("planned_adversary"),
+            band: sets("adaptive_band"),
+            physics: keys("physics"),
+            randomize: keys("randomize"),
+        }
+    }
+}
+
+/// A preset's planned adversary where it cannot play (an environment the oracle cannot plan,
+/// several environments per worker, action-robust training) is left out, so the default
+/// trains everywhere (the run's config.toml records it off); asked for explicitly, it is
+/// validated as it is, and refused in one line where it cannot play.
+fn leave_out_planned(cfg: &mut TrainConfig, user: &UserChoices, left_out: &mut Vec<String>) {
+    if user.planned || cfg.planned_adversary <= 0.0 {
+        return;
+    }
+    if let Some(why) = cfg.planned_adversary_unavailable() {
+        cfg.planned_adversary = 0.0;
+        left_out.push(format!("the preset's planned adversary left out ({why})"));
+    }
+}
+
+/// A preset's domain randomisation where it cannot apply. A range the user gives is theirs:
+/// merged over the preset's and validated as it is. The preset's own ranges are the pendulum's
+/// (around its g = 10 and speed limit 8, where the study measured them): another environment,
+/// even one with parameters of the same names (rig-v0's g = 9.81 and speed limit 10), trains
+/// without them. Each parameter on its own: one the user fixes, or that a variant cannot take,
+/// leaves the others. What is left out is said.
+fn leave_out_randomize(cfg: &mut TrainConfig, user: &UserChoices, left_out: &mut Vec<String>) {
+    let (env, physics) = (cfg.env.clone(), cfg.physics.clone());
+    let measured_on = RANDOMIZE_MEASURED_ON.contains(&env.as_str());
+    let mut dropped = Vec::new();
+    cfg.randomize.0.retain(|name, range| {
+        let alone = Randomize([(name.clone(), range.clone())].into());
+        let keep = user.randomize.contains(name)
+            || (measured_on
+                && !user.physics.contains(name)
+                && world::check_randomize(&alone, &env, &physics).is_ok());
+        if !keep {
+            dropped.push(name.clone());
+        }
+        keep
+    });
+    if dropped.is_empty() {
+        return;
+    }
+    let why = if !measured_on {
+        format!(
+            "its ranges were measured on {} only",
+            RANDOMIZE_MEASURED_ON.join(" and ")
+        )
+    } else {
+        "set by you, or not a parameter this environment can draw".to_string()
+    };
+    left_out.push(format!(
+        "the preset's randomisation of {} left out ({why})",
+        dropped.join(", ")
+    ));
+}
+
+/// A preset's own adaptive band goes with what it was measured with: the robust preset's
+/// [−800, −600] with the planned adversary and its drawn worlds (the learned adversary's
+/// episodes, which the moving average runs over, play those worlds and score lower than the
+/// nominal game). With either left out the lower band trained worse policies: with
+/// `--envs-per-worker 8` (no planned adversary) three seeds ended at −342 to −478 clean,
+/// against −208 to −238 at the curriculum's own band.
+fn leave_out_band(
+    cfg: &mut TrainConfig,
+    user: &UserChoices,
+    band: &[f64],
+    ranges: &[String],
+    left_out: &mut Vec<String>,
+) {
+    let default_band = TrainConfig::default().adaptive_band;
+    let mix_intact =
+        cfg.planned_adversary > 0.0 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
+    // (A constant curriculum never reads the band: nothing to say there.)
+    let adaptive = cfg.curriculum == crate::config::Curriculum::Adaptive;
+    if adaptive && band != default_band && !user.band && !mix_intact {
+        left_out.push(format!(
+            "the preset's adaptive band {} left out (it was measured only with the \
+             planned adversary and all its drawn ranges; the curriculum's own {} instead)",
+            band_text(band),
+            band_text(&default_band)
+        ));
+        cfg.adaptive_band = default_band;
+    }
 }
 
 /// `[LOW, HIGH]` as the start line prints a band.
