@@ -12,7 +12,9 @@
 //!   is an error (`check_step`).
 
 use ara3c::env::external::{self, Factory, Registration};
-use ara3c::env::{check_difficulty, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step};
+use ara3c::env::{
+    check_difficulty, check_outcome, check_step, names, ActionBox, Env, EnvError, EnvSpec, Step,
+};
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -89,6 +91,7 @@ pub fn register(desc: &Description, maker: Py<PyAny>, raised: Raised) -> PyResul
                 action_float32,
                 started: false,
                 done: false,
+                steps: 0,
                 raised: raised.clone(),
             }) as Box<dyn Env>),
             Err(e) => Err(keep(py, &raised, e, "make_env()")),
@@ -125,6 +128,8 @@ struct GymEnv {
     action_float32: bool,
     started: bool,
     done: bool,
+    /// Steps of the episode in play (for the errors that name one).
+    steps: usize,
     raised: Raised,
 }
 
@@ -174,8 +179,10 @@ impl Env for GymEnv {
         if let Err(e) = outcome {
             return Err(Python::attach(|py| keep(py, &self.raised, e, "reset()")));
         }
+        check_outcome(&self.spec.name, &self.obs, 0.0, 0)?;
         self.started = true;
         self.done = false;
+        self.steps = 0;
         Ok(&self.obs)
     }
 
@@ -217,11 +224,8 @@ impl Env for GymEnv {
             Ok(v) => v,
             Err(e) => return Err(Python::attach(|py| keep(py, &self.raised, e, "step()"))),
         };
-        if !reward.is_finite() {
-            return Err(EnvError::InvalidState(format!(
-                "the environment returned a reward of {reward}"
-            )));
-        }
+        self.steps += 1;
+        check_outcome(&self.spec.name, &self.obs, reward, self.steps)?;
         self.done = terminated || truncated;
         Ok(Step {
             obs: &self.obs,

@@ -243,6 +243,27 @@ pub trait Env: Send {
     }
 }
 
+/// The check of what an environment from outside the library returned (a dm_env_rpc server, a
+/// user's Python environment): every observation value and the reward finite. A NaN would
+/// otherwise be learned from silently and end as a policy of NaNs. `step` 0 is the reset.
+pub fn check_outcome(name: &str, obs: &[f64], reward: f64, step: usize) -> Result<(), EnvError> {
+    let at = match step {
+        0 => "on reset".to_string(),
+        n => format!("at step {n}"),
+    };
+    if let Some((i, v)) = obs.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(EnvError::InvalidState(format!(
+            "{name} returned a non-finite observation {at}: value {i} is {v}"
+        )));
+    }
+    if !reward.is_finite() {
+        return Err(EnvError::InvalidState(format!(
+            "{name} returned a reward of {reward} {at}"
+        )));
+    }
+    Ok(())
+}
+
 /// Checks an action slice: length and finiteness. Shared by every environment so that the
 /// error messages are the same everywhere.
 #[inline]
@@ -291,5 +312,32 @@ pub fn check_difficulty(difficulty: f64) -> Result<(), EnvError> {
             reason,
         }),
         None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod outcome_tests {
+    use super::check_outcome;
+
+    #[test]
+    fn a_non_finite_observation_or_reward_is_named_with_its_step() {
+        assert!(check_outcome("env", &[0.0, 1.0], -1.0, 3).is_ok());
+        let e = check_outcome("py:Mine-v0", &[0.0, f64::NAN], -1.0, 5)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("py:Mine-v0")
+                && e.contains("non-finite observation at step 5")
+                && e.contains("value 1 is NaN"),
+            "{e}"
+        );
+        let e = check_outcome("env", &[f64::INFINITY], 0.0, 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("on reset"), "{e}");
+        let e = check_outcome("env", &[0.0], f64::NEG_INFINITY, 2)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("reward of -inf at step 2"), "{e}");
     }
 }

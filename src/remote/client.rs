@@ -19,7 +19,9 @@ use super::proto::environment_response::Payload as Resp;
 use super::proto::tensor::{FloatArray, Payload as TPayload};
 use super::proto::*;
 use super::{names, tensors, RemoteUrl, TOKEN_VAR};
-use crate::env::{check_difficulty, check_step, ActionBox, Env, EnvError, EnvSpec, Step};
+use crate::env::{
+    check_difficulty, check_outcome, check_step, ActionBox, Env, EnvError, EnvSpec, Step,
+};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
@@ -385,6 +387,8 @@ pub struct RemoteEnv {
     difficulty: f64,
     started: bool,
     done: bool,
+    /// Steps of the episode in play (for the errors that name one).
+    steps: usize,
     obs: Vec<f64>,
     applied_p: Vec<f64>,
     applied_a: Vec<f64>,
@@ -446,6 +450,7 @@ impl RemoteEnv {
             difficulty,
             started: false,
             done: false,
+            steps: 0,
             obs: vec![],
             applied_p: vec![],
             applied_a: vec![],
@@ -729,8 +734,10 @@ impl Env for RemoteEnv {
             Some(Err(e)) => return Err(refused(&self.url, format!("Step refused: {e}"))),
             _ => return Err(self.protocol("Step")),
         }
+        check_outcome(&self.spec.name, &self.obs, 0.0, 0)?;
         self.started = true;
         self.done = false;
+        self.steps = 0;
         Ok(&self.obs)
     }
 
@@ -754,6 +761,8 @@ impl Env for RemoteEnv {
             _ => return Err(self.protocol("Step")),
         };
         let (state, reward, discount) = self.absorb(resp)?;
+        self.steps += 1;
+        check_outcome(&self.spec.name, &self.obs, reward, self.steps)?;
         if self.layout.applied_p.is_none() {
             self.applied_p.copy_from_slice(protagonist);
         }

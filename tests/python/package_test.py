@@ -334,6 +334,18 @@ class _Raising:
         self.inner.close()
 
 
+class _NanObservation(_Raising):
+    """Gymnasium's Pendulum whose 5th observation is NaN (a diverged simulator that does not
+    raise)."""
+
+    def step(self, action):
+        self.steps += 1
+        obs, reward, terminated, truncated, info = self.inner.step(action)
+        if self.steps == 5:
+            obs = obs * np.nan
+        return obs, reward, terminated, truncated, info
+
+
 def check_gymnasium_env_errors_and_ctrl_c():
     import gymnasium
 
@@ -343,6 +355,12 @@ def check_gymnasium_env_errors_and_ctrl_c():
         raise AssertionError("the environment's exception was lost")
     except ValueError as e:
         assert "diverged at step 7" in str(e), e
+    # A NaN observation is an environment error naming the step, not learned from.
+    try:
+        ara3c.train(env=_NanObservation, out=WORK / "gym-nan", episodes=3, workers=1, quiet=True)
+        raise AssertionError("a NaN observation was learned from")
+    except ara3c.Error as e:
+        assert "non-finite observation at step 5" in str(e), e
     # Spaces the learners cannot train on, and AR-A3C (there is no adversary input): clear errors.
     for make, words in [
         (lambda: gymnasium.make("CartPole-v1"), "1-D Box action space"),
