@@ -49,6 +49,9 @@ impl Opponent {
 }
 
 /// What to evaluate on.
+/// The most episodes one evaluation plays (their returns are kept: 800 MB at this count).
+pub const MAX_EVAL_EPISODES: usize = 100_000_000;
+
 #[derive(Clone, Debug)]
 pub struct EvalSettings {
     pub env: String,
@@ -231,8 +234,15 @@ pub fn evaluate(
     if settings.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
+    if settings.episodes > MAX_EVAL_EPISODES {
+        // Every return is kept (for the statistics): more than this cannot be held.
+        bail!(
+            "--episodes {} is more than an evaluation keeps the returns of (at most {MAX_EVAL_EPISODES})",
+            settings.episodes
+        );
+    }
     let mut env = make_env(settings, protagonist)?;
-    let mut returns = Vec::with_capacity(settings.episodes);
+    let mut returns = Vec::with_capacity(settings.episodes.min(1 << 16));
     for i in 0..settings.episodes {
         // Ctrl-C / SIGTERM: stop between episodes, saying what was measured so far.
         crate::interrupt::check(|| match Stats::of(&returns) {

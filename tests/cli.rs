@@ -559,6 +559,16 @@ fn every_command_on_the_bandit_gives_a_result_or_one_error_line() {
         "external force",
     );
     assert_clear_error(&ara3c(&["eval", "--policy", r, "--g", "-10"]), "`g`");
+    // Counts that cannot be held are refused before any work (was an allocation abort), and an
+    // impact of 0 steps is not a silent no-op.
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", r, "--episodes", "100000000000"]),
+        "--episodes 100000000000",
+    );
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", r, "--impact", "6@100:0"]),
+        "0 steps",
+    );
     assert_clear_error(
         &ara3c(&[
             "sweep",

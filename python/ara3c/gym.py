@@ -101,7 +101,13 @@ class Ara3cEnv(gymnasium.Env):
         return obs.astype(np.float32), {}
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64).reshape(self._action_dim)
+        a = np.asarray(action, dtype=np.float64)
+        if a.size != self._action_dim:
+            raise ValueError(
+                f"action must have {self._action_dim} value(s) (the action space's shape "
+                f"({self._action_dim},)), got shape {a.shape}"
+            )
+        a = a.reshape(self._action_dim)
         obs, reward, terminated, truncated, ap, aa = self._env.step(np.ascontiguousarray(a))
         info = {"applied_protagonist": ap, "applied_adversary": aa}
         return obs.astype(np.float32), float(reward), bool(terminated), bool(truncated), info

@@ -252,14 +252,17 @@ fn report(s: &run::Summary, out: &std::path::Path, quiet: bool) -> ExitCode {
         return ExitCode::from(130);
     }
     if !quiet {
+        // No moving average yet (every episode so far against the planned adversary, which
+        // stays out of it): said, not printed as NaN.
+        let number = |v: Option<f64>| v.map_or("none yet".to_string(), |v| format!("{v:.1}"));
         eprintln!(
-            "done: {} episodes, {} steps in {:.2} s ({}), moving average return {:.1}, last-100 mean {:.1}",
+            "done: {} episodes, {} steps in {:.2} s ({}), moving average return {}, last-100 mean {}",
             s.episodes_finished,
             s.global_steps,
             s.wall_seconds,
             run::human_rate(s.steps_per_second),
-            s.final_moving_average.unwrap_or(f64::NAN),
-            s.last_100_mean_return.unwrap_or(f64::NAN),
+            number(s.final_moving_average),
+            number(s.last_100_mean_return),
         );
         eprintln!(
             "policy: {}/policy.safetensors — evaluate with: ara3c eval --policy {}",

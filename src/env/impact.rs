@@ -122,10 +122,16 @@ impl FromStr for Impact {
         if !force.is_finite() {
             return Err(bad());
         }
+        let steps: usize = steps.trim().parse().map_err(|_| bad())?;
+        if steps == 0 {
+            return Err(format!(
+                "invalid impact `{s}`: 0 steps push nothing (STEPS must be at least 1)"
+            ));
+        }
         Ok(Impact {
             force,
             start: start.trim().parse().map_err(|_| bad())?,
-            steps: steps.trim().parse().map_err(|_| bad())?,
+            steps,
         })
     }
 }

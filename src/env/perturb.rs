@@ -117,6 +117,9 @@ impl Perturbations {
             if !i.force.is_finite() {
                 return Err(invalid("impact", "the force must be finite numbers"));
             }
+            if i.steps == 0 {
+                return Err(invalid("impact", "0 steps push nothing (at least 1)"));
+            }
         }
         for (name, k) in [
             ("obs_delay", self.obs_delay),
@@ -228,6 +231,14 @@ mod tests {
     fn impact_parses_and_rejects() {
         let i: Impact = "6.5@100:5".parse().unwrap();
         assert_eq!((i.force.as_slice(), i.start, i.steps), (&[6.5][..], 100, 5));
+        // A 3-D force; an impact of no steps is refused, not a silent no-op.
+        let i: Impact = "0,0,-20@50:5".parse().unwrap();
+        assert_eq!(i.force.as_slice(), &[0.0, 0.0, -20.0]);
+        assert_eq!(i.to_string(), "0,0,-20@50:5");
+        let e = "6@100:0".parse::<Impact>().unwrap_err();
+        assert!(e.contains("0 steps"), "{e}");
+        assert!("1,2,3,4,5,6,7@0:1".parse::<Impact>().is_err());
+        assert!("1,,2@0:1".parse::<Impact>().is_err());
         assert!(i.active(100) && i.active(104) && !i.active(105) && !i.active(99));
         for bad in ["6", "6@1", "x@1:2", "6@-1:2", "nan@1:1"] {
             assert!(bad.parse::<Impact>().is_err(), "{bad}");

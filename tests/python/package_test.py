@@ -257,6 +257,13 @@ def check_gymnasium_env():
         raise AssertionError("a NaN action was accepted")
     except ara3c.Error as e:
         assert "finite" in str(e), e
+    # A wrong-size action: a clear ValueError, not numpy's reshape error.
+    try:
+        ours.reset(seed=0)
+        ours.step(np.array([0.1, 0.2], dtype=np.float32))
+        raise AssertionError("an action of the wrong size was accepted")
+    except ValueError as e:
+        assert "action must have 1 value" in str(e), e
 
 
 def check_pettingzoo_env():
