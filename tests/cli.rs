@@ -1325,3 +1325,45 @@ fn a_full_or_closed_standard_output_is_not_a_panic() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
 }
+
+/// A finished run whose checkpoint is gone is not trained again over its results; a resume
+/// whose progress.csv is gone says so.
+#[test]
+fn a_resume_without_its_checkpoint_or_progress_is_not_silent() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    ok(&[
+        "train",
+        "--algo",
+        "a3c",
+        "--episodes",
+        "20",
+        "--checkpoint-every",
+        "10",
+        "--quiet",
+        "--out",
+        r,
+    ]);
+    let policy = std::fs::read(run.join("policy.safetensors")).unwrap();
+    let progress = std::fs::read(run.join("progress.csv")).unwrap();
+    std::fs::rename(run.join("checkpoint.safetensors"), tmp.path().join("ckpt")).unwrap();
+    let o = ara3c(&["train", "--resume", r, "--episodes", "30", "--quiet"]);
+    assert_clear_error(&o, "no checkpoint.safetensors but holds policy.safetensors");
+    assert_eq!(
+        std::fs::read(run.join("policy.safetensors")).unwrap(),
+        policy
+    );
+    assert_eq!(std::fs::read(run.join("progress.csv")).unwrap(), progress);
+    // The checkpoint back, the progress gone: the resume goes on and says what is missing.
+    std::fs::rename(tmp.path().join("ckpt"), run.join("checkpoint.safetensors")).unwrap();
+    std::fs::remove_file(run.join("progress.csv")).unwrap();
+    let o = ara3c(&["train", "--resume", r, "--episodes", "30", "--quiet"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("progress.csv is missing")
+            && stderr(&o).contains("starts at episode 20"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -302,9 +302,29 @@ fn open(
     let ckpt = dir.join(CHECKPOINT_FILE);
     let (state, csv) = if opts.resume && ckpt.exists() {
         let state = policy::load_checkpoint(&ckpt, &cfg, algo::initial_state(&cfg, &spec))?;
-        let csv = ProgressCsv::resume(&dir.join(PROGRESS_FILE), state.next_episode)?;
+        let progress = dir.join(PROGRESS_FILE);
+        if !progress.exists() && state.next_episode > 0 {
+            eprintln!(
+                "warning: {} is missing: the resumed run's {PROGRESS_FILE} starts at episode {} (the {} episodes before are not in it)",
+                progress.display(),
+                state.next_episode,
+                state.next_episode
+            );
+        }
+        let csv = ProgressCsv::resume(&progress, state.next_episode)?;
         (state, csv)
     } else {
+        // A run that trained (its policy or summary written) but lost its checkpoint would be
+        // trained again from scratch over them: refused, saying what is missing.
+        let trained = [policy::POLICY_FILE, SUMMARY_FILE]
+            .iter()
+            .find(|f| dir.join(f).exists());
+        if let (true, Some(found)) = (opts.resume, trained) {
+            bail!(
+                "{} has no {CHECKPOINT_FILE} but holds {found}: resuming would train it again from scratch over its results; restore the checkpoint, or train into another --out",
+                dir.display()
+            );
+        }
         if opts.resume {
             // Killed before its first checkpoint: nothing learned is lost by starting again.
             if !opts.quiet {
