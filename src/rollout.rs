@@ -84,6 +84,11 @@ pub struct TraceStep {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub returns: Vec<f64>,
+    /// Each episode's steps.
+    pub lengths: Vec<usize>,
+    /// Episodes that ended by termination (the task's own end, e.g. a speed limit or leaving
+    /// the bounds), not by the time limit.
+    pub terminated: usize,
     pub stats: Stats,
 }
 
@@ -93,15 +98,33 @@ fn eval_rng(seed: u64, episode: usize, stream: u64) -> ChaCha8Rng {
     rng
 }
 
-/// Plays one episode; `trace` receives every step when given.
+/// Plays one episode; `trace` receives every step when given. Its return.
 pub fn play_episode(
     env: &mut dyn Env,
     protagonist: &mut dyn Controller,
     opponent: &mut Opponent,
     settings: &EvalSettings,
     episode: usize,
-    mut trace: Option<&mut Vec<TraceStep>>,
+    trace: Option<&mut Vec<TraceStep>>,
 ) -> Result<f64> {
+    play(env, protagonist, opponent, settings, episode, trace).map(|o| o.ret)
+}
+
+/// How one episode went: its return, its steps and whether it terminated (not truncated).
+struct Outcome {
+    ret: f64,
+    steps: usize,
+    terminated: bool,
+}
+
+fn play(
+    env: &mut dyn Env,
+    protagonist: &mut dyn Controller,
+    opponent: &mut Opponent,
+    settings: &EvalSettings,
+    episode: usize,
+    mut trace: Option<&mut Vec<TraceStep>>,
+) -> Result<Outcome> {
     let mut reset_rng = eval_rng(settings.seed, episode, 0);
     let mut p_rng = eval_rng(settings.seed, episode, 1);
     let mut a_rng = eval_rng(settings.seed, episode, 2);
@@ -139,7 +162,8 @@ pub fn play_episode(
     let mut a_p = vec![0.0; action_dim];
     let mut a_a = vec![0.0; adversary_dim];
     let mut total = 0.0;
-    for t in 0.. {
+    let mut t = 0;
+    loop {
         protagonist.act(
             &obs,
             &*env,
@@ -174,7 +198,7 @@ pub fn play_episode(
         };
         let step = env.step(&a_p, adversary)?;
         total += step.reward;
-        let done = step.terminated || step.truncated;
+        let (done, terminated) = (step.terminated || step.truncated, step.terminated);
         obs.clear();
         obs.extend_from_slice(step.obs);
         if let Some(trace) = trace.as_deref_mut() {
@@ -191,11 +215,15 @@ pub fn play_episode(
                 reward,
             });
         }
+        t += 1;
         if done {
-            break;
+            return Ok(Outcome {
+                ret: total,
+                steps: t,
+                terminated,
+            });
         }
     }
-    Ok(total)
 }
 
 /// Builds the evaluation environment and checks the policy fits it.
@@ -243,6 +271,7 @@ pub fn evaluate(
     }
     let mut env = make_env(settings, protagonist)?;
     let mut returns = Vec::with_capacity(settings.episodes.min(1 << 16));
+    let (mut lengths, mut terminated) = (Vec::with_capacity(returns.capacity()), 0);
     for i in 0..settings.episodes {
         // Ctrl-C / SIGTERM: stop between episodes, saying what was measured so far.
         crate::interrupt::check(|| match Stats::of(&returns) {
@@ -252,16 +281,35 @@ pub fn evaluate(
             ),
             None => "evaluation stopped before its first episode ended".to_string(),
         })?;
-        returns.push(play_episode(
-            env.as_mut(),
-            protagonist,
-            opponent,
-            settings,
-            i,
-            None,
-        )?);
+        let o = play(env.as_mut(), protagonist, opponent, settings, i, None)?;
+        returns.push(o.ret);
+        lengths.push(o.steps);
+        terminated += o.terminated as usize;
     }
     let stats =
         Stats::of(&returns).ok_or_else(|| anyhow::anyhow!("an episode's return is not finite"))?;
-    Ok(EvalReport { returns, stats })
+    Ok(EvalReport {
+        returns,
+        lengths,
+        terminated,
+        stats,
+    })
+}
+
+impl EvalReport {
+    /// A warning when episodes ended early and the rewards are negative: every step cut off
+    /// is a cost not paid, so the return flatters the policy (a rod that hits the speed limit
+    /// at step 110 scores better than one that swings for 200 steps).
+    pub fn early_termination_warning(&self, time_limit: usize) -> Option<String> {
+        if self.terminated == 0 || self.stats.mean >= 0.0 {
+            return None;
+        }
+        let mean = self.lengths.iter().sum::<usize>() as f64 / self.lengths.len() as f64;
+        Some(format!(
+            "{} of {} episodes terminated early (mean length {mean:.0} of {time_limit} steps): with negative rewards a shorter episode pays less cost, so the mean return {:.1} flatters the policy",
+            self.terminated,
+            self.lengths.len(),
+            self.stats.mean
+        ))
+    }
 }

@@ -217,6 +217,33 @@ fn eval_attack_and_sweep_run_on_the_hovering_mass() {
         "1",
     ]);
     assert!(out.contains(NAME) && out.contains("return: mean"), "{out}");
+    // Under gravity past the lift the mass falls out of the bounds: every episode ends early,
+    // and since the rewards are costs the shorter episodes flatter the return, which eval says.
+    let o = ara3c(&["eval", "--policy", &run, "--episodes", "3", "--g", "30"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stdout(&o).contains("3 of 3 terminated early"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(
+        stderr(&o).contains("warning: 3 of 3 episodes terminated early"),
+        "{}",
+        stderr(&o)
+    );
+    let json = ok(&[
+        "eval",
+        "--policy",
+        &run,
+        "--episodes",
+        "3",
+        "--g",
+        "30",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["terminated_early"], 3, "{json}");
+    assert!(v["lengths"][0].as_u64().unwrap() < 200, "{json}");
     // An impact is a 3-D force on this task; a torque (one value) is refused in one line.
     ok(&[
         "eval",

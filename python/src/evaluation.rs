@@ -45,19 +45,7 @@ pub(crate) fn evaluate<'py>(
     let out = run_blocking(py, || {
         let (mut actor, settings, mut opponent) = eval::prepare(&policy, &request)?;
         let report = eval::evaluate(&mut actor, &mut opponent, &settings)?;
-        Ok(serde_json::json!({
-            "policy": policy.display().to_string(),
-            "env": settings.env,
-            "episodes": settings.episodes,
-            "seed": settings.seed,
-            "stochastic": settings.stochastic,
-            "adversary": opponent.describe(),
-            "difficulty": settings.difficulty,
-            "physics": settings.physics,
-            "perturb": settings.perturb,
-            "stats": report.stats,
-            "returns": report.returns,
-        }))
+        Ok(eval::report_json(&policy, &settings, &opponent, &report))
     })?;
     to_py(py, &out)
 }

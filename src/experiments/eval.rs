@@ -205,3 +205,28 @@ pub fn physics_changes(env: &str, physics: &EnvParams, perturb: &Perturbations) 
         out.join(" ")
     }
 }
+
+/// `ara3c eval --json` (and Python's `ara3c.evaluate`, the same dict): the settings, the
+/// statistics, every return and episode length, and how many episodes terminated early.
+pub fn report_json(
+    policy: &Path,
+    settings: &EvalSettings,
+    opponent: &Opponent,
+    report: &EvalReport,
+) -> serde_json::Value {
+    serde_json::json!({
+        "policy": policy.display().to_string(),
+        "env": settings.env,
+        "episodes": settings.episodes,
+        "seed": settings.seed,
+        "stochastic": settings.stochastic,
+        "adversary": opponent.describe(),
+        "difficulty": settings.difficulty,
+        "physics": settings.physics,
+        "perturb": settings.perturb,
+        "stats": report.stats,
+        "returns": report.returns,
+        "lengths": report.lengths,
+        "terminated_early": report.terminated,
+    })
+}
