@@ -315,3 +315,86 @@ fn eval_attack_and_sweep_run_on_the_hovering_mass() {
     let csv = std::fs::read_to_string(tmp.path().join("card/conditions.csv")).unwrap();
     assert!(csv.contains(",drag,") && csv.contains(",impulse,"), "{csv}");
 }
+
+/// A copy of the policy file `src` with its metadata changed by `edit`.
+fn with_metadata(
+    src: &Path,
+    dst: &Path,
+    edit: impl FnOnce(&mut std::collections::HashMap<String, String>),
+) {
+    let bytes = std::fs::read(src).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    edit(&mut meta);
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = st.tensors();
+    std::fs::write(dst, safetensors::serialize(views, Some(meta)).unwrap()).unwrap();
+}
+
+#[test]
+fn a_box_that_does_not_fit_the_policy_is_refused_and_an_impact_before_the_run_opens() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    ok(&[
+        "train",
+        "--env",
+        NAME,
+        "--algo",
+        "a3c",
+        "--episodes",
+        "3",
+        "--quiet",
+        "--out",
+        r,
+    ]);
+    let src = run.join(policy::POLICY_FILE);
+    let bad = tmp.path().join("bad.safetensors");
+    let b = bad.to_str().unwrap();
+    for (edit, needle) in [
+        (
+            Box::new(|m: &mut std::collections::HashMap<String, String>| {
+                m.insert("action_low".into(), "-4,0".into());
+                m.insert("action_high".into(), "4,19.62".into());
+            }) as Box<dyn FnOnce(&mut _)>,
+            "have 2 value(s), but the protagonist writes 3",
+        ),
+        (
+            Box::new(|m: &mut std::collections::HashMap<String, String>| {
+                m.remove("action_high");
+            }),
+            "`action_high` is missing",
+        ),
+        (
+            Box::new(|m: &mut std::collections::HashMap<String, String>| {
+                m.insert("action_low".into(), "-4,-4,-1e308".into());
+                m.insert("action_high".into(), "4,4,1e308".into());
+            }),
+            "finite range",
+        ),
+    ] {
+        with_metadata(&src, &bad, edit);
+        for cmd in [
+            vec!["eval", "--policy", b, "--episodes", "1"],
+            vec!["export", "--policy", b, "--onnx", "/dev/null"],
+        ] {
+            assert_clear_error(&ara3c(&cmd), needle);
+        }
+    }
+    // An impact of the wrong dimension is refused before the run directory exists.
+    let fresh = tmp.path().join("fresh");
+    let o = ara3c(&[
+        "train",
+        "--env",
+        NAME,
+        "--episodes",
+        "3",
+        "--impact",
+        "6@50:5",
+        "--quiet",
+        "--out",
+        fresh.to_str().unwrap(),
+    ]);
+    assert_clear_error(&o, "takes an external force of 3");
+    assert!(!fresh.exists(), "a refused run left {}", fresh.display());
+}

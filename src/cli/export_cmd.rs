@@ -33,8 +33,16 @@ pub fn run(cmd: ExportCmd) -> Result<ExitCode> {
     onnx::export_protagonist(&policy, heads, &cmd.onnx)?;
     let actor = &policy.protagonist.nets.actor;
     let (obs, act, bound) = (actor.mlp.input_dim(), actor.action_dim, actor.bound);
+    let range = match &policy.protagonist.action {
+        None => format!("in [-{bound}, {bound}]"),
+        Some(b) => format!(
+            "on the box [{}] to [{}]",
+            ara3c::env::ActionBox::join(&b.low),
+            ara3c::env::ActionBox::join(&b.high)
+        ),
+    };
     let outputs = match heads {
-        Heads::Deterministic => format!("`{}` [batch, {act}] in [-{bound}, {bound}]", onnx::ACTION),
+        Heads::Deterministic => format!("`{}` [batch, {act}] {range}", onnx::ACTION),
         Heads::Stochastic => format!("`{}`, `{}` [batch, {act}]", onnx::MU, onnx::SIGMA),
     };
     println!(

@@ -149,9 +149,19 @@ fn warnings(cmd: &TrainCmd, cfg: &ara3c::config::TrainConfig) -> Vec<String> {
     // A difficulty set on the command line that no disturber reads.
     let difficulty_given = cmd.fields.0.contains_key("difficulty");
     if difficulty_given && !cfg.has_adversary() && cfg.difficulty > 0.0 {
+        let why = match cfg.adversary {
+            ara3c::config::AdversaryChoice::None => {
+                "--adversary none: no learned adversary plays (drop it, or use --adversary learned)"
+                    .to_string()
+            }
+            _ => format!(
+                "{} trains no learned adversary (add --adversary learned, or use --algo ar-a3c)",
+                cfg.algo
+            ),
+        };
         warnings.push(format!(
-            "--difficulty {} is read by nothing: {} trains no learned adversary (add --adversary learned, or use --algo ar-a3c)",
-            cfg.difficulty, cfg.algo
+            "--difficulty {} is read by nothing: {why}",
+            cfg.difficulty
         ));
     }
     warnings

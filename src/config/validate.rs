@@ -32,6 +32,13 @@ impl TrainConfig {
         self.perturb
             .validate()
             .map_err(|e| field_error("perturb", e))?;
+        // An impact must fit the task's external force (its dimension): checked by building a
+        // local task with it, before any run directory exists (remote ones are asked when
+        // they connect).
+        if self.perturb.impact.is_some() && world::entry(&self.env).is_ok() {
+            world::make(&self.env, &self.physics, &self.perturb, 0.0)
+                .map_err(|e| field_error("perturb", e))?;
+        }
         let positive_int = [
             ("episodes", self.episodes),
             ("workers", self.workers),

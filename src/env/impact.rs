@@ -118,9 +118,17 @@ impl FromStr for Impact {
             .split(',')
             .map(|v| v.trim().parse().map_err(|_| bad()))
             .collect::<Result<_, _>>()?;
+        if values.len() > MAX_FORCE_DIM {
+            return Err(format!(
+                "invalid impact `{s}`: a force has at most {MAX_FORCE_DIM} values, got {}",
+                values.len()
+            ));
+        }
         let force = Force::new(&values).ok_or_else(bad)?;
         if !force.is_finite() {
-            return Err(bad());
+            return Err(format!(
+                "invalid impact `{s}`: every value of the force must be a finite number"
+            ));
         }
         let steps: usize = steps.trim().parse().map_err(|_| bad())?;
         if steps == 0 {

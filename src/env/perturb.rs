@@ -232,9 +232,9 @@ mod tests {
         let i: Impact = "6.5@100:5".parse().unwrap();
         assert_eq!((i.force.as_slice(), i.start, i.steps), (&[6.5][..], 100, 5));
         // A 3-D force; an impact of no steps is refused, not a silent no-op.
-        let i: Impact = "0,0,-20@50:5".parse().unwrap();
-        assert_eq!(i.force.as_slice(), &[0.0, 0.0, -20.0]);
-        assert_eq!(i.to_string(), "0,0,-20@50:5");
+        let j: Impact = "0,0,-20@50:5".parse().unwrap();
+        assert_eq!(j.force.as_slice(), &[0.0, 0.0, -20.0]);
+        assert_eq!(j.to_string(), "0,0,-20@50:5");
         let e = "6@100:0".parse::<Impact>().unwrap_err();
         assert!(e.contains("0 steps"), "{e}");
         assert!("1,2,3,4,5,6,7@0:1".parse::<Impact>().is_err());

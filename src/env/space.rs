@@ -6,9 +6,9 @@
 //! directly and [`ActionBox::to_env`] is the identity: no arithmetic, so such runs are what they
 //! were before boxes existed, bit for bit. Otherwise (a lift in `[0, 20]`, thrusters of
 //! different strengths) the policy acts in `[-1, 1]` and `to_env` maps it affinely onto the box,
-//! `low + (a + 1) / 2 · (high − low)`, as Stable-Baselines3 rescales actions. Training and
-//! [`crate::policy::Actor`] use this one function, so what a policy was trained on is what it
-//! plays.
+//! `low + (a + 1) / 2 · (high − low)`, as Stable-Baselines3 rescales actions. Training (through
+//! [`ActionBox::rescale_into`], the body of `to_env`) and [`crate::policy::Actor`] use this one
+//! mapping, so what a policy was trained on is what it plays.
 
 use serde::{Deserialize, Serialize};
 
@@ -37,11 +37,15 @@ impl ActionBox {
                 high.len()
             ));
         }
-        if let Some(i) = (0..low.len())
-            .find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i]))
-        {
+        if let Some(i) = (0..low.len()).find(|&i| {
+            // The range too must be finite: the rescaling multiplies by it.
+            !(low[i].is_finite()
+                && high[i].is_finite()
+                && low[i] < high[i]
+                && (high[i] - low[i]).is_finite())
+        }) {
             return Err(format!(
-                "action dimension {i}: low {} must be finite and below high {}",
+                "action dimension {i}: low {} must be finite and below high {}, a finite range apart",
                 low[i], high[i]
             ));
         }

@@ -238,7 +238,19 @@ impl ImpactForce {
         }
         // Asks now, so that an environment without external forces, or with another number of
         // them, fails before an episode.
-        inner.set_external_force(impact.force.zero().as_slice())?;
+        match inner.set_external_force(impact.force.zero().as_slice()) {
+            Err(EnvError::ActionLength { expected, got, .. }) => {
+                return Err(EnvError::InvalidPerturbation {
+                    name: "impact".into(),
+                    reason: format!(
+                        "`{impact}` has {got} value(s), but {} takes an external force of {expected} ({})",
+                        inner.spec().name,
+                        if expected == 1 { "e.g. 6@100:5".to_string() } else { format!("e.g. {}@100:5", vec!["0"; expected].join(",")) }
+                    ),
+                });
+            }
+            other => other?,
+        }
         Ok(ImpactForce {
             inner,
             impact,

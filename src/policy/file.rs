@@ -396,7 +396,7 @@ fn read_agent(
         critic: fill_params(&critic.mlp, &c_layers),
     };
     let action = if agent == "protagonist" {
-        action_box(meta, bound)?
+        action_box(meta, bound, a_heads[0])?
     } else {
         None
     };
@@ -411,9 +411,16 @@ fn read_agent(
 /// The protagonist's action box from metadata `action_low` / `action_high` (comma-separated,
 /// in the environment's units): `Some` when it rescales, which needs `action_bound = 1`. Files
 /// without them (written before boxes) act in the environment's units, as they always did.
-fn action_box(meta: &HashMap<String, String>, bound: f64) -> Result<Option<ActionBox>> {
-    let (Some(low), Some(high)) = (meta.get("action_low"), meta.get("action_high")) else {
-        return Ok(None);
+fn action_box(
+    meta: &HashMap<String, String>,
+    bound: f64,
+    action_dim: usize,
+) -> Result<Option<ActionBox>> {
+    let (low, high) = match (meta.get("action_low"), meta.get("action_high")) {
+        (None, None) => return Ok(None),
+        (Some(low), Some(high)) => (low, high),
+        (Some(_), None) => bail!("metadata `action_low` is there but `action_high` is missing"),
+        (None, Some(_)) => bail!("metadata `action_high` is there but `action_low` is missing"),
     };
     let parse = |key: &str, text: &str| {
         ActionBox::split(text)
@@ -421,6 +428,12 @@ fn action_box(meta: &HashMap<String, String>, bound: f64) -> Result<Option<Actio
     };
     let b = ActionBox::new(parse("action_low", low)?, parse("action_high", high)?)
         .map_err(|e| anyhow!("metadata `action_low` / `action_high`: {e}"))?;
+    if b.dim() != action_dim {
+        bail!(
+            "metadata `action_low` / `action_high` have {} value(s), but the protagonist writes {action_dim} action(s)",
+            b.dim()
+        );
+    }
     match b.symmetric_bound() {
         Some(s) if s == bound => Ok(None),
         Some(s) => bail!("metadata `action_low` / `action_high` bound ±{s} but `protagonist.action_bound` is {bound}"),

@@ -113,7 +113,7 @@ impl Card {
                 .collect();
             let _ = writeln!(
                 o,
-                "| {} | {} | {} | {} | {} | {} | {} | {} ({}) | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 p.run,
                 p.method,
                 p.seed,
@@ -121,8 +121,8 @@ impl Card {
                 cats.join(" | "),
                 f1(p.score),
                 f1(p.worst),
-                p.worst_gap.map_or("-".into(), f1),
-                p.worst_gap_at,
+                p.worst_gap
+                    .map_or("-".into(), |g| format!("{} ({})", f1(g), p.worst_gap_at)),
                 p.exploitability.as_ref().map_or("-".into(), |e| f1(e.drop)),
                 p.planned_exploitability
                     .as_ref()
