@@ -364,8 +364,12 @@ fn onnx_maps_the_action_onto_an_asymmetric_box() {
     let d = max_diff(&ours, &outputs[0]);
     assert!(d <= 20.0 * TOLERANCE, "max |diff| {d}");
     for row in ours.chunks_exact(3) {
-        for k in 0..3 {
-            assert!(row[k] as f64 >= boxed.low[k] - 1e-4 && row[k] as f64 <= boxed.high[k] + 1e-4);
+        for (k, &a) in row.iter().enumerate() {
+            let a = a as f64;
+            assert!(
+                a >= boxed.low[k] - 1e-4 && a <= boxed.high[k] + 1e-4,
+                "{row:?}"
+            );
         }
     }
     let lifts: Vec<f32> = ours.chunks_exact(3).map(|r| r[2]).collect();

@@ -4,8 +4,11 @@
 //! `fz` in `[0, max_lift]` (a rotor pushes, it cannot pull: the action space is asymmetric);
 //! the adversary's wind is a 3-D force in ±D·`max_wind` per axis. Reward
 //! `−|p|² − action_cost·|f − f_hover|²` (f_hover = [0, 0, m·g]); terminated when the mass leaves
-//! the ball of radius `bounds`, which costs `bounds²` for each step left (so that falling out
-//! never scores better than staying in), truncated after `time_limit` steps.
+//! the ball of radius `bounds`, truncated after `time_limit` steps. Leaving ends the costs, so a
+//! policy that falls out early can score better than one that hovers badly: `eval` reports how
+//! many episodes terminated early and warns when that flatters the return. (A penalty of
+//! `bounds²` per step left was tried: one reward of about −5000 destabilised A3C's critic under
+//! the learned adversary, −1324 instead of −7 after 800 episodes.)
 //!
 //! Why it exists: it is the test that every generic layer holds for a task that is not a
 //! pendulum: three action dimensions with low ≠ −high, an adversary of its own dimension,
@@ -251,11 +254,6 @@ impl Env for Hover {
         self.steps += 1;
         let distance = self.state[..3].iter().map(|x| x * x).sum::<f64>().sqrt();
         let terminated = distance > c.bounds;
-        // Leaving costs the rest of the episode at the boundary (bounds² a step, more than any
-        // step inside the ball costs in position): falling out never beats hovering badly.
-        if terminated {
-            cost += (c.time_limit.saturating_sub(self.steps)) as f64 * c.bounds * c.bounds;
-        }
         let truncated = !terminated && self.steps >= c.time_limit;
         self.done = terminated || truncated;
         Ok(Step {
