@@ -316,7 +316,9 @@ fn eval_attack_and_sweep_run_on_the_hovering_mass() {
     assert!(csv.contains(",drag,") && csv.contains(",impulse,"), "{csv}");
 }
 
-/// A copy of the policy file `src` with its metadata changed by `edit`.
+/// A copy of the policy file `src` with its metadata changed by `edit` (its metadata checksum
+/// dropped, as another tool's edit would: an edit under the checksum is refused for that
+/// alone, see below).
 fn with_metadata(
     src: &Path,
     dst: &Path,
@@ -325,6 +327,7 @@ fn with_metadata(
     let bytes = std::fs::read(src).unwrap();
     let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
     let mut meta = header.metadata().clone().unwrap();
+    meta.remove(policy::METADATA_CHECKSUM_KEY);
     edit(&mut meta);
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = st.tensors();
@@ -381,6 +384,22 @@ fn a_box_that_does_not_fit_the_policy_is_refused_and_an_impact_before_the_run_op
             assert_clear_error(&ara3c(&cmd), needle);
         }
     }
+    // An edit under the metadata checksum (here the activation) is refused for what it is.
+    let bytes = std::fs::read(&src).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    assert!(meta.contains_key(policy::METADATA_CHECKSUM_KEY));
+    meta.insert("activation".into(), "tanh".into());
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    std::fs::write(
+        &bad,
+        safetensors::serialize(st.tensors(), Some(meta)).unwrap(),
+    )
+    .unwrap();
+    assert_clear_error(
+        &ara3c(&["eval", "--policy", b, "--episodes", "1"]),
+        "metadata does not match its checksum",
+    );
     // An impact of the wrong dimension is refused before the run directory exists.
     let fresh = tmp.path().join("fresh");
     let o = ara3c(&[

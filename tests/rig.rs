@@ -538,7 +538,7 @@ fn calibration_refuses_a_log_it_cannot_fit() {
 
 // ---- The command line on the rig: train, eval, recover, sweep, calibrate, fine-tune. ----
 
-use common::{ara3c, ok, stderr};
+use common::{ara3c, ok, stderr, stdout};
 
 #[test]
 fn train_eval_recover_and_sweep_the_clog_on_the_rig() {
@@ -709,6 +709,39 @@ fn init_from_fine_tunes_a_simulation_run_on_the_rig_with_the_original_settings()
     assert!(cfg.init_from.ends_with("sim"), "{}", cfg.init_from);
     // `ara3c finetune RUN` says the same.
     assert_eq!(ok(&["finetune", s, "--print-config"]), printed);
+    // On a rig (one rod: one worker) a run trained with two workers is fine-tuned with one,
+    // unless two are asked for (then refused, as before).
+    let two = tmp.path().join("two");
+    let t = two.to_str().unwrap();
+    ok(&[
+        "train",
+        "--preset",
+        "paper",
+        "--episodes",
+        "4",
+        "--workers",
+        "2",
+        "--quiet",
+        "--out",
+        t,
+    ]);
+    let config_of = |args: &[&str]| ara3c::config::TrainConfig::from_toml_str(&ok(args)).unwrap();
+    assert_eq!(config_of(&["finetune", t, "--print-config"]).workers, 2);
+    let rig = "rig://ws://127.0.0.1:9";
+    assert_eq!(
+        config_of(&["finetune", t, "--env", rig, "--print-config"]).workers,
+        1
+    );
+    let o = ara3c(&[
+        "finetune",
+        t,
+        "--env",
+        rig,
+        "--workers",
+        "2",
+        "--print-config",
+    ]);
+    assert!(!o.status.success(), "{}", stdout(&o));
     // Run 3 episodes of it.
     let o = ara3c(&[
         "train",

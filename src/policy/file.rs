@@ -222,6 +222,29 @@ impl PolicyFile {
 
 /// Metadata key of the policy file's checksum (see [`tensors_digest`]).
 pub const CHECKSUM_KEY: &str = "tensors_sha256";
+/// Metadata key of the checksum of the metadata itself (see [`metadata_digest`]).
+pub const METADATA_CHECKSUM_KEY: &str = "metadata_sha256";
+
+/// SHA-256 over every metadata entry but [`METADATA_CHECKSUM_KEY`], in key order: for each, its
+/// key, a 0 byte, its value, a 0 byte. An edit of any value (the activation, the box, the
+/// bound) changes it, so a hand-edited file is refused rather than played differently; files
+/// without the key (written before it, or by other tools) are read as before.
+pub fn metadata_digest(meta: &HashMap<String, String>) -> String {
+    use sha2::{Digest, Sha256};
+    let mut keys: Vec<&String> = meta
+        .keys()
+        .filter(|k| *k != METADATA_CHECKSUM_KEY)
+        .collect();
+    keys.sort();
+    let mut h = Sha256::new();
+    for k in keys {
+        h.update(k.as_bytes());
+        h.update([0u8]);
+        h.update(meta[k].as_bytes());
+        h.update([0u8]);
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
 
 /// SHA-256 over every tensor, in name order: for each, its name, a 0 byte, its shape as
 /// little-endian u64s, and its data. A flipped byte anywhere in the weights changes it, so
@@ -460,6 +483,11 @@ fn parse_policy(bytes: &[u8]) -> Result<PolicyFile> {
     let (_, header) =
         SafeTensors::read_metadata(bytes).map_err(|e| anyhow!("corrupt safetensors file ({e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
+    if let Some(expected) = meta.get(METADATA_CHECKSUM_KEY) {
+        if metadata_digest(&meta) != *expected {
+            bail!("its metadata does not match its checksum (metadata `{METADATA_CHECKSUM_KEY}`): it was changed after ara3c wrote it");
+        }
+    }
     if meta.get("format").map(String::as_str) != Some(POLICY_FORMAT) {
         bail!("metadata `format` is not `{POLICY_FORMAT}` (is this a checkpoint or another tool's file?)");
     }

@@ -134,6 +134,8 @@ pub fn save_policy_with(
         .map(|(n, shape, data)| (n.as_str(), shape.as_slice(), data.as_slice()))
         .collect();
     metadata.insert(CHECKSUM_KEY.to_string(), tensors_digest(views));
+    let digest = metadata_digest(&metadata);
+    metadata.insert(METADATA_CHECKSUM_KEY.to_string(), digest);
     write_atomic(path, &serialize(&tensors, metadata)?)
 }
 

@@ -181,8 +181,14 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     // reported the error).
     let file = source.config.and_then(file_toml).unwrap_or_default();
     let user = UserChoices::of(&overrides, &file);
+    let user_sets_workers = overrides.contains_key("workers") || file.contains_key("workers");
     // The fields given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(overrides)?;
+    // A rig is driven by one worker (two would command one rod): fine-tuning on one defaults
+    // to it rather than refusing the fine-tuning preset's two workers.
+    if finetune && source.resume.is_none() && !user_sets_workers && cfg.env.starts_with("rig://") {
+        cfg.workers = 1;
+    }
     if source.resume.is_none() {
         if let Some(name) = user.physics.iter().find(|n| user.randomize.contains(n)) {
             anyhow::bail!(
