@@ -1,6 +1,6 @@
 //! `ara3c env …`
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
 use ara3c::env::golden;
 use ara3c::env::perturb::Perturbations;
 use ara3c::fields::Field;
@@ -19,9 +19,11 @@ pub struct EnvArgs {
 enum EnvCommand {
     /// List the environments and their parameters with defaults.
     List,
-    /// Run trajectory cases (golden JSON-lines format) through the environments.
+    /// Run trajectory cases (JSON lines) through the environments: the pendulum's golden
+    /// format, or MuJoCo trajectories (lines with `env`, `qpos`, `qvel`, `actions`).
     Replay {
-        /// Cases to run (uses name, version, g, m, l, init, actions).
+        /// Cases to run (pendulum: name, version, g, m, l, init, actions; MuJoCo: name, env,
+        /// qpos, qvel, actions).
         #[arg(long)]
         input: PathBuf,
         /// Write the cases with this project's obs, rewards and states (required without
@@ -83,6 +85,9 @@ fn replay(
     output: Option<&std::path::Path>,
     check: bool,
 ) -> Result<ExitCode> {
+    if is_mujoco(input)? {
+        return replay_mujoco(input, output, check);
+    }
     let cases = golden::read_cases(input)?;
     let replayed: Vec<golden::Case> = cases.iter().map(golden::replay).collect::<Result<_>>()?;
     if let Some(out) = output {
@@ -122,6 +127,83 @@ fn replay(
         eprintln!(
             "error: replay differs from {} past the tolerances",
             input.display()
+        );
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+/// Whether `input`'s first case is a MuJoCo trajectory (it names an `env`).
+fn is_mujoco(input: &std::path::Path) -> Result<bool> {
+    let text = std::fs::read_to_string(input)
+        .with_context(|| format!("cannot read {}", input.display()))?;
+    let Some(first) = text.lines().find(|l| !l.trim().is_empty()) else {
+        bail!("{} holds no cases", input.display());
+    };
+    Ok(serde_json::from_str::<serde_json::Value>(first).is_ok_and(|v| v.get("env").is_some()))
+}
+
+fn replay_mujoco(
+    input: &std::path::Path,
+    output: Option<&std::path::Path>,
+    check: bool,
+) -> Result<ExitCode> {
+    use ara3c::env::mujoco::replay::{self, MjCase};
+    let text = std::fs::read_to_string(input)
+        .with_context(|| format!("cannot read {}", input.display()))?;
+    let mut cases = vec![];
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let case: MjCase = serde_json::from_str(line)
+            .with_context(|| format!("{}:{}: not a valid MuJoCo case", input.display(), i + 1))?;
+        cases.push(case);
+    }
+    let mut replayed = vec![];
+    for case in &cases {
+        replayed.push(replay::replay(case).with_context(|| format!("case `{}`", case.name))?);
+    }
+    if let Some(out) = output {
+        let mut text = String::new();
+        for case in &replayed {
+            text.push_str(&serde_json::to_string(case)?);
+            text.push('\n');
+        }
+        std::fs::write(out, text).with_context(|| format!("cannot write {}", out.display()))?;
+        println!("wrote {} case(s) to {}", replayed.len(), out.display());
+    }
+    if !check {
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{:<28} {:>6} {:>12} {:>12}",
+        "case", "steps", "obs", "rewards"
+    );
+    let (mut obs, mut rewards) = (0.0f64, 0.0f64);
+    for (rec, rep) in cases.iter().zip(&replayed) {
+        let (o, r) = replay::compare(rec, rep).map_err(anyhow::Error::msg)?;
+        println!(
+            "{:<28} {:>6} {:>12.3e} {:>12.3e}",
+            rec.name,
+            rep.obs.len(),
+            o,
+            r
+        );
+        obs = obs.max(o);
+        rewards = rewards.max(r);
+    }
+    println!(
+        "{:<28} {:>6} {:>12.3e} {:>12.3e}",
+        "largest", "", obs, rewards
+    );
+    if obs <= replay::TOLERANCE && rewards <= replay::TOLERANCE {
+        println!("all {} case(s) within {:e}", cases.len(), replay::TOLERANCE);
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!(
+            "error: replay differs from {} by more than {:e}",
+            input.display(),
+            replay::TOLERANCE
         );
         Ok(ExitCode::FAILURE)
     }

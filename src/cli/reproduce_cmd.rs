@@ -9,6 +9,7 @@ use ara3c::experiments::bench::{
 };
 use ara3c::experiments::reproduce::{self, ReproduceSettings};
 use ara3c::nn;
+use ara3c::run::human_rate;
 use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -271,6 +272,16 @@ pub struct BenchCmd {
     /// alternating with this one's [default: none].
     #[arg(long, value_name = "ARA3C_BINARY")]
     compare: Option<PathBuf>,
+    /// With --env-only: the task to step [default: pendulum-v1].
+    #[arg(long, value_name = "NAME")]
+    env: Option<String>,
+    /// Measure the environment alone: env steps/s with random actions (one thread, then one
+    /// per core at once) and, for a MuJoCo task, MuJoCo's physics-only rate beside it.
+    #[arg(long, requires = "env")]
+    env_only: bool,
+    /// With --env-only: env steps per measurement.
+    #[arg(long, default_value_t = 50_000, value_parser = at_least_one)]
+    steps: usize,
 }
 
 impl BenchCmd {
@@ -333,6 +344,12 @@ fn check_other_build(bin: &std::path::Path) -> Result<()> {
 /// and the robust default ([`ara3c::experiments::bench`]); with `--compare`, the same for
 /// another build, alternating runs so that both see the same machine load.
 pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
+    if cmd.env_only {
+        return run_env_bench(&cmd);
+    }
+    if cmd.env.is_some() {
+        bail!("--env is only for --env-only (training throughput is measured on pendulum-v1)");
+    }
     let kernels = nn::check_kernels_env().map_err(|e| anyhow!(e))?;
     let cases = match cmd.algo {
         Some(a) => vec![a],
@@ -404,6 +421,53 @@ pub fn run_bench(cmd: BenchCmd) -> Result<ExitCode> {
                 median_rate(&mine) / median_rate(&other)
             );
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `bench --env NAME --env-only`: the task's env steps/s (median of `--repeat`), one thread
+/// and one per core, beside MuJoCo's physics-only rate for a MuJoCo task.
+fn run_env_bench(cmd: &BenchCmd) -> Result<ExitCode> {
+    use ara3c::env::params::EnvParams;
+    use ara3c::experiments::env_bench;
+    let name = cmd.env.as_deref().unwrap_or("pendulum-v1");
+    let params = EnvParams::new();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    println!(
+        "{name}: {} env steps per measurement, median of {}",
+        cmd.steps, cmd.repeat
+    );
+    let (mut one, mut all, mut physics) = (vec![], vec![], vec![]);
+    for i in 1..=cmd.repeat {
+        let r1 = env_bench::env_rate(name, &params, cmd.steps, i as u64)?;
+        let rn = env_bench::parallel_env_rate(name, &params, cmd.steps, cores)?;
+        let rp = env_bench::physics_rate(name, cmd.steps)?;
+        let p = rp.map_or(String::new(), |r| {
+            format!(", MuJoCo physics only {}", human_rate(r))
+        });
+        println!(
+            "run {i}: env 1 thread {}, {cores} threads {}{p}",
+            human_rate(r1),
+            human_rate(rn)
+        );
+        one.push(r1);
+        all.push(rn);
+        physics.extend(rp);
+    }
+    let (m1, mn) = (median(one), median(all));
+    println!(
+        "env, 1 thread: {}; {cores} threads at once: {} ({:.2}x)",
+        human_rate(m1),
+        human_rate(mn),
+        mn / m1
+    );
+    if !physics.is_empty() {
+        let mp = median(physics);
+        println!("MuJoCo physics only (mj_step x frame skip, random ctrl, no resets), 1 thread: {}; env / physics = {:.2}", human_rate(mp), m1 / mp);
     }
     Ok(ExitCode::SUCCESS)
 }

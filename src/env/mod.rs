@@ -24,6 +24,7 @@ pub mod external;
 pub mod golden;
 pub mod hover;
 pub mod impact;
+pub mod mujoco;
 pub mod params;
 pub mod pendulum;
 pub mod perturb;

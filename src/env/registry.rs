@@ -24,6 +24,11 @@ pub const ENVIRONMENTS: &[EnvEntry] = &[
     super::point_mass::ENTRY,
     super::hover::ENTRY,
     super::rig::ENTRY,
+    super::mujoco::INVERTED_PENDULUM_ENTRY,
+    super::mujoco::HALF_CHEETAH_ENTRY,
+    super::mujoco::HOPPER_ENTRY,
+    super::mujoco::WALKER2D_ENTRY,
+    super::mujoco::ANT_ENTRY,
 ];
 
 /// The entry called `name`.

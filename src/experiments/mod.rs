@@ -3,6 +3,7 @@
 
 pub mod attack;
 pub mod bench;
+pub mod env_bench;
 pub mod eval;
 pub mod figures;
 pub mod plot;

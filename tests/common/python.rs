@@ -16,6 +16,10 @@ pub const PACKAGES: &[&str] = &[
     "numpy",
     "absl-py",
     "gymnasium==1.4.0",
+    // Gymnasium's MuJoCo tasks, at the version the library links (tests/mujoco.rs); imageio is
+    // what gymnasium.envs.mujoco imports for rendering.
+    "mujoco==3.17.0",
+    "imageio==2.38.2",
     "tensorboard==2.21.0",
     "onnx==1.23.2",
     "onnxruntime==1.31.1",
@@ -30,7 +34,7 @@ pub const PACKAGES: &[&str] = &[
 /// One import per package above: the venv is complete when these all import.
 pub const IMPORTS: &str = "import dm_env_rpc.v1.compliance, numpy, absl, grpc, gymnasium, \
     tensorboard.backend.event_processing.event_accumulator, onnx, onnxruntime, roslibpy, \
-    maturin, pettingzoo, ray";
+    maturin, pettingzoo, ray, mujoco, imageio";
 
 fn venv_python(dir: &Path) -> PathBuf {
     if cfg!(windows) {
