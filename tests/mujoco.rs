@@ -230,7 +230,7 @@ fn bad_input_is_refused_in_one_line() {
         .arg(&run_dir)
         .output()
         .unwrap();
-    assert_clear_error(&o, "MuJoCo cannot load");
+    assert_clear_error(&o, "MuJoCo: cannot load");
     assert_eq!(stderr(&o).lines().count(), 1, "{}", stderr(&o));
     // A replay of an unknown task or with a NaN action names it.
     let case = dir.path().join("case.jsonl");
@@ -308,13 +308,7 @@ fn a3c_learns_to_balance_the_inverted_pendulum_and_the_card_and_export_run_on_it
         card.to_str().unwrap(),
     ]);
     let md = std::fs::read_to_string(card.join("card.md")).unwrap();
-    for test in [
-        "mass",
-        "mass 2",
-        "gravity",
-        "impulse",
-        "observation noise",
-    ] {
+    for test in ["mass", "mass 2", "gravity", "impulse", "observation noise"] {
         assert!(md.contains(test), "the card lacks {test}:\n{md}");
     }
     let onnx = dir.path().join("ip.onnx");
@@ -323,4 +317,58 @@ fn a3c_learns_to_balance_the_inverted_pendulum_and_the_card_and_export_run_on_it
         out.contains("[batch, 4]") && out.contains("[-3, 3]"),
         "{out}"
     );
+}
+
+#[test]
+fn domain_randomisation_over_the_rrls_uncertainty_set_that_env_list_prints() {
+    let list = ok(&["env", "list"]);
+    let line = list
+        .lines()
+        .skip_while(|l| !l.starts_with("RRLS's uncertainty sets"))
+        .find(|l| l.trim_start().starts_with("Hopper-v5"))
+        .unwrap_or_else(|| panic!("no Hopper set in:\n{list}"));
+    let ranges = line.trim_start().trim_start_matches("Hopper-v5").trim();
+    assert_eq!(
+        ranges,
+        "friction = [0.1, 3], torso_mass = [0.1, 3], thigh_mass = [0.1, 4]"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("dr.toml");
+    let table = ranges.replace("], ", "]\n");
+    std::fs::write(
+        &config,
+        format!("env = \"Hopper-v5\"\nalgo = \"a3c\"\n[randomize]\n{table}\n"),
+    )
+    .unwrap();
+    let run_dir = dir.path().join("dr");
+    ok(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--episodes",
+        "30",
+        "--workers",
+        "1",
+        "--out",
+        run_dir.to_str().unwrap(),
+    ]);
+    let resolved = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(
+        resolved.contains("[randomize]") && resolved.contains("thigh_mass = [0.1, 4.0]"),
+        "{resolved}"
+    );
+    // A range the task cannot take is refused before training, naming it.
+    std::fs::write(
+        &config,
+        "env = \"Hopper-v5\"\n[randomize]\ntorso_mass = [-1.0, 3.0]\n",
+    )
+    .unwrap();
+    let o = ara3c(&[
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        dir.path().join("bad").to_str().unwrap(),
+    ]);
+    assert_clear_error(&o, "torso_mass");
 }

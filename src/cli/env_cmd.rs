@@ -59,6 +59,18 @@ pub fn run(args: EnvArgs) -> Result<ExitCode> {
                 );
                 print_fields(fields);
             }
+            println!(
+                "\nRRLS's uncertainty sets of the MuJoCo tasks (domain randomisation over one: \
+                 put its ranges in a config's [randomize] table):"
+            );
+            for t in ara3c::env::mujoco::TASKS {
+                let ranges: Vec<String> = t
+                    .uncertainty
+                    .iter()
+                    .map(|(name, lo, hi)| format!("{name} = [{lo}, {hi}]"))
+                    .collect();
+                println!("  {:<20} {}", t.name, ranges.join(", "));
+            }
             println!("\nperturbations (all environments; set in [perturb] or by flags):");
             print_fields(&Perturbations::fields());
             Ok(ExitCode::SUCCESS)

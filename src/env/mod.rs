@@ -115,6 +115,9 @@ pub enum EnvError {
     /// an error of its own; the text is its message. Training stops: retrying cannot help.
     #[error("the environment raised {0}")]
     Raised(String),
+    /// The MuJoCo library or a model file is missing or refused (src/env/mujoco/).
+    #[error("MuJoCo: {0}")]
+    Mujoco(String),
     #[error("{0} takes no external force, so it cannot apply an impact")]
     NoExternalForce(String),
 }

@@ -73,22 +73,11 @@ unsafe extern "C" fn on_error(msg: *const c_char) {
 }
 
 /// The library file to load: `ARA3C_MUJOCO_DIR`'s, else the one the build fetched.
-pub fn library_path() -> Result<PathBuf, String> {
-    let name = format!("libmujoco.so.{MUJOCO_VERSION}");
-    if let Some(dir) = std::env::var_os("ARA3C_MUJOCO_DIR") {
-        return Ok(PathBuf::from(dir).join(name));
+pub fn library_path() -> PathBuf {
+    match std::env::var_os("ARA3C_MUJOCO_DIR") {
+        Some(dir) => PathBuf::from(dir).join(format!("libmujoco.so.{MUJOCO_VERSION}")),
+        None => PathBuf::from(option_env!("ARA3C_MUJOCO_LIB").unwrap_or_default()),
     }
-    let missing = env!("ARA3C_MUJOCO_MISSING");
-    if !missing.is_empty() {
-        return Err(format!(
-            "this ara3c was built without MuJoCo ({missing}): rebuild with PyPI reachable, or \
-             set ARA3C_MUJOCO_DIR to a folder holding MuJoCo {MUJOCO_VERSION}'s {name} and \
-             include/ and rebuild"
-        ));
-    }
-    Ok(PathBuf::from(
-        option_env!("ARA3C_MUJOCO_LIB").unwrap_or_default(),
-    ))
 }
 
 /// The folder of Gymnasium's MJCF files: `ARA3C_GYMNASIUM_ASSETS`, else the build's.
@@ -101,11 +90,14 @@ pub fn assets_dir() -> PathBuf {
 
 fn load_api() -> Result<Api, String> {
     if !cfg!(ara3c_mujoco) {
-        return Err(library_path()
-            .err()
-            .unwrap_or_else(|| "MuJoCo is not built in".into()));
+        return Err(format!(
+            "this ara3c was built without MuJoCo ({}): rebuild with PyPI reachable, or set \
+             ARA3C_MUJOCO_DIR to a folder holding MuJoCo {MUJOCO_VERSION}'s \
+             libmujoco.so.{MUJOCO_VERSION} and include/ and rebuild",
+            env!("ARA3C_MUJOCO_MISSING")
+        ));
     }
-    let path = library_path()?;
+    let path = library_path();
     if !path.is_file() {
         return Err(format!(
             "the MuJoCo library {} does not exist (set ARA3C_MUJOCO_DIR to a folder holding \
@@ -170,7 +162,7 @@ fn api() -> Result<&'static Api, EnvError> {
     static API: OnceLock<Result<Api, String>> = OnceLock::new();
     API.get_or_init(load_api)
         .as_ref()
-        .map_err(|e| EnvError::Refused(e.clone()))
+        .map_err(|e| EnvError::Mujoco(e.clone()))
 }
 
 /// The linked MuJoCo's version, or why there is none.
@@ -235,14 +227,14 @@ fn compiled(api: &'static Api, path: &Path) -> Result<*const MjModel, EnvError> 
         return Ok(c.0);
     }
     if !path.is_file() {
-        return Err(EnvError::Refused(format!(
+        return Err(EnvError::Mujoco(format!(
             "the model file {} does not exist (the build fetches Gymnasium's; \
              ARA3C_GYMNASIUM_ASSETS names another folder)",
             path.display()
         )));
     }
     let c_path = CString::new(path.to_string_lossy().as_bytes())
-        .map_err(|_| EnvError::Refused(format!("model path {} holds a NUL", path.display())))?;
+        .map_err(|_| EnvError::Mujoco(format!("model path {} holds a NUL", path.display())))?;
     let mut err = vec![0 as c_char; 1000];
     // SAFETY: a NUL-terminated path, no VFS, an error buffer of the size given.
     let m = unsafe { (api.load_xml)(c_path.as_ptr(), std::ptr::null(), err.as_mut_ptr(), 1000) };
@@ -254,8 +246,8 @@ fn compiled(api: &'static Api, path: &Path) -> Result<*const MjModel, EnvError> 
             .to_string_lossy()
             .trim()
             .to_string();
-        return Err(EnvError::Refused(format!(
-            "MuJoCo cannot load {}: {}",
+        return Err(EnvError::Mujoco(format!(
+            "cannot load {}: {}",
             path.display(),
             msg.replace('\n', " ")
         )));
@@ -339,6 +331,46 @@ mod shim {
         pub fn nwarning() -> c_int;
     }
 }
+#[cfg(not(ara3c_mujoco))]
+#[allow(clippy::missing_safety_doc)]
+mod shim {
+    use super::{MjData, MjModel};
+    use std::ffi::c_int;
+    macro_rules! never {
+        ($($name:ident($t:ty)),*) => {$(
+            pub unsafe fn $name(_: *mut $t) -> *mut f64 {
+                unreachable!("no Sim is made without MuJoCo")
+            }
+        )*};
+    }
+    never!(
+        gravity(MjModel),
+        qpos0(MjModel),
+        body_mass(MjModel),
+        geom_friction(MjModel),
+        dof_damping(MjModel),
+        actuator_gear(MjModel),
+        actuator_ctrlrange(MjModel),
+        qpos(MjData),
+        qvel(MjData),
+        ctrl(MjData),
+        xfrc_applied(MjData),
+        xpos(MjData),
+        cfrc_ext(MjData)
+    );
+    pub unsafe fn sizes(_: *const MjModel, _: *mut c_int) {
+        unreachable!("no Sim is made without MuJoCo")
+    }
+    pub unsafe fn timestep(_: *const MjModel) -> f64 {
+        unreachable!("no Sim is made without MuJoCo")
+    }
+    pub unsafe fn warnings(_: *const MjData, _: c_int) -> c_int {
+        0
+    }
+    pub unsafe fn nwarning() -> c_int {
+        0
+    }
+}
 
 impl Sim {
     /// A fresh simulation of the model in `path` (parsed once per process).
@@ -348,15 +380,15 @@ impl Sim {
         // SAFETY: copying a valid compiled model into a new one; making its data.
         let m = unsafe { (api.copy_model)(std::ptr::null_mut(), base) };
         if m.is_null() {
-            return Err(EnvError::Refused(
-                "MuJoCo could not copy the model (out of memory?)".into(),
+            return Err(EnvError::Mujoco(
+                "could not copy the model (out of memory?)".into(),
             ));
         }
         let d = unsafe { (api.make_data)(m) };
         if d.is_null() {
             unsafe { (api.delete_model)(m) };
-            return Err(EnvError::Refused(
-                "MuJoCo could not allocate the model's data".into(),
+            return Err(EnvError::Mujoco(
+                "could not allocate the model's data".into(),
             ));
         }
         let mut s = [0 as c_int; 8];

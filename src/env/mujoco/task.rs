@@ -283,11 +283,11 @@ pub struct Mujoco {
 
 fn body_id(sim: &Sim, task: &Task, body: Body) -> Result<usize, EnvError> {
     match body {
-        Body::Named(name) => sim.body_id(name).ok_or_else(|| {
-            EnvError::Refused(format!("{}'s model has no body `{name}`", task.name))
-        }),
+        Body::Named(name) => sim
+            .body_id(name)
+            .ok_or_else(|| EnvError::Mujoco(format!("{}'s model has no body `{name}`", task.name))),
         Body::Index(i) if i < sim.sizes.nbody => Ok(i),
-        Body::Index(i) => Err(EnvError::Refused(format!(
+        Body::Index(i) => Err(EnvError::Mujoco(format!(
             "{}'s model has no body {i}",
             task.name
         ))),
@@ -301,7 +301,7 @@ impl Mujoco {
         let sh = task.shape();
         let z = sim.sizes;
         if (z.nq, z.nv, z.nu) != (sh.nq, sh.nv, sh.nu) {
-            return Err(EnvError::Refused(format!(
+            return Err(EnvError::Mujoco(format!(
                 "{} is not the model {} expects: nq, nv, nu = {}, {}, {} (expected {}, {}, {})",
                 task.xml, task.name, z.nq, z.nv, z.nu, sh.nq, sh.nv, sh.nu
             )));
