@@ -62,6 +62,12 @@ pub fn resolve(name: &str, params: &EnvParams) -> Result<EnvParams, EnvError> {
 
 /// The parameter table of world `name` (a remote environment declares none here: its world
 /// settings go in the URL; an external one is configured where it is made).
+/// The learners' defaults of task `name` where they differ from the config's (pendulum
+/// units): registered tasks only.
+pub fn learning_defaults(name: &str) -> Option<crate::env::LearningDefaults> {
+    registry::entry(name).ok().and_then(|e| e.learning)
+}
+
 pub fn parameters(name: &str) -> Result<Vec<Field>, EnvError> {
     if crate::remote::is_remote(name) {
         return Ok(vec![]);

@@ -372,3 +372,45 @@ fn domain_randomisation_over_the_rrls_uncertainty_set_that_env_list_prints() {
     ]);
     assert_clear_error(&o, "torso_mass");
 }
+
+#[test]
+fn a_mujoco_task_brings_its_own_reward_scaling_and_adaptive_band() {
+    let get = |args: &[&str], key: &str| -> String {
+        let mut all = vec!["train", "--print-config"];
+        all.extend_from_slice(args);
+        let out = ok(&all);
+        out.lines()
+            .find(|l| l.starts_with(&format!("{key} = ")))
+            .unwrap_or_else(|| panic!("no {key} in:\n{out}"))
+            .to_string()
+    };
+    // Gymnasium's rewards unscaled, the task's band; the pendulum keeps the paper's (r + 8) / 8.
+    assert_eq!(
+        get(&["--env", "Hopper-v5"], "reward_offset"),
+        "reward_offset = 0.0"
+    );
+    assert_eq!(
+        get(&["--env", "Hopper-v5"], "reward_scale"),
+        "reward_scale = 1.0"
+    );
+    assert_eq!(
+        get(&["--env", "Hopper-v5"], "adaptive_band"),
+        "adaptive_band = [1000.0, 2500.0]"
+    );
+    assert_eq!(
+        get(&["--env", "pendulum-v1", "--algo", "a3c"], "reward_scale"),
+        "reward_scale = 8.0"
+    );
+    assert_eq!(
+        get(&["--env", "pendulum-v1", "--algo", "a3c"], "adaptive_band"),
+        "adaptive_band = [-400.0, -200.0]"
+    );
+    // What the user sets wins.
+    assert_eq!(
+        get(
+            &["--env", "Hopper-v5", "--reward-scale", "5"],
+            "reward_scale"
+        ),
+        "reward_scale = 5.0"
+    );
+}

@@ -61,6 +61,7 @@ pub const ENTRY: EnvEntry = EnvEntry {
     },
     resolve: |p| check_params(p).map(|_| EnvParams::new()),
     card: None,
+    learning: None,
 };
 
 impl Bandit {

@@ -304,6 +304,7 @@ pub const ENTRY: EnvEntry = EnvEntry {
     make: |p| Ok(Box::new(Hover::new(HoverConfig::from_params(p)?))),
     resolve: |p| HoverConfig::from_params(p).map(|c| EnvParams::of(&c)),
     card: Some(card),
+    learning: None,
 };
 
 /// The hovering mass's card profile: mass, gravity and drag scaled; impulses sideways (along

@@ -61,6 +61,19 @@ pub struct EnvEntry {
     /// Its robustness profile from its nominal (resolved default) parameters: what the card
     /// shifts and how hard it pushes. `None`: the task has no card.
     pub card: Option<fn() -> profile::CardProfile>,
+    /// What the learners' defaults are for this task, where the config's own (the pendulum's
+    /// units) do not fit; `None`: the config's defaults.
+    pub learning: Option<LearningDefaults>,
+}
+
+/// A task's defaults for what the config states in return units: the learning reward's
+/// offset and scale and the adaptive curriculum's band. A run that does not set one of them
+/// (in its file or by a flag) takes the task's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LearningDefaults {
+    pub reward_offset: f64,
+    pub reward_scale: f64,
+    pub adaptive_band: [f64; 2],
 }
 
 /// The error for environment parameter `name` set to a value it cannot take.

@@ -561,6 +561,7 @@ pub const V1: EnvEntry = EnvEntry {
     make: make_v1,
     resolve: |p| PendulumConfig::from_params(p, "pendulum-v1").map(|c| EnvParams::of(&c)),
     card: Some(card),
+    learning: None,
 };
 
 /// Viscous damping levels of the card as the damping torque at the speed limit, in units of the
@@ -626,6 +627,7 @@ pub const V0: EnvEntry = EnvEntry {
     make: make_v0,
     resolve: |p| PendulumConfig::from_params(p, "pendulum-v0").map(|c| EnvParams::of(&c)),
     card: Some(card),
+    learning: None,
 };
 
 #[cfg(test)]

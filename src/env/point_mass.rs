@@ -242,4 +242,5 @@ pub const ENTRY: EnvEntry = EnvEntry {
     make: |p| Ok(Box::new(PointMass::new(PointMassConfig::from_params(p)?))),
     resolve: |p| PointMassConfig::from_params(p).map(|c| EnvParams::of(&c)),
     card: None,
+    learning: None,
 };

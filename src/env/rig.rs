@@ -756,4 +756,5 @@ pub const ENTRY: EnvEntry = EnvEntry {
         })
     },
     card: None,
+    learning: None,
 };

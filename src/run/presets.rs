@@ -197,6 +197,9 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
             );
         }
     }
+    if source.resume.is_none() {
+        task_defaults(&mut cfg, &user);
+    }
     if preset_name.is_some() && source.resume.is_none() {
         leave_out_planned(&mut cfg, &user, &mut left_out);
         leave_out_randomize(&mut cfg, &user, &mut left_out);
@@ -212,6 +215,8 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
 struct UserChoices {
     planned: bool,
     band: bool,
+    reward_offset: bool,
+    reward_scale: bool,
     /// The physics parameters given (flags or the file's `[physics]`).
     physics: Vec<String>,
     /// The ranges given (the flags' table or the file's `[randomize]`).
@@ -232,10 +237,38 @@ impl UserChoices {
         UserChoices {
             planned: sets("planned_adversary"),
             band: sets("adaptive_band"),
+            reward_offset: sets("reward_offset"),
+            reward_scale: sets("reward_scale"),
             physics: keys("physics"),
             randomize: keys("randomize"),
         }
     }
+}
+
+/// The task's own reward scaling and adaptive band ([`world::learning_defaults`]) where the
+/// run did not set them: the config's defaults are in the pendulum's return units. A value a
+/// preset set (not the config's default) stays, as does anything the user gave.
+fn task_defaults(cfg: &mut TrainConfig, user: &UserChoices) {
+    let Some(task) = world::learning_defaults(&cfg.env) else {
+        return;
+    };
+    let plain = TrainConfig::default();
+    if !user.reward_offset && cfg.reward_offset == plain.reward_offset {
+        cfg.reward_offset = task.reward_offset;
+    }
+    if !user.reward_scale && cfg.reward_scale == plain.reward_scale {
+        cfg.reward_scale = task.reward_scale;
+    }
+    if !user.band && cfg.adaptive_band == plain.adaptive_band {
+        cfg.adaptive_band = task.adaptive_band.to_vec();
+    }
+}
+
+/// The curriculum's own band on `env`: the task's where it has one.
+fn default_band(env: &str) -> Vec<f64> {
+    world::learning_defaults(env)
+        .map(|t| t.adaptive_band.to_vec())
+        .unwrap_or_else(|| TrainConfig::default().adaptive_band)
 }
 
 /// A preset's planned adversary where it cannot play (an environment the oracle cannot plan,
@@ -303,7 +336,7 @@ fn leave_out_band(
     ranges: &[String],
     left_out: &mut Vec<String>,
 ) {
-    let default_band = TrainConfig::default().adaptive_band;
+    let default_band = default_band(&cfg.env);
     let mix_intact =
         cfg.planned_adversary > 0.0 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
     // (A constant curriculum never reads the band: nothing to say there.)
@@ -311,8 +344,13 @@ fn leave_out_band(
     if adaptive && band != default_band && !user.band && !mix_intact {
         left_out.push(format!(
             "the preset's adaptive band {} left out (it was measured only with the \
-             planned adversary and all its drawn ranges; the curriculum's own {} instead)",
+             planned adversary and all its drawn ranges; {} own {} instead)",
             band_text(band),
+            if world::learning_defaults(&cfg.env).is_some() {
+                format!("{}'s", cfg.env)
+            } else {
+                "the curriculum's".into()
+            },
             band_text(&default_band)
         ));
         cfg.adaptive_band = default_band;

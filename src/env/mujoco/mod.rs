@@ -18,7 +18,7 @@ mod task;
 pub use ffi::{version, MUJOCO_VERSION};
 pub use task::{physics_rate, Mujoco, Task};
 
-use super::EnvEntry;
+use super::{EnvEntry, LearningDefaults};
 
 /// What a task's step computes, after Gymnasium's `*_v5.py`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -76,6 +76,7 @@ pub const INVERTED_PENDULUM: Task = Task {
     friction: None,
     pushes: &[Push { label: "pole", body: Body::Named("pole"), axes: PLANAR }],
     // RRLS (rrls/envs/inverted_pendulum.py): pole mass [1, 31], cart mass [1, 11].
+    learning: learning([500.0, 900.0]),
     uncertainty: &[("pole_mass", 1.0, 31.0), ("cart_mass", 1.0, 11.0)],
 };
 
@@ -98,6 +99,7 @@ pub const HALF_CHEETAH: Task = Task {
         Push { label: "ffoot", body: Body::Named("ffoot"), axes: PLANAR },
     ],
     // RRLS (rrls/envs/half_cheetah.py): friction [0.1, 4], torso [0.1, 7], back thigh [0.1, 3].
+    learning: learning([1000.0, 3000.0]),
     uncertainty: &[("friction", 0.1, 4.0), ("torso_mass", 0.1, 7.0), ("bthigh_mass", 0.1, 3.0)],
 };
 
@@ -117,6 +119,7 @@ pub const HOPPER: Task = Task {
     friction: Some(1.0),
     pushes: &[Push { label: "foot", body: Body::Named("foot"), axes: PLANAR }],
     // RRLS (rrls/envs/hopper.py): friction [0.1, 3], torso [0.1, 3], thigh [0.1, 4].
+    learning: learning([1000.0, 2500.0]),
     uncertainty: &[("friction", 0.1, 3.0), ("torso_mass", 0.1, 3.0), ("thigh_mass", 0.1, 4.0)],
 };
 
@@ -138,6 +141,7 @@ pub const WALKER2D: Task = Task {
         Push { label: "foot_left", body: Body::Named("foot_left"), axes: PLANAR },
     ],
     // RRLS (rrls/envs/walker.py): friction [0.1, 4], torso [0.1, 5], thigh [0.1, 6].
+    learning: learning([1000.0, 2500.0]),
     uncertainty: &[("friction", 0.1, 4.0), ("torso_mass", 0.1, 5.0), ("thigh_mass", 0.1, 6.0)],
 };
 
@@ -162,12 +166,25 @@ pub const ANT: Task = Task {
         Push { label: "right_back_foot", body: Body::Index(13), axes: [0, 1] },
     ],
     // RRLS (rrls/envs/ant.py): torso [0.1, 3], front-left and front-right leg [0.01, 3].
+    learning: learning([1000.0, 2500.0]),
     uncertainty: &[
         ("torso_mass", 0.1, 3.0),
         ("front_left_leg_mass", 0.01, 3.0),
         ("front_right_leg_mass", 0.01, 3.0),
     ],
 };
+
+/// The learning defaults of the MuJoCo tasks: Gymnasium's rewards unscaled (they are O(1) per
+/// step, as CleanRL's PPO sees them before its own return normalisation), and an adaptive band
+/// at roughly a third to four fifths of a good policy's return. The bands are provisional: no
+/// study has measured them yet (the robust MuJoCo benchmark will).
+const fn learning(adaptive_band: [f64; 2]) -> LearningDefaults {
+    LearningDefaults {
+        reward_offset: 0.0,
+        reward_scale: 1.0,
+        adaptive_band,
+    }
+}
 
 macro_rules! entry {
     ($task:expr) => {
@@ -179,6 +196,7 @@ macro_rules! entry {
             make: |p| Ok(Box::new(Mujoco::new(&$task, p)?)),
             resolve: |p| $task.resolve(p),
             card: Some(|| $task.card()),
+            learning: Some($task.learning),
         }
     };
 }

@@ -37,6 +37,8 @@ pub struct Task {
     pub friction: Option<f64>,
     /// The bodies the adversary pushes, two axes each.
     pub pushes: &'static [Push],
+    /// The learners' defaults in this task's return units.
+    pub learning: crate::env::LearningDefaults,
     /// RRLS's uncertainty set: (parameter, low, high).
     pub uncertainty: &'static [(&'static str, f64, f64)],
 }
