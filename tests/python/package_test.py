@@ -240,17 +240,17 @@ def check_gymnasium_env():
         assert trunc1
     # A MuJoCo task through the same view, step for step against Gymnasium's own Hopper-v5
     # from ara3c's start state (qpos then qvel).
-    ours, theirs = ara3c.gym.make("Hopper-v5"), gymnasium.make("Hopper-v5")
-    check_env(ours, skip_render_check=True)
-    o, _ = ours.reset(seed=0)
-    theirs.reset(seed=0)
-    state = np.array(ours.state, dtype=np.float64)
-    theirs.unwrapped.set_state(state[:6], state[6:])
-    assert np.allclose(o, theirs.unwrapped._get_obs(), rtol=1e-6, atol=1e-6)
+    hop_ours, hop_theirs = ara3c.gym.make("Hopper-v5"), gymnasium.make("Hopper-v5")
+    check_env(hop_ours, skip_render_check=True)
+    o, _ = hop_ours.reset(seed=0)
+    hop_theirs.reset(seed=0)
+    state = np.array(hop_ours.state, dtype=np.float64)
+    hop_theirs.unwrapped.set_state(state[:6], state[6:])
+    assert np.allclose(o, hop_theirs.unwrapped._get_obs(), rtol=1e-6, atol=1e-6)
     for t in range(1000):
         a = rng.uniform(-0.3, 0.3, size=3).astype(np.float32)
-        o1, r1, term1, trunc1, _ = ours.step(a)
-        o2, r2, term2, trunc2, _ = theirs.step(a.astype(np.float64))
+        o1, r1, term1, trunc1, _ = hop_ours.step(a)
+        o2, r2, term2, trunc2, _ = hop_theirs.step(a.astype(np.float64))
         assert np.allclose(o1, o2, rtol=1e-5, atol=1e-5), (t, o1, o2)
         assert abs(r1 - r2) < 1e-5 * max(1.0, abs(r2)), (t, r1, r2)
         assert (term1, trunc1) == (term2, trunc2), t
