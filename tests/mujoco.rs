@@ -414,3 +414,62 @@ fn a_mujoco_task_brings_its_own_reward_scaling_and_adaptive_band() {
         "reward_scale = 5.0"
     );
 }
+
+#[test]
+fn a_diverged_simulation_is_an_error_not_a_healthy_score() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("hop");
+    let r = run_dir.to_str().unwrap();
+    ok(&[
+        "train",
+        "--env",
+        "Hopper-v5",
+        "--algo",
+        "a3c",
+        "--workers",
+        "1",
+        "--episodes",
+        "30",
+        "--checkpoint-every",
+        "10",
+        "--out",
+        r,
+    ]);
+    // MuJoCo resets a diverged simulation to the model's start, which Gymnasium's healthy
+    // check then scores as standing: here it is one line naming the step.
+    for flags in [
+        &["--gear-scale", "1e308"][..],
+        &["--adversary", "random", "--difficulty", "1e12"],
+    ] {
+        let mut args = vec!["eval", "--policy", r, "--episodes", "2"];
+        args.extend_from_slice(flags);
+        let o = ara3c(&args);
+        assert_clear_error(&o, "became unstable at step");
+        assert!(!stderr(&o).contains("QACC\n"), "{}", stderr(&o));
+    }
+    // Zero gravity is a world Gymnasium allows.
+    ok(&["eval", "--policy", r, "--episodes", "1", "--g", "0"]);
+    // A replay line that is not JSON (NaN) is named as such.
+    let case = dir.path().join("nan.jsonl");
+    std::fs::write(
+        &case,
+        r#"{"name":"x","env":"Hopper-v5","qpos":[0],"qvel":[0],"actions":[[NaN]]}"#,
+    )
+    .unwrap();
+    assert_clear_error(
+        &ara3c(&[
+            "env",
+            "replay",
+            "--input",
+            case.to_str().unwrap(),
+            "--check",
+        ]),
+        "not valid JSON",
+    );
+    // A run killed before it finished, resumed with fewer episodes than its checkpoint holds:
+    // refused, not reported as a shorter run.
+    std::fs::remove_file(run_dir.join("policy.safetensors")).unwrap();
+    std::fs::remove_file(run_dir.join("summary.json")).unwrap();
+    let o = ara3c(&["train", "--resume", r, "--episodes", "5"]);
+    assert_clear_error(&o, "checkpoint is at episode 30, past --episodes 5");
+}

@@ -151,7 +151,14 @@ fn is_mujoco(input: &std::path::Path) -> Result<bool> {
     let Some(first) = text.lines().find(|l| !l.trim().is_empty()) else {
         bail!("{} holds no cases", input.display());
     };
-    Ok(serde_json::from_str::<serde_json::Value>(first).is_ok_and(|v| v.get("env").is_some()))
+    match serde_json::from_str::<serde_json::Value>(first) {
+        Ok(v) => Ok(v.get("env").is_some()),
+        // Not JSON at all (NaN is not JSON): said here, not as a pendulum case's type error.
+        Err(e) => bail!(
+            "{}: the first case is not valid JSON ({e}; NaN and Infinity are not JSON numbers)",
+            input.display()
+        ),
+    }
 }
 
 fn replay_mujoco(

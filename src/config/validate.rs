@@ -15,7 +15,11 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
         self.check_seed()?;
         world::check_name(&self.env).map_err(|e| field_error("env", e))?;
-        let spec = world::spec(&self.env, &self.physics).map_err(|e| field_error("physics", e))?;
+        // A missing or broken MuJoCo (library, model file) is not a fault of `[physics]`.
+        let spec = world::spec(&self.env, &self.physics).map_err(|e| match e {
+            e @ crate::env::EnvError::Mujoco(_) => anyhow::Error::new(e),
+            e => field_error("physics", e),
+        })?;
         if self.has_adversary()
             && self.action_robust == ActionRobust::None
             && spec.adversary_dim == 0

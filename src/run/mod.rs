@@ -164,6 +164,18 @@ pub fn train_run_announced(
             s.nothing_to_do = true;
             return Ok(s);
         }
+        // An unfinished run whose checkpoint is already past the episodes asked for: finishing
+        // it there would report a run of fewer episodes than it trained.
+        if state.next_episode > run.cfg.episodes {
+            anyhow::bail!(
+                "{}'s checkpoint is at episode {}, past --episodes {}: resume with --episodes {} \
+                 or more (or without --episodes, to finish the run as configured)",
+                run.dir.display(),
+                state.next_episode,
+                run.cfg.episodes,
+                state.next_episode
+            );
+        }
     }
     announce(&run.cfg);
     let mut observers: Vec<Box<dyn RunObserver>> = vec![Box::new(csv)];

@@ -40,7 +40,11 @@ pub struct MjCase {
 pub fn replay(case: &MjCase) -> Result<MjCase, EnvError> {
     let t = task(&case.env).ok_or_else(|| {
         let known: Vec<&str> = super::TASKS.iter().map(|t| t.name).collect();
-        EnvError::Unknown(format!("{} (MuJoCo tasks: {})", case.env, known.join(", ")))
+        EnvError::Mujoco(format!(
+            "unknown task `{}` (the MuJoCo tasks: {})",
+            case.env,
+            known.join(", ")
+        ))
     })?;
     let mut params = EnvParams::new();
     // The case decides the length, not the 1000-step limit.
@@ -86,6 +90,29 @@ pub fn compare(recorded: &MjCase, replayed: &MjCase) -> Result<(f64, f64), Strin
             recorded.name,
             recorded.obs.len(),
             replayed.obs.len()
+        ));
+    }
+    if let (Some(theirs), Some(ours)) = (&recorded.mujoco, &replayed.mujoco) {
+        if theirs != ours {
+            return Err(format!(
+                "case `{}` was recorded with MuJoCo {theirs}, this is {ours}: trajectories \
+                 differ between versions, compare at the same one",
+                recorded.name
+            ));
+        }
+    }
+    if let Some((t, row)) = recorded
+        .obs
+        .iter()
+        .zip(&replayed.obs)
+        .enumerate()
+        .find(|(_, (a, b))| a.len() != b.len())
+    {
+        return Err(format!(
+            "case `{}`: recorded observation {t} has {} values, the task's has {}",
+            recorded.name,
+            row.0.len(),
+            row.1.len()
         ));
     }
     if recorded.terminated != replayed.terminated {

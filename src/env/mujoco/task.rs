@@ -155,28 +155,34 @@ impl Task {
         let n = self.masses.len();
         for (i, &v) in out.iter().enumerate() {
             let name = fields[i].name;
-            let bad = if i < n || name == "g" || name == "gear_scale" {
+            if name == "time_limit" {
+                continue;
+            }
+            let bad = if i < n || name == "gear_scale" {
                 !(v.is_finite() && v > 0.0)
             } else {
                 !(v.is_finite() && v >= 0.0)
             };
             if bad {
-                let need = if i < n || name == "g" || name == "gear_scale" {
+                let need = if i < n || name == "gear_scale" {
                     "a finite number > 0"
                 } else {
                     "a finite number >= 0"
                 };
                 return Err(invalid_parameter(
                     name,
-                    format!("{}: must be {need}, got {v}", self.name),
+                    format!("{}: must be {need}, got {}", self.name, short(v)),
                 ));
             }
         }
         let limit = out[out.len() - 1];
-        if limit < 1.0 || limit.fract() != 0.0 {
+        if !(1.0..=1e9).contains(&limit) || limit.fract() != 0.0 {
             return Err(invalid_parameter(
                 "time_limit",
-                format!("must be a whole number of steps >= 1, got {limit}"),
+                format!(
+                    "must be a whole number of steps from 1 to 1e9, got {}",
+                    short(limit)
+                ),
             ));
         }
         Ok(out)
@@ -261,6 +267,15 @@ impl Task {
                 unit_label: "N",
             }),
         }
+    }
+}
+
+/// A number as an error shows it: `1e308`, not 309 digits.
+fn short(v: f64) -> String {
+    if v.abs() >= 1e9 {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
@@ -357,6 +372,25 @@ impl Mujoco {
             started: false,
             done: false,
         })
+    }
+
+    /// MuJoCo warned while stepping: an unstable simulation (which MuJoCo resets to the
+    /// model's start, so the episode would go on from a pose it never reached), or a full
+    /// contact buffer. Gymnasium carries on silently; here it is an error naming the step, so a
+    /// diverged world never scores as a healthy one.
+    fn unstable(&mut self) -> EnvError {
+        let text = ffi::take_warnings()
+            .into_iter()
+            .next()
+            .unwrap_or_else(|| "a warning".into());
+        self.done = true;
+        EnvError::Mujoco(format!(
+            "{} became unstable at step {}: {} (check the physics parameters, forces and \
+             actions)",
+            self.task.name,
+            self.steps + 1,
+            text.replace('\n', " ").trim_end_matches('.')
+        ))
     }
 
     /// The observation of the current state (Gymnasium's `_get_obs`).
@@ -484,7 +518,11 @@ impl Env for Mujoco {
             }
         }
         let before = self.position();
+        let warned = self.sim.warning_count();
         self.sim.step(self.task.frame_skip);
+        if self.sim.warning_count() > warned {
+            return Err(self.unstable());
+        }
         let after = self.position();
         let dt = self.sim.timestep() * self.task.frame_skip as f64;
         let velocity = (after[0] - before[0]) / dt;
@@ -513,6 +551,16 @@ impl Env for Mujoco {
             }
         };
         self.steps += 1;
+        if let Err(e) = crate::env::check_outcome(self.task.name, &self.obs, reward, self.steps) {
+            self.done = true;
+            let text = match e {
+                EnvError::InvalidState(text) => text,
+                other => other.to_string(),
+            };
+            return Err(EnvError::Mujoco(format!(
+                "{text} (check the physics parameters, forces and actions)"
+            )));
+        }
         let truncated = !terminated && self.steps >= self.spec.time_limit;
         self.done = terminated || truncated;
         Ok(Step {
