@@ -132,19 +132,23 @@ fn the_parameter_tables_hold_the_models_values_and_every_parameter_takes_effect(
             assert_eq!(sim.geom_friction()[0], f, "{}", task.name);
         }
         for f in (world::parameters(task.name).unwrap()).iter() {
-            if ["time_limit", "max_force"].contains(&f.name) {
+            if ["time_limit", "max_push"].contains(&f.name) {
                 continue;
             }
             let mut p = EnvParams::new();
             let v: f64 = f.default.parse().unwrap();
             // The floor's friction acts only above the feet's own (a contact takes the larger
             // of its two geoms' frictions: Hopper's foot has 2.0, Walker2d's 1.9).
-            let moved_to = if f.name == "friction" { 3.0 } else { v * 1.7 };
+            let moved_to = if f.name == "floor_friction" {
+                3.0
+            } else {
+                v * 1.7
+            };
             p.set(f.name, moved_to);
             let moved = trajectory(task.name, &p, 0.0, 0.0, 40);
             assert_ne!(moved, nominal, "{}: {} changed nothing", task.name, f.name);
         }
-        // The adversary: nothing at D = 0, a push at D = 1; max_force scales it.
+        // The adversary: nothing at D = 0, a push at D = 1; max_push scales it.
         assert_eq!(
             trajectory(task.name, &EnvParams::new(), 0.0, 3.0, 40),
             nominal,
@@ -154,7 +158,7 @@ fn the_parameter_tables_hold_the_models_values_and_every_parameter_takes_effect(
         let pushed = trajectory(task.name, &EnvParams::new(), 1.0, 3.0, 40);
         assert_ne!(pushed, nominal, "{}: the push changed nothing", task.name);
         let mut strong = EnvParams::new();
-        strong.set("max_force", 50.0);
+        strong.set("max_push", 50.0);
         assert_ne!(
             trajectory(task.name, &strong, 1.0, 30.0, 40),
             pushed,
@@ -162,7 +166,7 @@ fn the_parameter_tables_hold_the_models_values_and_every_parameter_takes_effect(
             task.name
         );
     }
-    // The push is bounded by D × max_force per axis and reported as applied.
+    // The push is bounded by D × max_push per axis and reported as applied.
     let mut env = make("Hopper-v5", &EnvParams::new(), 0.5);
     env.reset(Some(0)).unwrap();
     let s = env.step(&[0.0; 3], &[10.0, -1.0]).unwrap();
@@ -330,7 +334,7 @@ fn domain_randomisation_over_the_rrls_uncertainty_set_that_env_list_prints() {
     let ranges = line.trim_start().trim_start_matches("Hopper-v5").trim();
     assert_eq!(
         ranges,
-        "friction = [0.1, 3], torso_mass = [0.1, 3], thigh_mass = [0.1, 4]"
+        "floor_friction = [0.1, 3], torso_mass = [0.1, 3], thigh_mass = [0.1, 4]"
     );
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("dr.toml");

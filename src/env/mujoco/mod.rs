@@ -100,7 +100,7 @@ pub const HALF_CHEETAH: Task = Task {
     ],
     // RRLS (rrls/envs/half_cheetah.py): friction [0.1, 4], torso [0.1, 7], back thigh [0.1, 3].
     learning: learning([1000.0, 3000.0]),
-    uncertainty: &[("friction", 0.1, 4.0), ("torso_mass", 0.1, 7.0), ("bthigh_mass", 0.1, 3.0)],
+    uncertainty: &[("floor_friction", 0.1, 4.0), ("torso_mass", 0.1, 7.0), ("bthigh_mass", 0.1, 3.0)],
 };
 
 pub const HOPPER: Task = Task {
@@ -120,7 +120,7 @@ pub const HOPPER: Task = Task {
     pushes: &[Push { label: "foot", body: Body::Named("foot"), axes: PLANAR }],
     // RRLS (rrls/envs/hopper.py): friction [0.1, 3], torso [0.1, 3], thigh [0.1, 4].
     learning: learning([1000.0, 2500.0]),
-    uncertainty: &[("friction", 0.1, 3.0), ("torso_mass", 0.1, 3.0), ("thigh_mass", 0.1, 4.0)],
+    uncertainty: &[("floor_friction", 0.1, 3.0), ("torso_mass", 0.1, 3.0), ("thigh_mass", 0.1, 4.0)],
 };
 
 pub const WALKER2D: Task = Task {
@@ -142,7 +142,7 @@ pub const WALKER2D: Task = Task {
     ],
     // RRLS (rrls/envs/walker.py): friction [0.1, 4], torso [0.1, 5], thigh [0.1, 6].
     learning: learning([1000.0, 2500.0]),
-    uncertainty: &[("friction", 0.1, 4.0), ("torso_mass", 0.1, 5.0), ("thigh_mass", 0.1, 6.0)],
+    uncertainty: &[("floor_friction", 0.1, 4.0), ("torso_mass", 0.1, 5.0), ("thigh_mass", 0.1, 6.0)],
 };
 
 pub const ANT: Task = Task {

@@ -50,6 +50,8 @@ struct Shape {
     nu: usize,
     obs: usize,
     ctrl: f64,
+    /// The model's `opt.timestep` (checked against the loaded model).
+    timestep: f64,
 }
 
 /// The generic parameters, after the masses.
@@ -57,25 +59,26 @@ const GENERIC: [&str; 5] = [
     "damping_scale",
     "gear_scale",
     "g",
-    "max_force",
+    "max_push",
     "reset_noise_scale",
 ];
 
 impl Task {
     fn shape(&self) -> Shape {
-        let s = |nq, nv, nu, obs, ctrl| Shape {
+        let s = |nq, nv, nu, obs, ctrl, timestep| Shape {
             nq,
             nv,
             nu,
             obs,
             ctrl,
+            timestep,
         };
         match self.kind {
-            Kind::InvertedPendulum => s(2, 2, 1, 4, 3.0),
-            Kind::HalfCheetah => s(9, 9, 6, 17, 1.0),
-            Kind::Hopper => s(6, 6, 3, 11, 1.0),
-            Kind::Walker2d => s(9, 9, 6, 17, 1.0),
-            Kind::Ant => s(15, 14, 8, 105, 1.0),
+            Kind::InvertedPendulum => s(2, 2, 1, 4, 3.0, 0.02),
+            Kind::HalfCheetah => s(9, 9, 6, 17, 1.0, 0.01),
+            Kind::Hopper => s(6, 6, 3, 11, 1.0, 0.002),
+            Kind::Walker2d => s(9, 9, 6, 17, 1.0, 0.002),
+            Kind::Ant => s(15, 14, 8, 105, 1.0, 0.01),
         }
     }
 
@@ -96,7 +99,7 @@ impl Task {
             .collect();
         if let Some(friction) = self.friction {
             f.push(Field::new(
-                "friction",
+                "floor_friction",
                 FieldKind::Float,
                 friction,
                 "the floor's sliding friction (geom_friction[0, 0], as RRLS sets it; a contact takes the larger of its two geoms' frictions)",
@@ -210,7 +213,8 @@ impl Task {
             action: ActionBox::symmetric(sh.ctrl, sh.nu),
             adversary_bound: 0.0,
             time_limit,
-            seconds_per_step: None,
+            // Gymnasium's `dt`: the physics step times the frame skip.
+            seconds_per_step: Some(sh.timestep * self.frame_skip as f64),
             state_names,
             action_names: (0..sh.nu).map(|i| format!("motor{i}")).collect(),
             adversary_names,
@@ -286,7 +290,7 @@ pub struct Mujoco {
     sim: Sim,
     /// Body ids of the pushes and of the mass parameters.
     push_bodies: Vec<usize>,
-    max_force: f64,
+    max_push: f64,
     reset_noise: f64,
     obs: Vec<f64>,
     rng: ChaCha8Rng,
@@ -317,10 +321,20 @@ impl Mujoco {
         let mut sim = Sim::load(&ffi::assets_dir().join(task.xml))?;
         let sh = task.shape();
         let z = sim.sizes;
-        if (z.nq, z.nv, z.nu) != (sh.nq, sh.nv, sh.nu) {
+        if (z.nq, z.nv, z.nu) != (sh.nq, sh.nv, sh.nu) || sim.timestep() != sh.timestep {
             return Err(EnvError::Mujoco(format!(
-                "{} is not the model {} expects: nq, nv, nu = {}, {}, {} (expected {}, {}, {})",
-                task.xml, task.name, z.nq, z.nv, z.nu, sh.nq, sh.nv, sh.nu
+                "{} is not the model {} expects: nq, nv, nu, timestep = {}, {}, {}, {} (expected \
+                 {}, {}, {}, {})",
+                task.xml,
+                task.name,
+                z.nq,
+                z.nv,
+                z.nu,
+                sim.timestep(),
+                sh.nq,
+                sh.nv,
+                sh.nu,
+                sh.timestep
             )));
         }
         let n = task.masses.len();
@@ -338,7 +352,7 @@ impl Mujoco {
             }
             g = &g[2..];
         }
-        let (damping, gear, gravity, max_force, noise) = (g[0], g[1], g[2], g[3], g[4]);
+        let (damping, gear, gravity, max_push, noise) = (g[0], g[1], g[2], g[3], g[4]);
         for d in sim.dof_damping_mut() {
             *d *= damping;
         }
@@ -365,7 +379,7 @@ impl Mujoco {
             spec,
             sim,
             push_bodies,
-            max_force,
+            max_push,
             reset_noise: noise,
             rng: ChaCha8Rng::seed_from_u64(0),
             steps: 0,
@@ -598,7 +612,7 @@ impl Env for Mujoco {
 
     fn set_difficulty(&mut self, difficulty: f64) -> Result<(), EnvError> {
         check_difficulty(difficulty)?;
-        self.spec.adversary_bound = difficulty * self.max_force;
+        self.spec.adversary_bound = difficulty * self.max_push;
         Ok(())
     }
 
