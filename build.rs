@@ -52,6 +52,9 @@ fn mujoco() {
                 .include(&include)
                 .warnings(false)
                 .compile("ara3c_mujoco_shim");
+            // Deleted later (target/mujoco-deps removed): fetched again on the next build.
+            println!("cargo:rerun-if-changed={}", lib.display());
+            println!("cargo:rerun-if-changed={}", assets.display());
             println!("cargo:rustc-cfg=ara3c_mujoco");
             println!("cargo:rustc-env=ARA3C_MUJOCO_LIB={}", lib.display());
             println!(
@@ -61,6 +64,13 @@ fn mujoco() {
             println!("cargo:rustc-env=ARA3C_MUJOCO_MISSING=");
         }
         Err(why) => {
+            // A path that does not exist makes cargo run this script again on every build,
+            // so the next build with PyPI reachable fetches MuJoCo (offline, pip gives up
+            // quickly: --retries 2).
+            if let Ok(target) = target_dir() {
+                let marker = target.join("mujoco-deps").join("fetched");
+                println!("cargo:rerun-if-changed={}", marker.display());
+            }
             println!("cargo:warning=MuJoCo tasks disabled: {why}");
             println!("cargo:rustc-env=ARA3C_MUJOCO_MISSING={why}");
         }
@@ -146,7 +156,7 @@ fn fetch_wheel(
         .map_err(|e| format!("cannot create {}: {e}", wheels.display()))?;
     let spec = format!("{package}=={version}");
     let out = std::process::Command::new(&python)
-        .args(["-m", "pip", "download", "--disable-pip-version-check", "-q", "--no-deps", "--only-binary=:all:", "-d"])
+        .args(["-m", "pip", "download", "--disable-pip-version-check", "-q", "--no-deps", "--only-binary=:all:", "--retries", "2", "--timeout", "15", "-d"])
         .arg(&wheels)
         .arg(&spec)
         .output()
