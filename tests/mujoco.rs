@@ -15,6 +15,17 @@ use common::*;
 use std::path::Path;
 use std::process::Command;
 
+/// `ara3c env replay --input CASES --check`.
+fn replay_check(cases: &Path) -> std::process::Output {
+    ara3c(&[
+        "env",
+        "replay",
+        "--input",
+        cases.to_str().unwrap(),
+        "--check",
+    ])
+}
+
 fn make(name: &str, params: &EnvParams, difficulty: f64) -> Box<dyn Env> {
     world::make(name, params, &Perturbations::default(), difficulty).unwrap()
 }
@@ -105,14 +116,7 @@ fn replays_trajectories_recorded_from_gymnasium_within_1e9() {
     bad["rewards"][3] = serde_json::json!(r + 1e-6);
     let bad_path = dir.path().join("bad.jsonl");
     std::fs::write(&bad_path, serde_json::to_string(&bad).unwrap()).unwrap();
-    let o = ara3c(&[
-        "env",
-        "replay",
-        "--input",
-        bad_path.to_str().unwrap(),
-        "--check",
-    ]);
-    assert_clear_error(&o, "differs");
+    assert_clear_error(&replay_check(&bad_path), "differs");
 }
 
 #[test]
@@ -243,16 +247,7 @@ fn bad_input_is_refused_in_one_line() {
         r#"{"name":"x","env":"Hopper-v9","qpos":[],"qvel":[],"actions":[]}"#,
     )
     .unwrap();
-    assert_clear_error(
-        &ara3c(&[
-            "env",
-            "replay",
-            "--input",
-            case.to_str().unwrap(),
-            "--check",
-        ]),
-        "Hopper-v9",
-    );
+    assert_clear_error(&replay_check(&case), "Hopper-v9");
 }
 
 #[test]
@@ -460,16 +455,7 @@ fn a_diverged_simulation_is_an_error_not_a_healthy_score() {
         r#"{"name":"x","env":"Hopper-v5","qpos":[0],"qvel":[0],"actions":[[NaN]]}"#,
     )
     .unwrap();
-    assert_clear_error(
-        &ara3c(&[
-            "env",
-            "replay",
-            "--input",
-            case.to_str().unwrap(),
-            "--check",
-        ]),
-        "not valid JSON",
-    );
+    assert_clear_error(&replay_check(&case), "not valid JSON");
     // A run killed before it finished, resumed with fewer episodes than its checkpoint holds:
     // refused, not reported as a shorter run.
     std::fs::remove_file(run_dir.join("policy.safetensors")).unwrap();

@@ -97,8 +97,10 @@ fn replay(
     output: Option<&std::path::Path>,
     check: bool,
 ) -> Result<ExitCode> {
-    if is_mujoco(input)? {
-        return replay_mujoco(input, output, check);
+    let text = std::fs::read_to_string(input)
+        .with_context(|| format!("cannot read {}", input.display()))?;
+    if is_mujoco(input, &text)? {
+        return replay_mujoco(input, &text, output, check);
     }
     let cases = golden::read_cases(input)?;
     let replayed: Vec<golden::Case> = cases.iter().map(golden::replay).collect::<Result<_>>()?;
@@ -144,10 +146,9 @@ fn replay(
     }
 }
 
-/// Whether `input`'s first case is a MuJoCo trajectory (it names an `env`).
-fn is_mujoco(input: &std::path::Path) -> Result<bool> {
-    let text = std::fs::read_to_string(input)
-        .with_context(|| format!("cannot read {}", input.display()))?;
+/// Whether the first case of `text` (read from `input`) is a MuJoCo trajectory (it names an
+/// `env`).
+fn is_mujoco(input: &std::path::Path, text: &str) -> Result<bool> {
     let Some(first) = text.lines().find(|l| !l.trim().is_empty()) else {
         bail!("{} holds no cases", input.display());
     };
@@ -163,12 +164,11 @@ fn is_mujoco(input: &std::path::Path) -> Result<bool> {
 
 fn replay_mujoco(
     input: &std::path::Path,
+    text: &str,
     output: Option<&std::path::Path>,
     check: bool,
 ) -> Result<ExitCode> {
     use ara3c::env::mujoco::replay::{self, MjCase};
-    let text = std::fs::read_to_string(input)
-        .with_context(|| format!("cannot read {}", input.display()))?;
     let mut cases = vec![];
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {

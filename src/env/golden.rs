@@ -141,7 +141,11 @@ impl MaxErrors {
     }
 }
 
-fn max_abs_diff<'a>(a: impl Iterator<Item = &'a f64>, b: impl Iterator<Item = &'a f64>) -> f64 {
+/// The largest |a − b| over paired values; a NaN difference counts as infinite.
+pub(crate) fn max_abs_diff<'a>(
+    a: impl Iterator<Item = &'a f64>,
+    b: impl Iterator<Item = &'a f64>,
+) -> f64 {
     a.zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, |m, d| {
         if d.is_nan() {
             f64::INFINITY

@@ -264,13 +264,6 @@ fn task_defaults(cfg: &mut TrainConfig, user: &UserChoices) {
     }
 }
 
-/// The curriculum's own band on `env`: the task's where it has one.
-fn default_band(env: &str) -> Vec<f64> {
-    world::learning_defaults(env)
-        .map(|t| t.adaptive_band.to_vec())
-        .unwrap_or_else(|| TrainConfig::default().adaptive_band)
-}
-
 /// A preset's planned adversary where it cannot play (an environment the oracle cannot plan,
 /// several environments per worker, action-robust training) is left out, so the default
 /// trains everywhere (the run's config.toml records it off); asked for explicitly, it is
@@ -336,7 +329,12 @@ fn leave_out_band(
     ranges: &[String],
     left_out: &mut Vec<String>,
 ) {
-    let default_band = default_band(&cfg.env);
+    // The curriculum's own band: the task's where it has one.
+    let task = world::learning_defaults(&cfg.env);
+    let default_band = task.map_or_else(
+        || TrainConfig::default().adaptive_band,
+        |t| t.adaptive_band.to_vec(),
+    );
     let mix_intact =
         cfg.planned_adversary > 0.0 && ranges.iter().all(|r| cfg.randomize.0.contains_key(r));
     // (A constant curriculum never reads the band: nothing to say there.)
@@ -346,7 +344,7 @@ fn leave_out_band(
             "the preset's adaptive band {} left out (it was measured only with the \
              planned adversary and all its drawn ranges; {} own {} instead)",
             band_text(band),
-            if world::learning_defaults(&cfg.env).is_some() {
+            if task.is_some() {
                 format!("{}'s", cfg.env)
             } else {
                 "the curriculum's".into()

@@ -325,10 +325,8 @@ mod shim {
         pub fn xpos(d: *mut MjData) -> *mut f64;
         #[link_name = "ara3c_mj_cfrc_ext"]
         pub fn cfrc_ext(d: *mut MjData) -> *mut f64;
-        #[link_name = "ara3c_mj_warnings"]
-        pub fn warnings(d: *const MjData, i: c_int) -> c_int;
-        #[link_name = "ara3c_mj_nwarning"]
-        pub fn nwarning() -> c_int;
+        #[link_name = "ara3c_mj_warning_total"]
+        pub fn warning_total(d: *const MjData) -> c_int;
     }
 }
 #[cfg(not(ara3c_mujoco))]
@@ -364,10 +362,7 @@ mod shim {
     pub unsafe fn timestep(_: *const MjModel) -> f64 {
         unreachable!("no Sim is made without MuJoCo")
     }
-    pub unsafe fn warnings(_: *const MjData, _: c_int) -> c_int {
-        0
-    }
-    pub unsafe fn nwarning() -> c_int {
+    pub unsafe fn warning_total(_: *const MjData) -> c_int {
         0
     }
 }
@@ -517,10 +512,6 @@ impl Sim {
     /// The total count of warnings MuJoCo raised on this data (instabilities among them).
     pub fn warning_count(&self) -> i64 {
         // SAFETY: reads the data's warning counters.
-        unsafe {
-            (0..shim::nwarning())
-                .map(|i| shim::warnings(self.d, i) as i64)
-                .sum()
-        }
+        unsafe { shim::warning_total(self.d) as i64 }
     }
 }

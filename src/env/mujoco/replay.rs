@@ -121,17 +121,12 @@ pub fn compare(recorded: &MjCase, replayed: &MjCase) -> Result<(f64, f64), Strin
             recorded.name
         ));
     }
+    // Rows of different lengths cannot agree (golden's comparison pairs values only).
     let diff = |a: &[f64], b: &[f64]| -> f64 {
         if a.len() != b.len() {
             return f64::INFINITY;
         }
-        a.iter()
-            .zip(b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(
-                0.0,
-                |m, d| if d.is_nan() { f64::INFINITY } else { m.max(d) },
-            )
+        crate::env::golden::max_abs_diff(a.iter(), b.iter())
     };
     let mut obs = diff(obs0, replayed.obs0.as_deref().unwrap_or(&[]));
     for (a, b) in recorded.obs.iter().zip(&replayed.obs) {

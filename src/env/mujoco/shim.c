@@ -37,8 +37,10 @@ mjtNum* ara3c_mj_xfrc_applied(mjData* d) { return d->xfrc_applied; }
 mjtNum* ara3c_mj_xpos(mjData* d) { return d->xpos; }
 mjtNum* ara3c_mj_cfrc_ext(mjData* d) { return d->cfrc_ext; }
 double ara3c_mj_time(const mjData* d) { return d->time; }
-// How many times MuJoCo raised warning `i` (mjtWarning) on this data, e.g. mjWARN_BADQACC.
-int ara3c_mj_warnings(const mjData* d, int i) {
-  return (i >= 0 && i < mjNWARNING) ? d->warning[i].number : 0;
+// How many warnings MuJoCo raised on this data, all kinds together (mjWARN_BADQACC among
+// them): one call per step, on the stepping hot path.
+int ara3c_mj_warning_total(const mjData* d) {
+  int total = 0;
+  for (int i = 0; i < mjNWARNING; i++) total += d->warning[i].number;
+  return total;
 }
-int ara3c_mj_nwarning(void) { return mjNWARNING; }

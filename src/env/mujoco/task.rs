@@ -161,13 +161,9 @@ impl Task {
             if name == "time_limit" {
                 continue;
             }
-            let bad = if i < n || name == "gear_scale" {
-                !(v.is_finite() && v > 0.0)
-            } else {
-                !(v.is_finite() && v >= 0.0)
-            };
-            if bad {
-                let need = if i < n || name == "gear_scale" {
+            let positive = i < n || name == "gear_scale";
+            if !(v.is_finite() && if positive { v > 0.0 } else { v >= 0.0 }) {
+                let need = if positive {
                     "a finite number > 0"
                 } else {
                     "a finite number >= 0"
