@@ -8,9 +8,10 @@ pub use crate::policy::agents::{
     f32_into, sample_actions, AgentNets, AgentParams, ADVERSARY, PROTAGONIST,
 };
 
-use crate::config::{ActionRobust, TrainConfig};
+use crate::config::{ActionRobust, Algo, TrainConfig};
 use crate::env::EnvSpec;
-use crate::nn::optim::{OptimizerState, RmsProp};
+use crate::nn::optim::{Adam, Optimizer, OptimizerState, RmsProp};
+use crate::nn::{Critic, GaussianActor};
 use rand_chacha::ChaCha8Rng;
 
 /// The networks a config describes for `spec`.
@@ -32,6 +33,19 @@ impl AgentNets {
     }
 
     fn with_bound(cfg: &TrainConfig, obs_dim: usize, action_dim: usize, bound: f64) -> Self {
+        if cfg.algo == Algo::Ppo {
+            // PPO's actor: a linear mean and a free log σ (CleanRL's `Agent`).
+            return AgentNets {
+                actor: GaussianActor::linear(
+                    obs_dim,
+                    action_dim,
+                    &cfg.actor_hidden,
+                    cfg.activation,
+                    bound,
+                ),
+                critic: Critic::new(obs_dim, &cfg.critic_hidden, cfg.activation),
+            };
+        }
         AgentNets::new(
             obs_dim,
             action_dim,
@@ -43,13 +57,73 @@ impl AgentNets {
     }
 }
 
-/// One agent of the global network: weights and the shared RMSProp state. The original code
+/// The optimiser of one network of an agent: RMSProp (A3C, TF1-exact) or Adam (PPO). An enum,
+/// not a trait object: the A3C update calls RMSProp's kernels directly (`rmsprop`), and a
+/// checkpoint sees either through [`OptimizerState`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum AgentOptimizer {
+    RmsProp(RmsProp<f32>),
+    Adam(Adam<f32>),
+}
+
+impl AgentOptimizer {
+    fn inner(&self) -> &dyn Optimizer {
+        match self {
+            AgentOptimizer::RmsProp(o) => o,
+            AgentOptimizer::Adam(o) => o,
+        }
+    }
+
+    fn inner_mut(&mut self) -> &mut dyn Optimizer {
+        match self {
+            AgentOptimizer::RmsProp(o) => o,
+            AgentOptimizer::Adam(o) => o,
+        }
+    }
+
+    /// The RMSProp state, which a Hogwild agent keeps in atomics (None: Adam).
+    pub fn rmsprop(&self) -> Option<&RmsProp<f32>> {
+        match self {
+            AgentOptimizer::RmsProp(o) => Some(o),
+            AgentOptimizer::Adam(_) => None,
+        }
+    }
+
+    /// One step of `params` from `grads`, the new values copied into `copy`.
+    #[inline]
+    pub fn step_into(&mut self, params: &mut [f32], grads: &[f32], copy: &mut [f32]) {
+        match self {
+            AgentOptimizer::RmsProp(o) => o.step_into(params, grads, copy),
+            AgentOptimizer::Adam(o) => o.step_into(params, grads, copy),
+        }
+    }
+
+    pub fn set_lr(&mut self, lr: f64) {
+        self.inner_mut().set_lr(lr);
+    }
+
+    pub fn lr(&self) -> f64 {
+        self.inner().lr()
+    }
+}
+
+impl OptimizerState for AgentOptimizer {
+    fn state(&self) -> Vec<(&'static str, &[f32])> {
+        self.inner().state()
+    }
+
+    fn load_state(&mut self, name: &str, values: &[f32]) -> Result<(), String> {
+        self.inner_mut().load_state(name, values)
+    }
+}
+
+/// One agent of the global network: weights and the shared optimiser state. The original code
 /// shares one optimiser (its accumulators) across workers; so do we.
 #[derive(Clone, Debug, PartialEq)]
 pub struct GlobalAgent {
     pub params: AgentParams,
-    pub actor_opt: RmsProp<f32>,
-    pub critic_opt: RmsProp<f32>,
+    pub actor_opt: AgentOptimizer,
+    pub critic_opt: AgentOptimizer,
 }
 
 impl GlobalAgent {
@@ -58,19 +132,23 @@ impl GlobalAgent {
         let actor = nets.actor.mlp.init_params(rng, cfg.init_std);
         let critic = nets.critic.mlp.init_params(rng, cfg.init_std);
         GlobalAgent {
-            actor_opt: RmsProp::new(
+            actor_opt: AgentOptimizer::RmsProp(RmsProp::new(
                 actor.len(),
                 cfg.actor_lr,
                 cfg.rmsprop_decay,
                 cfg.rmsprop_eps,
-            ),
-            critic_opt: RmsProp::new(
+            )),
+            critic_opt: AgentOptimizer::RmsProp(RmsProp::new(
                 critic.len(),
                 cfg.critic_lr,
                 cfg.rmsprop_decay,
                 cfg.rmsprop_eps,
-            ),
-            params: AgentParams { actor, critic },
+            )),
+            params: AgentParams {
+                actor,
+                critic,
+                obs_norm: None,
+            },
         }
     }
 

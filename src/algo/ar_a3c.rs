@@ -453,7 +453,7 @@ impl<'w> Worker<'w> {
 
 /// The config's agents out of a state: the protagonist, then the adversaries when they play
 /// (`adversary`, `adversary1`, …), each with the networks the config describes.
-fn split_agents(
+pub(super) fn split_agents(
     cfg: &TrainConfig,
     spec: &EnvSpec,
     agents: Vec<Agent>,

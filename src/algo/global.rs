@@ -17,9 +17,10 @@
 //! same kernel (`RmsProp::step` and `step_into` share one per-weight function) on the same
 //! numbers (`tests/train.rs`: `hogwild_with_one_worker_is_the_locked_run_bit_for_bit`).
 
-use super::agents::{Agent, AgentNets, AgentParams, GlobalAgent, PROTAGONIST};
+use super::agents::{Agent, AgentNets, AgentOptimizer, AgentParams, GlobalAgent, PROTAGONIST};
 use super::lock;
 use crate::config::TrainConfig;
+use crate::nn::norm::ObsNorm;
 use crate::nn::optim::RmsProp;
 use anyhow::Result;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
@@ -85,6 +86,12 @@ impl Global {
         }
         Ok(agents)
     }
+}
+
+/// The RMSProp state of a network Hogwild shares (validation keeps Hogwild to RMSProp).
+fn rmsprop(opt: &AgentOptimizer) -> &RmsProp<f32> {
+    opt.rmsprop()
+        .expect("hogwild = true trains with RMSProp (validated)")
 }
 
 /// One agent of the global network, shared by the workers.
@@ -186,8 +193,8 @@ impl SharedAgent {
     pub fn new(agent: GlobalAgent, cfg: &TrainConfig) -> Self {
         if cfg.hogwild {
             SharedAgent::Hogwild(Box::new(HogwildAgent {
-                actor: HogwildNet::new(&agent.params.actor, &agent.actor_opt),
-                critic: HogwildNet::new(&agent.params.critic, &agent.critic_opt),
+                actor: HogwildNet::new(&agent.params.actor, rmsprop(&agent.actor_opt)),
+                critic: HogwildNet::new(&agent.params.critic, rmsprop(&agent.critic_opt)),
             }))
         } else {
             SharedAgent::Locked(Mutex::new(agent))
@@ -203,9 +210,10 @@ impl SharedAgent {
                 params: AgentParams {
                     actor: h.actor.params.to_vec(),
                     critic: h.critic.params.to_vec(),
+                    obs_norm: None,
                 },
-                actor_opt: h.actor.optimizer(),
-                critic_opt: h.critic.optimizer(),
+                actor_opt: AgentOptimizer::RmsProp(h.actor.optimizer()),
+                critic_opt: AgentOptimizer::RmsProp(h.critic.optimizer()),
             },
         })
     }
@@ -217,6 +225,7 @@ impl SharedAgent {
             SharedAgent::Hogwild(h) => AgentParams {
                 actor: h.actor.params.to_vec(),
                 critic: h.critic.params.to_vec(),
+                obs_norm: None,
             },
         })
     }
@@ -233,6 +242,14 @@ impl SharedAgent {
                 h.actor.params.load_into(&mut local.actor);
                 h.critic.params.load_into(&mut local.critic);
             }
+        }
+        Ok(())
+    }
+
+    /// Sets the observation normaliser the agent's weights are read through (PPO, locked).
+    pub fn set_obs_norm(&self, norm: Option<&ObsNorm>) -> Result<()> {
+        if let SharedAgent::Locked(m) = self {
+            lock(m)?.params.obs_norm = norm.cloned();
         }
         Ok(())
     }
@@ -268,8 +285,8 @@ impl SharedAgent {
                     critic_opt,
                 } = &mut *g;
                 if let Some((a, c)) = lr {
-                    actor_opt.lr = a;
-                    critic_opt.lr = c;
+                    actor_opt.set_lr(a);
+                    critic_opt.set_lr(c);
                 }
                 actor_opt.step_into(&mut params.actor, actor_grads, &mut local.actor);
                 critic_opt.step_into(&mut params.critic, critic_grads, &mut local.critic);

@@ -168,11 +168,21 @@ impl<'a> Ledger<'a> {
             return None;
         }
         let mut l = self.book.lock().ok()?;
-        if l.next_to_assign >= self.cfg.episodes {
+        if !self.budget_left(&l) {
             return None;
         }
         l.next_to_assign += 1;
         Some((l.next_to_assign - 1, l.difficulty))
+    }
+
+    /// Whether the run's budget allows another episode: episodes below `episodes`, or, with a
+    /// steps budget (`steps > 0`; PPO always), steps of the finished episodes below `steps`
+    /// (PPO stops itself when its rollouts have collected them).
+    fn budget_left(&self, l: &Book) -> bool {
+        match self.cfg.steps_budget() {
+            None => l.next_to_assign < self.cfg.episodes,
+            Some(steps) => l.global_steps < steps,
+        }
     }
 
     /// Sleeps for `d`, waking early when the run is asked to stop or another worker failed;
@@ -259,8 +269,8 @@ impl<'a> Ledger<'a> {
         record.wall_seconds = self.wall_seconds();
         l.pending.push(record);
         let eval_due = l.watermark >= l.next_eval;
-        let checkpoint_due =
-            l.since_checkpoint >= self.cfg.checkpoint_every && l.watermark < self.cfg.episodes;
+        let checkpoint_due = l.since_checkpoint >= self.cfg.checkpoint_every
+            && !self.cfg.finished(l.watermark, l.global_steps);
         // A snapshot goes after the records it covers, as when each record was sent at once.
         if eval_due
             || checkpoint_due

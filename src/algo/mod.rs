@@ -21,6 +21,7 @@ pub mod disturb;
 mod failure;
 mod global;
 mod ledger;
+pub mod ppo;
 pub mod schedule;
 mod slots;
 
@@ -170,6 +171,7 @@ pub enum Event {
 pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
     match cfg.algo {
         Algo::ArA3c | Algo::A3c => ar_a3c::initial_state(cfg, spec),
+        Algo::Ppo => ppo::initial_state(cfg, spec),
     }
 }
 
@@ -184,6 +186,16 @@ pub fn train(
 ) -> Result<TrainState> {
     match cfg.algo {
         Algo::ArA3c | Algo::A3c => ar_a3c::train(cfg, state, stop, events),
+        Algo::Ppo => ppo::train(cfg, state, stop, events),
+    }
+}
+
+/// The algorithm's own values of shared config fields, applied where a run does not set them
+/// (`run::presets`): empty for A3C, whose values are the config's defaults.
+pub fn algorithm_defaults(algo: Algo) -> toml::Table {
+    match algo {
+        Algo::ArA3c | Algo::A3c => toml::Table::new(),
+        Algo::Ppo => ppo::DEFAULTS.parse().expect("PPO's defaults are TOML"),
     }
 }
 

@@ -168,12 +168,11 @@ pub fn unfinished(policy: &Path) -> Option<String> {
     let summary = std::fs::read_to_string(dir.join(ara3c::run::SUMMARY_FILE))
         .ok()
         .and_then(|t| serde_json::from_str::<ara3c::run::Summary>(&t).ok())?;
-    (summary.episodes_finished < summary.episodes_planned).then(|| {
+    summary.interrupted.then(|| {
         format!(
-            "{} stopped after {} of its {} episodes: this is its policy of then (`ara3c train --resume {}` finishes it)",
+            "{} stopped after {}: this is its policy of then (`ara3c train --resume {}` finishes it)",
             dir.display(),
-            summary.episodes_finished,
-            summary.episodes_planned,
+            summary.progress(),
             dir.display()
         )
     })

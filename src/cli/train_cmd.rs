@@ -226,10 +226,13 @@ fn start_lines(
         start_lines.push(format!("fine-tuning the agents of {}", cfg.init_from));
     }
     start_lines.push(format!(
-        "training {} on {} ({} episodes, {} {workers}, {adversary}, seed {}) into {}",
+        "training {} on {} ({}, {} {workers}, {adversary}, seed {}) into {}",
         cfg.algo,
         cfg.env,
-        cfg.episodes,
+        match cfg.steps_budget() {
+            Some(s) => format!("{s} steps"),
+            None => format!("{} episodes", cfg.episodes),
+        },
         cfg.workers,
         cfg.seed,
         out.display()
@@ -248,16 +251,25 @@ fn start_lines(
 fn report(s: &run::Summary, out: &std::path::Path, quiet: bool) -> ExitCode {
     if s.nothing_to_do {
         eprintln!(
-            "nothing to do: {} already finished {} episodes (ask for more with --episodes N); its files are unchanged",
+            "nothing to do: {} already finished {} (ask for more with {}); its files are unchanged",
             out.display(),
-            s.episodes_finished
+            match s.steps_planned {
+                Some(_) => format!("{} steps", s.global_steps),
+                None => format!("{} episodes", s.episodes_finished),
+            },
+            if s.steps_planned.is_some() {
+                "--steps N"
+            } else {
+                "--episodes N"
+            },
         );
         return ExitCode::SUCCESS;
     }
     if s.interrupted {
         eprintln!(
-            "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c train --resume {}",
-            s.episodes_finished, s.episodes_planned, out.display()
+            "interrupted after {}; checkpoint saved. Continue with: ara3c train --resume {}",
+            s.progress().replace(" of its ", " of "),
+            out.display()
         );
         return ExitCode::from(130);
     }

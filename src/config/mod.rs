@@ -27,6 +27,10 @@ pub enum Algo {
     ArA3c,
     /// Plain A3C: AR-A3C with no adversary (D = 0; it never acts or learns) [A3C].
     A3c,
+    /// PPO with the clipped surrogate (Schulman et al. 2017), CleanRL's
+    /// `ppo_continuous_action` settings; with `adversary = learned` the adversary learns by PPO
+    /// on the same rollouts ("AR-PPO").
+    Ppo,
 }
 
 /// Whether a learned adversary plays, apart from which learner trains: `auto` is the
@@ -94,7 +98,7 @@ pub enum Truncation {
     Terminal,
 }
 
-kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c" });
+kebab_enum_text!(Algo { ArA3c = "ar-a3c", A3c = "a3c", Ppo = "ppo" });
 kebab_enum_text!(AdversaryChoice { Auto = "auto", Learned = "learned", None = "none" });
 kebab_enum_text!(Schedule { Simultaneous = "simultaneous", Alternating = "alternating" });
 kebab_enum_text!(Curriculum {
@@ -211,9 +215,11 @@ fn flag_text(v: &toml::Value) -> String {
 config_struct! {
     /// Everything a training run depends on. `config.toml` in a run directory is this, resolved.
     pub struct TrainConfig {
-        /// Algorithm: ar-a3c (protagonist + adversary) or a3c (no adversary).
+        /// Algorithm: ar-a3c (protagonist + adversary), a3c (no adversary) or ppo.
         ///
-        /// AR-A3C is the paper's; A3C is AR-A3C with the adversary absent [A3C].
+        /// AR-A3C is the paper's; A3C is AR-A3C with the adversary absent [A3C]; PPO is
+        /// CleanRL's `ppo_continuous_action` (its settings are applied to the fields below that
+        /// the run does not set: see `algo::ppo::DEFAULTS`).
         algo: Algo = Algo::ArA3c, Text;
         /// Learned adversary: auto (the algorithm's: ar-a3c has one, a3c none) | learned | none.
         ///
@@ -237,6 +243,12 @@ config_struct! {
         /// rates 1500 episodes leave a deterministic policy near −220 (measured over 5 seeds);
         /// 10 000 reach ≥ −200 reliably, in about 2 s on 2 cores.
         episodes: usize = 10_000, Int;
+        /// Environment steps to train, over all environments (0 = `episodes` decides).
+        ///
+        /// PPO trains by steps (1 000 000 when 0, CleanRL's `total_timesteps`); A3C by
+        /// episodes unless this is set (then the curriculum and the learning rate must not
+        /// depend on the episode count).
+        steps: u64 = 0, Int;
         /// Worker threads.
         ///
         /// Two, to match the rig's two pendulums [paper §4.1, code].
@@ -442,6 +454,56 @@ config_struct! {
         /// restarting server (each reconnecting reset itself retries for about 3 s) without
         /// hanging for minutes on one that is gone.
         max_env_failures: usize = 10, Int;
+        /// PPO: environment steps per update, over all environments.
+        ///
+        /// [CleanRL: num_steps 2048 × num_envs 1]. The environments are workers ×
+        /// envs_per_worker; each plays ppo_rollout / environments steps per update.
+        ppo_rollout: usize = 2048, Int;
+        /// PPO: passes over each rollout.
+        ///
+        /// [CleanRL: update_epochs 10]
+        ppo_epochs: usize = 10, Int;
+        /// PPO: minibatches each pass is split into.
+        ///
+        /// [CleanRL: num_minibatches 32, i.e. 64 samples each]
+        ppo_minibatches: usize = 32, Int;
+        /// PPO: clip range epsilon of the probability ratio (and of the value, if clipped).
+        ///
+        /// [CleanRL: clip_coef 0.2]
+        ppo_clip: f64 = 0.2, Float;
+        /// PPO: clip the value function's change like the ratio's.
+        ///
+        /// [CleanRL: clip_vloss True]
+        ppo_clip_value: bool = true, Bool;
+        /// PPO: weight of the value loss.
+        ///
+        /// [CleanRL: vf_coef 0.5]
+        value_coef: f64 = 0.5, Float;
+        /// PPO: lambda of generalised advantage estimation.
+        ///
+        /// [CleanRL: gae_lambda 0.95]
+        gae_lambda: f64 = 0.95, Float;
+        /// PPO: normalise the advantages of each minibatch.
+        ///
+        /// [CleanRL: norm_adv True]
+        normalize_advantages: bool = true, Bool;
+        /// PPO: Adam's epsilon.
+        ///
+        /// [CleanRL: eps 1e-5]
+        adam_eps: f64 = 1e-5, Float;
+        /// PPO: normalise observations by running statistics, kept in the policy.
+        ///
+        /// [CleanRL: gym.wrappers.NormalizeObservation, clipped to ±10]. The statistics are
+        /// saved in the policy file and applied by eval, the card, Python and the ONNX export.
+        normalize_obs: bool = true, Bool;
+        /// PPO: scale rewards by the running discounted return's standard deviation.
+        ///
+        /// [CleanRL: gym.wrappers.NormalizeReward, clipped to ±10]
+        normalize_reward: bool = true, Bool;
+        /// PPO: bound of the normalised observations and rewards.
+        ///
+        /// [CleanRL: 10]
+        norm_clip: f64 = 10.0, Float;
         /// The environment's own parameters (see `ara3c env list`).
         ///
         /// A table passed to the environment unread; keys not set take the environment's
@@ -616,6 +678,24 @@ impl TrainConfig {
     }
 
     /// Scaled reward the protagonist learns from; the adversary learns from its negation.
+    /// The run's budget in environment steps: `steps`, or PPO's 1 000 000 (CleanRL's
+    /// `total_timesteps`) when 0; None when `episodes` decides.
+    pub fn steps_budget(&self) -> Option<u64> {
+        match (self.steps, self.algo) {
+            (0, Algo::Ppo) => Some(1_000_000),
+            (0, _) => None,
+            (s, _) => Some(s),
+        }
+    }
+
+    /// Whether a run at (`next_episode`, `global_steps`) has trained all it was asked to.
+    pub fn finished(&self, next_episode: usize, global_steps: u64) -> bool {
+        match self.steps_budget() {
+            Some(s) => global_steps >= s,
+            None => next_episode >= self.episodes,
+        }
+    }
+
     pub fn scale_reward(&self, r: f64) -> f64 {
         (r + self.reward_offset) / self.reward_scale
     }
@@ -630,7 +710,7 @@ pub fn check_resume_compatible(saved: &TrainConfig, requested: &TrainConfig) -> 
         return Ok(());
     }
     bail!(
-        "the resumed run's settings differ from its config.toml ({}); only --episodes (and --tensorboard, --max-env-failures) may change on --resume",
+        "the resumed run's settings differ from its config.toml ({}); only --episodes, --steps (and --tensorboard, --max-env-failures) may change on --resume",
         changed.join(", ")
     );
 }
@@ -642,6 +722,7 @@ pub fn changed_settings(saved: &TrainConfig, requested: &TrainConfig) -> Result<
     let mut a = saved.resolved()?;
     let b = requested.resolved()?;
     a.episodes = b.episodes;
+    a.steps = b.steps;
     // Where the TensorBoard files go changes nothing the run computes.
     a.tensorboard.clone_from(&b.tensorboard);
     // How patient a run is with its environment changes nothing it learns.

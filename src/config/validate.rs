@@ -3,8 +3,8 @@
 //! the planner can plan) ask [`crate::world`] and [`crate::planning`], both below this layer.
 
 use super::{
-    field_error, ActionRobust, AdversaryChoice, Curriculum, SelectOn, TrainConfig, MAX_ADVERSARIES,
-    MAX_HIDDEN_WEIGHTS,
+    field_error, ActionRobust, AdversaryChoice, Algo, Curriculum, LrSchedule, SelectOn,
+    TrainConfig, MAX_ADVERSARIES, MAX_HIDDEN_WEIGHTS,
 };
 use crate::checks;
 use crate::world;
@@ -94,6 +94,7 @@ impl TrainConfig {
             ));
         }
         self.validate_methods()?;
+        self.validate_budget()?;
         let positive = [
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
@@ -152,6 +153,83 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// The steps budget and PPO's settings.
+    fn validate_budget(&self) -> Result<()> {
+        let budget = self.steps > 0 || self.algo == Algo::Ppo;
+        if self.steps > 0 && self.algo != Algo::Ppo {
+            if self.lr_schedule == LrSchedule::Linear {
+                return Err(field_error(
+                    "lr_schedule",
+                    format!("{} with a steps budget (steps = {}) needs lr_schedule = constant: the linear schedule runs over the episodes", self.algo, self.steps),
+                ));
+            }
+        }
+        if budget && matches!(self.curriculum, Curriculum::Linear | Curriculum::Steps) {
+            return Err(field_error(
+                "curriculum",
+                format!("the {} curriculum runs over the episodes, but this run trains by steps: use constant or adaptive", self.curriculum),
+            ));
+        }
+        if self.algo != Algo::Ppo {
+            return Ok(());
+        }
+        let envs = self.workers * self.envs_per_worker;
+        if self.ppo_rollout == 0 || self.ppo_rollout % envs != 0 {
+            return Err(field_error(
+                "ppo_rollout",
+                format!("{} steps per update cannot be shared by the {envs} environments (workers × envs_per_worker): use a positive multiple of {envs}", self.ppo_rollout),
+            ));
+        }
+        if self.ppo_epochs == 0 {
+            return Err(field_error("ppo_epochs", "must be at least 1"));
+        }
+        if self.ppo_minibatches == 0 || self.ppo_minibatches > self.ppo_rollout {
+            return Err(field_error(
+                "ppo_minibatches",
+                format!(
+                    "must be 1..={} (the rollout's steps; a minibatch holds at least one), got {}",
+                    self.ppo_rollout, self.ppo_minibatches
+                ),
+            ));
+        }
+        let positive = [
+            ("ppo_clip", self.ppo_clip),
+            ("adam_eps", self.adam_eps),
+            ("norm_clip", self.norm_clip),
+        ];
+        if let Some((name, why)) = checks::first_not_positive(&positive) {
+            return Err(field_error(name, why));
+        }
+        if let Some((name, why)) = checks::first_negative(&[("value_coef", self.value_coef)]) {
+            return Err(field_error(name, why));
+        }
+        if !(self.gae_lambda.is_finite() && (0.0..=1.0).contains(&self.gae_lambda)) {
+            return Err(field_error(
+                "gae_lambda",
+                format!("must lie in [0, 1], got {}", self.gae_lambda),
+            ));
+        }
+        if self.hogwild {
+            return Err(field_error(
+                "hogwild",
+                "PPO updates once per rollout from one thread: there is nothing to share without locks",
+            ));
+        }
+        if self.planned_adversary > 0.0 {
+            return Err(field_error(
+                "planned_adversary",
+                "the planned adversary plans against A3C's actor: not available with algo = ppo",
+            ));
+        }
+        if self.freeze_protagonist {
+            return Err(field_error(
+                "freeze_protagonist",
+                "the attack trains an A3C adversary: not available with algo = ppo",
+            ));
+        }
+        Ok(())
+    }
+
     /// The checks of the robust-training options (population, action-robust, adaptive
     /// curriculum, domain randomisation, observation history).
     fn validate_methods(&self) -> Result<()> {
@@ -171,7 +249,11 @@ impl TrainConfig {
                 ),
             ));
         }
-        if self.adversaries > 1 && self.has_adversary() && self.envs_per_worker > 1 {
+        if self.adversaries > 1
+            && self.has_adversary()
+            && self.envs_per_worker > 1
+            && self.algo != Algo::Ppo
+        {
             return Err(field_error(
                 "envs_per_worker",
                 format!(

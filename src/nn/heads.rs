@@ -16,13 +16,26 @@ pub struct ActorStats<T> {
     pub entropy: T,
 }
 
-/// Diagonal-Gaussian policy network with heads "mu" and "sigma" (each
-/// `action_dim`): μ = bound·tanh(z_μ), σ = softplus(z_σ) + 1e-4.
+/// How a [`GaussianActor`] turns its network's output into μ and σ.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ActorHead {
+    /// Heads "mu" and "sigma": μ = bound·tanh(z_μ), σ = softplus(z_σ) + 1e-4 (the paper's A3C
+    /// actor; σ depends on the state).
+    Squashed,
+    /// One head "mu": μ = z_μ (linear), σ = exp(log σ) with log σ a free parameter vector of
+    /// `action_dim` values stored after the network's parameters, the same in every state
+    /// (CleanRL's and Stable-Baselines3's PPO actor). Actions are clipped to ±bound when played.
+    Linear,
+}
+
+/// Diagonal-Gaussian policy network: [`ActorHead::Squashed`] (heads "mu" and "sigma", each
+/// `action_dim`) or [`ActorHead::Linear`] (head "mu" and a free log σ).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GaussianActor {
     pub mlp: Mlp,
     pub action_dim: usize,
     pub bound: f64,
+    pub head: ActorHead,
 }
 
 impl GaussianActor {
@@ -42,6 +55,39 @@ impl GaussianActor {
             ),
             action_dim,
             bound,
+            head: ActorHead::Squashed,
+        }
+    }
+
+    /// A [`ActorHead::Linear`] actor: a network with one head "mu" and a free log σ.
+    pub fn linear(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: &[usize],
+        activation: Activation,
+        bound: f64,
+    ) -> Self {
+        GaussianActor {
+            mlp: Mlp::new(obs_dim, hidden, activation, &[("mu", action_dim)]),
+            action_dim,
+            bound,
+            head: ActorHead::Linear,
+        }
+    }
+
+    /// All parameters: the network's, then (linear head) log σ.
+    pub fn param_count(&self) -> usize {
+        match self.head {
+            ActorHead::Squashed => self.mlp.param_count(),
+            ActorHead::Linear => self.mlp.param_count() + self.action_dim,
+        }
+    }
+
+    /// The free log σ of a linear head (empty for a squashed one).
+    pub fn log_std<'p, T>(&self, params: &'p [T]) -> &'p [T] {
+        match self.head {
+            ActorHead::Squashed => &[],
+            ActorHead::Linear => &params[self.mlp.param_count()..],
         }
     }
 
@@ -55,8 +101,20 @@ impl GaussianActor {
         mu: &mut [T],
         sigma: &mut [T],
     ) {
-        self.mlp.forward(params, obs, 1, ws);
-        self.mu_sigma_from_ws(ws, 0, mu, sigma);
+        match self.head {
+            ActorHead::Squashed => {
+                self.mlp.forward(params, obs, 1, ws);
+                self.mu_sigma_from_ws(ws, 0, mu, sigma);
+            }
+            ActorHead::Linear => {
+                let net = &params[..self.mlp.param_count()];
+                self.mlp.forward(net, obs, 1, ws);
+                mu.copy_from_slice(&ws.out[0][..self.action_dim]);
+                for (s, &l) in sigma.iter_mut().zip(self.log_std(params)) {
+                    *s = l.exp();
+                }
+            }
+        }
     }
 
     /// μ and σ of sample `i` of the last forward pass (batch path), written to `mu`, `sigma`.

@@ -53,13 +53,15 @@ mod heads;
 mod kernels;
 mod math;
 mod mlp;
+pub mod norm;
 pub mod optim;
+pub mod ppo_loss;
 mod scalar;
 mod workspace;
 
 pub use activation::Activation;
 pub use dispatch::{check_kernels_env, kernels, use_avx2, with_kernels, Kernels};
-pub use heads::{ActorStats, Critic, GaussianActor};
+pub use heads::{ActorHead, ActorStats, Critic, GaussianActor};
 pub use math::{
     entropy_gaussian, log_prob_gaussian, sigmoid, softplus, softplus_given_exp, SIGMA_FLOOR,
 };

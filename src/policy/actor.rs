@@ -4,7 +4,7 @@
 use super::agents::{f32_into, sample_actions};
 use super::file::StoredAgent;
 use crate::env::Env;
-use crate::nn::Workspace;
+use crate::nn::{ActorHead, Workspace};
 use rand_chacha::ChaCha8Rng;
 
 /// A protagonist (or adversary) ready to act.
@@ -48,8 +48,7 @@ impl Actor {
     /// μ(s) (deterministic, `rng` = None) or a sample of π(·|s) clipped to the bound, in the
     /// environment's units (rescaled onto the action box when the agent has one).
     pub fn act(&mut self, obs: &[f64], rng: Option<&mut ChaCha8Rng>, out: &mut [f64]) {
-        self.obs.clear();
-        f32_into(obs, &mut self.obs);
+        self.read(obs);
         let actor = &self.agent.nets.actor;
         actor.act(
             &self.agent.params.actor,
@@ -66,6 +65,11 @@ impl Actor {
             rng,
             &mut self.actions,
         );
+        if actor.head == ActorHead::Linear {
+            // A linear head's mean is unbounded: played clipped, as Gymnasium's `ClipAction`.
+            let b = actor.bound as f32;
+            self.actions.iter_mut().for_each(|a| *a = a.clamp(-b, b));
+        }
         match &self.agent.action {
             None => {
                 for (o, &a) in out.iter_mut().zip(&self.actions) {
@@ -81,10 +85,19 @@ impl Actor {
         }
     }
 
+    /// The networks' input for `obs`: the observation, through the agent's normaliser if it
+    /// has one.
+    fn read(&mut self, obs: &[f64]) {
+        self.obs.clear();
+        match &self.agent.params.obs_norm {
+            None => f32_into(obs, &mut self.obs),
+            Some(n) => n.normalize_into(obs, &mut self.obs),
+        }
+    }
+
     /// V(s) of the agent's critic.
     pub fn value(&mut self, obs: &[f64]) -> f64 {
-        self.obs.clear();
-        f32_into(obs, &mut self.obs);
+        self.read(obs);
         self.agent
             .nets
             .critic

@@ -4,6 +4,7 @@
 //! these types. An algorithm decides how many agents there are and what they learn from; the
 //! run directory, the checkpoint and the policy file only see named agents.
 
+use crate::nn::norm::ObsNorm;
 use crate::nn::{Activation, Critic, GaussianActor};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -46,6 +47,9 @@ impl AgentNets {
 pub struct AgentParams {
     pub actor: Vec<f32>,
     pub critic: Vec<f32>,
+    /// The observation normaliser both networks read through (PPO's running statistics,
+    /// frozen in a policy), or None: the networks read the raw observation.
+    pub obs_norm: Option<ObsNorm>,
 }
 
 /// a = μ + σ·z, z ~ N(0, 1), clipped to ±bound; or μ itself when `rng` is None. Appends to `out`.

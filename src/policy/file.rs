@@ -10,6 +10,7 @@ use super::agents::{AgentNets, AgentParams};
 use crate::env::params::EnvParams;
 use crate::env::perturb::Perturbations;
 use crate::env::ActionBox;
+use crate::nn::norm::{ObsNorm, RunningMeanStd};
 use crate::nn::{Activation, Critic, GaussianActor, Mlp};
 use anyhow::{anyhow, bail, Context, Result};
 use safetensors::tensor::{Dtype, TensorView};
@@ -378,19 +379,26 @@ fn read_agent(
     meta: &HashMap<String, String>,
     activation: Activation,
 ) -> Result<StoredAgent> {
+    // A linear head's actor (PPO's) stores its free log σ beside the network.
+    let log_std_name = format!("{agent}.{LOG_STD}");
+    let linear = st.tensor(&log_std_name).is_ok();
     let ReadNetwork {
         input: obs_dim,
         hidden: a_hidden,
         head_dims: a_heads,
         layers: a_layers,
-    } = read_network(st, &format!("{agent}.actor"), &["mu", "sigma"])?;
+    } = read_network(
+        st,
+        &format!("{agent}.actor"),
+        if linear { &["mu"] } else { &["mu", "sigma"] },
+    )?;
     let ReadNetwork {
         input: c_obs,
         hidden: c_hidden,
         head_dims: c_heads,
         layers: c_layers,
     } = read_network(st, &format!("{agent}.critic"), &["value"])?;
-    if a_heads[0] != a_heads[1] || c_heads[0] != 1 || c_obs != obs_dim {
+    if (!linear && a_heads[0] != a_heads[1]) || c_heads[0] != 1 || c_obs != obs_dim {
         bail!("the {agent}'s tensors do not form an actor-critic (mu/sigma sizes {a_heads:?}, value size {}, inputs {obs_dim} vs {c_obs})", c_heads[0]);
     }
     let bound: f64 = meta
@@ -412,11 +420,21 @@ fn read_agent(
                 )
             })?,
     };
-    let actor = GaussianActor::new(obs_dim, a_heads[0], &a_hidden, activation, bound);
+    let (actor, actor_params) = if linear {
+        let actor = GaussianActor::linear(obs_dim, a_heads[0], &a_hidden, activation, bound);
+        let mut params = fill_params(&actor.mlp, &a_layers);
+        params.extend(read_vector(st, &log_std_name, a_heads[0])?);
+        (actor, params)
+    } else {
+        let actor = GaussianActor::new(obs_dim, a_heads[0], &a_hidden, activation, bound);
+        let params = fill_params(&actor.mlp, &a_layers);
+        (actor, params)
+    };
     let critic = Critic::new(obs_dim, &c_hidden, activation);
     let params = AgentParams {
-        actor: fill_params(&actor.mlp, &a_layers),
+        actor: actor_params,
         critic: fill_params(&critic.mlp, &c_layers),
+        obs_norm: read_obs_norm(st, agent, meta, obs_dim)?,
     };
     let action = if agent == "protagonist" {
         action_box(meta, bound, a_heads[0])?
@@ -429,6 +447,86 @@ fn read_agent(
         obs_history,
         action,
     })
+}
+
+/// The tensor name of a linear head's log σ, after the agent's name.
+pub(crate) const LOG_STD: &str = "log_std";
+
+/// The f32 vector tensor `name`, of `len` finite values.
+fn read_vector(st: &SafeTensors<'_>, name: &str, len: usize) -> Result<Vec<f32>> {
+    let view = st
+        .tensor(name)
+        .map_err(|_| anyhow!("missing tensor `{name}`"))?;
+    let v = f32_from_view(&view, name)?;
+    if v.len() != len {
+        bail!("tensor `{name}` holds {} values, expected {len}", v.len());
+    }
+    if v.iter().any(|x| !x.is_finite()) {
+        bail!("tensor `{name}` holds a non-finite value: the file is corrupt");
+    }
+    Ok(v)
+}
+
+/// The agent's observation normaliser (tensors `{agent}.obs_norm.mean` / `.var`, metadata
+/// `{agent}.obs_norm.clip`), None when the file has none.
+fn read_obs_norm(
+    st: &SafeTensors<'_>,
+    agent: &str,
+    meta: &HashMap<String, String>,
+    obs_dim: usize,
+) -> Result<Option<ObsNorm>> {
+    let mean = format!("{agent}.obs_norm.mean");
+    if st.tensor(&mean).is_err() {
+        return Ok(None);
+    }
+    let number = |name: &str| {
+        let key = format!("{agent}.obs_norm.{name}");
+        meta.get(&key)
+            .and_then(|c| c.parse::<f64>().ok())
+            .ok_or_else(|| anyhow!("metadata `{key}` is missing or not a number"))
+    };
+    let f64s = |v: Vec<f32>| v.into_iter().map(f64::from).collect();
+    let norm = ObsNorm {
+        stats: RunningMeanStd {
+            mean: f64s(read_vector(st, &mean, obs_dim)?),
+            var: f64s(read_vector(st, &format!("{agent}.obs_norm.var"), obs_dim)?),
+            count: number("count")?,
+        },
+        clip: number("clip")?,
+    };
+    norm.check(obs_dim).map_err(|e| anyhow!("{agent}: {e}"))?;
+    Ok(Some(norm))
+}
+
+/// The tensors and metadata of an agent beyond its two networks: a linear head's log σ and
+/// the observation normaliser. What [`read_agent`] reads back.
+pub(crate) fn agent_extras(
+    agent: &str,
+    nets: &AgentNets,
+    params: &AgentParams,
+    tensors: &mut Vec<(String, Vec<usize>, Vec<u8>)>,
+    metadata: &mut HashMap<String, String>,
+) {
+    let log_std = nets.actor.log_std(&params.actor);
+    if !log_std.is_empty() {
+        tensors.push((
+            format!("{agent}.{LOG_STD}"),
+            vec![log_std.len()],
+            f32_bytes(log_std),
+        ));
+    }
+    if let Some(n) = &params.obs_norm {
+        let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+        for (name, v) in [("mean", &n.stats.mean), ("var", &n.stats.var)] {
+            tensors.push((
+                format!("{agent}.obs_norm.{name}"),
+                vec![v.len()],
+                f32_bytes(&f32s(v)),
+            ));
+        }
+        metadata.insert(format!("{agent}.obs_norm.clip"), n.clip.to_string());
+        metadata.insert(format!("{agent}.obs_norm.count"), n.stats.count.to_string());
+    }
 }
 
 /// The protagonist's action box from metadata `action_low` / `action_high` (comma-separated,

@@ -54,6 +54,19 @@ pub struct RunOptions {
     pub log_json: bool,
 }
 
+impl Summary {
+    /// "812 of its 20000 episodes" or "40960 of its 100000 steps".
+    pub fn progress(&self) -> String {
+        match self.steps_planned {
+            Some(s) => format!("{} of its {s} steps", self.global_steps),
+            None => format!(
+                "{} of its {} episodes",
+                self.episodes_finished, self.episodes_planned
+            ),
+        }
+    }
+}
+
 /// `summary.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -64,6 +77,9 @@ pub struct Summary {
     pub workers: usize,
     pub episodes_finished: usize,
     pub episodes_planned: usize,
+    /// The steps budget when the run trains by steps (PPO; `--steps`), else None.
+    #[serde(default)]
+    pub steps_planned: Option<u64>,
     pub global_steps: u64,
     pub wall_seconds: f64,
     /// Environment steps per second of this session's training.
@@ -154,7 +170,7 @@ pub fn train_run_announced(
     announce: impl FnOnce(&TrainConfig),
 ) -> Result<Summary> {
     let (mut run, state, csv, evals) = open(cfg, opts, initial)?;
-    if opts.resume && state.next_episode >= run.cfg.episodes {
+    if opts.resume && run.cfg.finished(state.next_episode, state.global_steps) {
         // Finished: if its policy and summary were written, a resume is a no-op that says so
         // (rewriting them would report 0 steps/s); if the run died while finalising, finish it.
         let summary = std::fs::read_to_string(run.dir.join(SUMMARY_FILE))
@@ -166,7 +182,7 @@ pub fn train_run_announced(
         }
         // An unfinished run whose checkpoint is already past the episodes asked for: finishing
         // it there would report a run of fewer episodes than it trained.
-        if state.next_episode > run.cfg.episodes {
+        if run.cfg.steps_budget().is_none() && state.next_episode > run.cfg.episodes {
             anyhow::bail!(
                 "{}'s checkpoint is at episode {}, past --episodes {}: resume with --episodes {} \
                  or more (or without --episodes, to finish the run as configured)",
@@ -509,12 +525,13 @@ fn finalise(
         workers: cfg.workers,
         episodes_finished: state.next_episode,
         episodes_planned: cfg.episodes,
+        steps_planned: cfg.steps_budget(),
         global_steps: state.global_steps,
         wall_seconds: state.wall_seconds,
         steps_per_second: (state.global_steps - start_steps) as f64 / secs.max(1e-9),
         final_moving_average: state.moving_average,
         last_100_mean_return: recent.mean(),
-        interrupted: state.next_episode < cfg.episodes,
+        interrupted: !cfg.finished(state.next_episode, state.global_steps),
         nothing_to_do: false,
         best_episode: run
             .evaluator

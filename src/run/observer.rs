@@ -264,6 +264,8 @@ pub struct ProgressBarView {
     start_steps: u64,
     /// "| eval … (best … @ episode)" once an evaluation has run.
     eval_text: String,
+    /// The bar counts environment steps (a steps budget) rather than episodes.
+    by_steps: bool,
 }
 
 impl ProgressBarView {
@@ -278,6 +280,7 @@ impl ProgressBarView {
             started: Instant::now(),
             start_steps: 0,
             eval_text: String::new(),
+            by_steps: false,
         }
     }
 }
@@ -290,8 +293,21 @@ impl Default for ProgressBarView {
 
 impl RunObserver for ProgressBarView {
     fn on_start(&mut self, cfg: &TrainConfig, state: &TrainState) -> Result<()> {
-        self.bar.set_length(cfg.episodes as u64);
-        self.bar.set_position(state.next_episode as u64);
+        match cfg.steps_budget() {
+            Some(steps) => {
+                self.by_steps = true;
+                self.bar.set_style(
+                    ProgressStyle::with_template("{bar:30} {pos}/{len} steps | {msg} | ETA {eta}")
+                        .expect("valid template"),
+                );
+                self.bar.set_length(steps);
+                self.bar.set_position(state.global_steps);
+            }
+            None => {
+                self.bar.set_length(cfg.episodes as u64);
+                self.bar.set_position(state.next_episode as u64);
+            }
+        }
         self.started = Instant::now();
         self.start_steps = state.global_steps;
         Ok(())
@@ -300,7 +316,11 @@ impl RunObserver for ProgressBarView {
     fn on_episode(&mut self, r: &EpisodeRecord) -> Result<()> {
         let secs = self.started.elapsed().as_secs_f64().max(1e-9);
         let rate = (r.global_steps - self.start_steps) as f64 / secs;
-        self.bar.inc(1);
+        if self.by_steps {
+            self.bar.set_position(r.global_steps);
+        } else {
+            self.bar.inc(1);
+        }
         self.bar.set_message(format!(
             "avg return {:>8.1}{} | {}",
             r.moving_average,

@@ -24,7 +24,8 @@
 //! ara3c version); `docs/deploy.md` shows how to run it.
 
 use crate::env::ActionBox;
-use crate::nn::{Activation, Mlp, SIGMA_FLOOR};
+use crate::nn::norm::NORM_EPS;
+use crate::nn::{Activation, ActorHead, Mlp, SIGMA_FLOOR};
 use crate::run::policy::{write_atomic, PolicyFile};
 use anyhow::{bail, Result};
 use prost::Message;
@@ -166,20 +167,28 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
     let params = &agent.params.actor;
     let mut b = Builder::default();
     let mut h = INPUT.to_string();
-    for i in 0..mlp.hidden().len() {
-        let layer = format!("hidden{i}");
-        let z = b.linear(mlp, params, &layer, &h);
-        let a = format!("{layer}.{}", mlp.activation().name());
-        h = match mlp.activation() {
-            Activation::Relu => b.op("Relu", &[&z], &a),
-            Activation::Tanh => b.op("Tanh", &[&z], &a),
-            Activation::Relu6 => {
-                let lo = b.constant("relu6.min", &[], &[0.0]);
-                let hi = b.constant("relu6.max", &[], &[6.0]);
-                b.op("Clip", &[&z, &lo, &hi], &a)
-            }
-        };
+    if let Some(n) = &agent.params.obs_norm {
+        // The policy's observation normaliser, so the model reads the raw observation.
+        let d = n.dim();
+        let mean: Vec<f32> = n.stats.mean.iter().map(|&m| m as f32).collect();
+        let inv: Vec<f32> = n
+            .stats
+            .var
+            .iter()
+            .map(|&v| (1.0 / (v + NORM_EPS).sqrt()) as f32)
+            .collect();
+        let mean = b.constant("obs_norm.mean", &[d], &mean);
+        let inv = b.constant("obs_norm.inv_std", &[d], &inv);
+        let lo = b.constant("obs_norm.min", &[], &[-n.clip as f32]);
+        let hi = b.constant("obs_norm.max", &[], &[n.clip as f32]);
+        let centred = b.op("Sub", &[&h, &mean], "obs_norm.centred");
+        let scaled = b.op("Mul", &[&centred, &inv], "obs_norm.scaled");
+        h = b.op("Clip", &[&scaled, &lo, &hi], "obs_norm.out");
     }
+    if actor.head == ActorHead::Linear {
+        return linear_model(policy, heads, b, h);
+    }
+    let h = hidden_layers(mlp, params, &mut b, h);
     let bound = actor.bound as f32;
     let mu_out = match heads {
         Heads::Deterministic => ACTION,
@@ -230,6 +239,101 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
             },
         ));
     }
+    finish_model(policy, heads, b, outputs)
+}
+
+/// The hidden layers of `policy`'s protagonist actor from the node `h`; returns the last.
+fn hidden_layers(mlp: &crate::nn::Mlp, params: &[f32], b: &mut Builder, mut h: String) -> String {
+    for i in 0..mlp.hidden().len() {
+        let layer = format!("hidden{i}");
+        let z = b.linear(mlp, params, &layer, &h);
+        let a = format!("{layer}.{}", mlp.activation().name());
+        h = match mlp.activation() {
+            Activation::Relu => b.op("Relu", &[&z], &a),
+            Activation::Tanh => b.op("Tanh", &[&z], &a),
+            Activation::Relu6 => {
+                let lo = b.constant("relu6.min", &[], &[0.0]);
+                let hi = b.constant("relu6.max", &[], &[6.0]);
+                b.op("Clip", &[&z, &lo, &hi], &a)
+            }
+        };
+    }
+    h
+}
+
+/// A linear-head actor (PPO's): mean μ = z_μ, played clipped to the bound (then mapped onto an
+/// asymmetric box); the stochastic model's σ = exp(log σ), the same in every state.
+fn linear_model(policy: &PolicyFile, heads: Heads, mut b: Builder, h: String) -> Result<Vec<u8>> {
+    let agent = &policy.protagonist;
+    let actor = &agent.nets.actor;
+    let (mlp, params) = (&actor.mlp, &agent.params.actor);
+    let h = hidden_layers(mlp, params, &mut b, h);
+    let (bound, dim) = (actor.bound as f32, actor.action_dim);
+    let z_mu = b.linear(mlp, params, "mu", &h);
+    let mut outputs = Vec::new();
+    match heads {
+        Heads::Deterministic => {
+            let lo = b.constant("action.min", &[], &[-bound]);
+            let hi = b.constant("action.max", &[], &[bound]);
+            let doc = match &agent.action {
+                None => {
+                    b.op("Clip", &[&z_mu, &lo, &hi], ACTION);
+                    format!("mean action mu, clipped to [-{bound}, {bound}]")
+                }
+                Some(boxed) => {
+                    let m = b.op("Clip", &[&z_mu, &lo, &hi], "mu.policy");
+                    let one = b.constant("box.one", &[], &[1.0]);
+                    let half: Vec<f32> = (0..dim)
+                        .map(|i| (0.5 * (boxed.high[i] - boxed.low[i])) as f32)
+                        .collect();
+                    let low: Vec<f32> = boxed.low.iter().map(|&v| v as f32).collect();
+                    let half = b.constant("box.half_range", &[dim], &half);
+                    let low_c = b.constant("box.low", &[dim], &low);
+                    let shifted = b.op("Add", &[&m, &one], "mu.shifted");
+                    let scaled = b.op("Mul", &[&shifted, &half], "mu.scaled");
+                    b.op("Add", &[&scaled, &low_c], ACTION);
+                    format!(
+                        "mean action clipped to [-1, 1] and mapped onto the box [{}] to [{}]",
+                        ActionBox::join(&boxed.low),
+                        ActionBox::join(&boxed.high)
+                    )
+                }
+            };
+            outputs.push(batch_value(ACTION, dim, doc));
+        }
+        Heads::Stochastic => {
+            b.op("Identity", &[&z_mu], MU);
+            let sigma: Vec<f32> = actor.log_std(params).iter().map(|l| l.exp()).collect();
+            let sigma = b.constant("sigma.values", &[dim], &sigma);
+            let zero = b.constant("sigma.zero", &[], &[0.0]);
+            let zeros = b.op("Mul", &[&z_mu, &zero], "sigma.zeros");
+            b.op("Add", &[&zeros, &sigma], SIGMA);
+            outputs.push(batch_value(
+                MU,
+                dim,
+                format!("mean mu (unbounded; ara3c clips actions to [-{bound}, {bound}])"),
+            ));
+            outputs.push(batch_value(
+                SIGMA,
+                dim,
+                "standard deviation sigma = exp(log_std), the same in every state".to_string(),
+            ));
+        }
+    }
+    finish_model(policy, heads, b, outputs)
+}
+
+/// The graph around the nodes built, its inputs and `outputs`, and the model's metadata.
+fn finish_model(
+    policy: &PolicyFile,
+    heads: Heads,
+    b: Builder,
+    outputs: Vec<ValueInfoProto>,
+) -> Result<Vec<u8>> {
+    let agent = &policy.protagonist;
+    let actor = &agent.nets.actor;
+    let mlp = &actor.mlp;
+    let dim = actor.action_dim;
     let obs_dim = mlp.input_dim();
     let history = agent.obs_history;
     let env = policy.metadata.get("env").cloned().unwrap_or_default();

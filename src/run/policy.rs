@@ -16,7 +16,9 @@ pub use crate::policy::*;
 use crate::algo::TrainState;
 use crate::config::{ActionRobust, TrainConfig};
 use crate::env::ActionBox;
-use crate::policy::file::{f32_bytes, f32_from_view, network_tensors, serialize, toml_text};
+use crate::policy::file::{
+    agent_extras, f32_bytes, f32_from_view, network_tensors, serialize, toml_text,
+};
 use anyhow::{anyhow, bail, Context, Result};
 use safetensors::SafeTensors;
 use std::collections::HashMap;
@@ -86,6 +88,7 @@ pub fn save_policy_with(
             format!("{agent}.action_bound"),
             nets.actor.bound.to_string(),
         );
+        agent_extras(agent, nets, params, &mut tensors, &mut metadata);
     }
     if let Some(s) = &spec {
         metadata.insert("action_low".to_string(), ActionBox::join(&s.action.low));
@@ -306,6 +309,7 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
         let against = AgentParams {
             actor: read(PLAN_ACTOR, actor_len)?,
             critic: read(PLAN_CRITIC, critic_len)?,
+            obs_norm: None,
         };
         state.plan = Some((block, against));
         expected += 2;

@@ -117,7 +117,11 @@ pub struct ConfigSource<'a> {
 /// resume) the [`DEFAULT_PRESET`], except for `algo = "a3c"` alone (plain A3C on the
 /// defaults) and `init_from` alone (the fine-tuning base).
 fn chosen_preset(source: ConfigSource<'_>, overrides: &toml::Table) -> Option<String> {
-    let plain_a3c = overrides.get("algo").and_then(|v| v.as_str()) == Some("a3c");
+    // Plain A3C and PPO train on their own defaults: the default preset is AR-A3C's.
+    let plain_a3c = matches!(
+        overrides.get("algo").and_then(|v| v.as_str()),
+        Some("a3c" | "ppo")
+    );
     let init_from = overrides
         .get("init_from")
         .and_then(|v| v.as_str())
@@ -181,6 +185,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
     // reported the error).
     let file = source.config.and_then(file_toml).unwrap_or_default();
     let user = UserChoices::of(&overrides, &file);
+    let given: Vec<String> = overrides.keys().chain(file.keys()).cloned().collect();
     let user_sets_workers = overrides.contains_key("workers") || file.contains_key("workers");
     // The fields given replace the base's values; serde checks them as it checks a file.
     let mut cfg = base.with_overrides(overrides)?;
@@ -198,6 +203,7 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
         }
     }
     if source.resume.is_none() {
+        cfg = algorithm_defaults(cfg, &given)?;
         task_defaults(&mut cfg, &user);
     }
     if preset_name.is_some() && source.resume.is_none() {
@@ -243,6 +249,18 @@ impl UserChoices {
             randomize: keys("randomize"),
         }
     }
+}
+
+/// The algorithm's own settings of the shared fields (`algo::algorithm_defaults`, e.g. PPO's
+/// CleanRL values) for every field the user did not give: the config's defaults, and a
+/// preset's values, are A3C's.
+fn algorithm_defaults(cfg: TrainConfig, given: &[String]) -> Result<TrainConfig> {
+    let mut table = crate::algo::algorithm_defaults(cfg.algo);
+    table.retain(|key, _| !given.iter().any(|g| g == key));
+    if table.is_empty() {
+        return Ok(cfg);
+    }
+    cfg.with_overrides(table)
 }
 
 /// The task's own reward scaling and adaptive band ([`world::learning_defaults`]) where the
