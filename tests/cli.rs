@@ -945,6 +945,7 @@ fn unfinished_runs_and_an_adversary_that_never_acts_are_warned_about() {
     let mut summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     summary["episodes_planned"] = 1000.into();
+    summary["interrupted"] = true.into();
     std::fs::write(&path, summary.to_string()).unwrap();
     let err = warned(&eval);
     assert!(err.contains(stopped), "{err}");

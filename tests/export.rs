@@ -196,7 +196,13 @@ fn check(name: &str, flags: &[&str]) {
             let (mut m, mut s) = ([0.0f32], [0.0f32]);
             let (mut mus, mut sigmas) = (vec![], vec![]);
             for o in obs.chunks_exact(obs_dim) {
-                let o: Vec<f32> = o.iter().map(|&x| x as f32).collect();
+                // The networks read the observation through the policy's normaliser, if any.
+                let mut o32 = Vec::with_capacity(obs_dim);
+                match &policy.protagonist.params.obs_norm {
+                    Some(n) => n.normalize_into(o, &mut o32),
+                    None => o32.extend(o.iter().map(|&x| x as f32)),
+                }
+                let o = o32;
                 actor.act(params, &o, &mut ws, &mut m, &mut s);
                 mus.push(m[0]);
                 sigmas.push(s[0]);
@@ -245,6 +251,13 @@ fn onnx_matches_ara3c_relu_without_hidden_layers_a3c() {
             "none",
         ],
     );
+}
+
+/// PPO's policy: a linear head with a free log σ, read through its observation normaliser,
+/// which the exported graph holds (the model reads the raw observation).
+#[test]
+fn onnx_matches_ara3c_ppo_with_its_observation_normaliser() {
+    check("ppo", &["--algo", "ppo", "--steps", "20480"]);
 }
 
 #[test]

@@ -142,9 +142,8 @@ pub(crate) fn train<'py>(
     let dir_text = dir.display().to_string();
     if signal.is_some() || (summary.interrupted && !by_callback.load(Ordering::SeqCst)) {
         return Err(PyKeyboardInterrupt::new_err(format!(
-            "interrupted after {} of {} episodes; checkpoint saved. Continue with: ara3c.train({}resume={dir_text:?})",
-            summary.episodes_finished,
-            summary.episodes_planned,
+            "interrupted after {}; checkpoint saved. Continue with: ara3c.train({}resume={dir_text:?})",
+            summary.progress().replace(" of its ", " of "),
             if _registration.is_some() {
                 "env=make_env, "
             } else {

@@ -97,7 +97,7 @@ fn rmsprop(opt: &AgentOptimizer) -> &RmsProp<f32> {
 /// One agent of the global network, shared by the workers.
 pub(super) enum SharedAgent {
     /// Behind one lock: an update (RMSProp and the copy-back) is atomic.
-    Locked(Mutex<GlobalAgent>),
+    Locked(Box<Mutex<GlobalAgent>>),
     /// Per-weight atomics, no lock: updates may interleave (Hogwild).
     Hogwild(Box<HogwildAgent>),
 }
@@ -197,7 +197,7 @@ impl SharedAgent {
                 critic: HogwildNet::new(&agent.params.critic, rmsprop(&agent.critic_opt)),
             }))
         } else {
-            SharedAgent::Locked(Mutex::new(agent))
+            SharedAgent::Locked(Box::new(Mutex::new(agent)))
         }
     }
 

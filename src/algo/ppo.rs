@@ -258,17 +258,16 @@ fn sample(
 /// GAE(λ) over `[steps][envs]` rows: δ_t = r_t + γ·V_{t+1} − V_t, with V_{t+1} the bootstrap
 /// (V of the final observation, or 0 after termination) where the episode ended at t, and
 /// `last` (V of each environment's next observation) after the rollout's last step.
-#[allow(clippy::too_many_arguments)]
 fn gae(col: &mut Columns, done: &[bool], last: &[f32], envs: usize, gamma: f64, lambda: f64) {
     let steps = col.rewards.len() / envs;
-    for i in 0..envs {
+    for (i, &last) in last.iter().enumerate().take(envs) {
         let mut acc = 0.0f64;
         for t in (0..steps).rev() {
             let row = t * envs + i;
             let next = if done[row] {
                 col.bootstrap[row] as f64
             } else if t + 1 == steps {
-                last[i] as f64
+                last as f64
             } else {
                 col.values[row + envs] as f64
             };
@@ -501,6 +500,8 @@ impl Run<'_> {
     fn read(&mut self, obs: &[f64], out: &mut Vec<f32>) {
         out.clear();
         match self.norm.as_mut() {
+            // A frozen protagonist (the attack) reads through its statistics unchanged.
+            Some(n) if self.cfg.freeze_protagonist => n.normalize_into(obs, out),
             Some(n) => n.update_and_normalize(obs, out),
             None => f32_into(obs, out),
         }
@@ -717,8 +718,8 @@ fn collect<'w>(
         if run.slots.iter().any(|s| !s.playing) {
             return Ok(false);
         }
-        for i in 0..envs {
-            if idle[i] {
+        for (i, &was_idle) in idle.iter().enumerate() {
+            if was_idle {
                 run.raw.clear();
                 run.raw.extend(run.slots[i].obs.iter().map(|&x| x as f64));
                 let raw = std::mem::take(&mut run.raw);

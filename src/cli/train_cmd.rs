@@ -18,10 +18,10 @@ pub struct TrainCmd {
     /// Run directory (default runs/<algo>-<env>-seed<seed>).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Start from a named preset: robust (the default when no --config or --algo a3c is given: AR-A3C with adaptive difficulty, the planned adversary in a quarter of the episodes, damping, gravity and speed limit drawn in the others, 20 000 episodes: the robustness study's winner; `--print-config` shows it all), paper (the paper's settings, as `reproduce` uses them) or rig-finetune (the original code's rig fine-tuning); --config and flags override it.
+    /// Start from a named preset: robust (the default when no --config, --algo a3c or --algo ppo is given: AR-A3C with adaptive difficulty, the planned adversary in a quarter of the episodes, damping, gravity and speed limit drawn in the others, 20 000 episodes: the robustness study's winner; `--print-config` shows it all), paper (the paper's settings, as `reproduce` uses them) or rig-finetune (the original code's rig fine-tuning); --config and flags override it.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
-    /// Continue the run in DIR from its last checkpoint (only --episodes, --tensorboard and --max-env-failures may change) [default: none: a new run].
+    /// Continue the run in DIR from its last checkpoint (only --episodes, --steps, --tensorboard and --max-env-failures may change) [default: none: a new run].
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out", "preset"])]
     resume: Option<PathBuf>,
     /// Print the resolved configuration as TOML and exit.
@@ -225,15 +225,20 @@ fn start_lines(
     if !cfg.init_from.is_empty() && !resume {
         start_lines.push(format!("fine-tuning the agents of {}", cfg.init_from));
     }
+    // PPO steps its environments on one thread: what counts is how many.
+    let players = match (cfg.algo, cfg.workers * cfg.envs_per_worker) {
+        (ara3c::config::Algo::Ppo, 1) => "1 environment".to_string(),
+        (ara3c::config::Algo::Ppo, n) => format!("{n} environments"),
+        _ => format!("{} {workers}", cfg.workers),
+    };
     start_lines.push(format!(
-        "training {} on {} ({}, {} {workers}, {adversary}, seed {}) into {}",
+        "training {} on {} ({}, {players}, {adversary}, seed {}) into {}",
         cfg.algo,
         cfg.env,
         match cfg.steps_budget() {
             Some(s) => format!("{s} steps"),
             None => format!("{} episodes", cfg.episodes),
         },
-        cfg.workers,
         cfg.seed,
         out.display()
     ));

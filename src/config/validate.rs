@@ -156,13 +156,11 @@ impl TrainConfig {
     /// The steps budget and PPO's settings.
     fn validate_budget(&self) -> Result<()> {
         let budget = self.steps > 0 || self.algo == Algo::Ppo;
-        if self.steps > 0 && self.algo != Algo::Ppo {
-            if self.lr_schedule == LrSchedule::Linear {
-                return Err(field_error(
-                    "lr_schedule",
-                    format!("{} with a steps budget (steps = {}) needs lr_schedule = constant: the linear schedule runs over the episodes", self.algo, self.steps),
-                ));
-            }
+        if self.steps > 0 && self.algo != Algo::Ppo && self.lr_schedule == LrSchedule::Linear {
+            return Err(field_error(
+                "lr_schedule",
+                format!("{} with a steps budget (steps = {}) needs lr_schedule = constant: the linear schedule runs over the episodes", self.algo, self.steps),
+            ));
         }
         if budget && matches!(self.curriculum, Curriculum::Linear | Curriculum::Steps) {
             return Err(field_error(
@@ -174,7 +172,7 @@ impl TrainConfig {
             return Ok(());
         }
         let envs = self.workers * self.envs_per_worker;
-        if self.ppo_rollout == 0 || self.ppo_rollout % envs != 0 {
+        if self.ppo_rollout == 0 || !self.ppo_rollout.is_multiple_of(envs) {
             return Err(field_error(
                 "ppo_rollout",
                 format!("{} steps per update cannot be shared by the {envs} environments (workers × envs_per_worker): use a positive multiple of {envs}", self.ppo_rollout),
@@ -219,12 +217,6 @@ impl TrainConfig {
             return Err(field_error(
                 "planned_adversary",
                 "the planned adversary plans against A3C's actor: not available with algo = ppo",
-            ));
-        }
-        if self.freeze_protagonist {
-            return Err(field_error(
-                "freeze_protagonist",
-                "the attack trains an A3C adversary: not available with algo = ppo",
             ));
         }
         Ok(())

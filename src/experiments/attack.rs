@@ -67,26 +67,19 @@ pub struct AttackReport {
 /// fine-tuned run's γ 0.6 would give an attacker that looks less far ahead). What the run's
 /// protagonist needs stays the run's: the environment, the network sizes and activation (the
 /// two agents share them) and the observation history.
+///
+/// A PPO run's attacker is a PPO adversary (`algo = ppo`, `adversary = learned`) with the run's
+/// PPO settings, learning for `episodes` × the task's time limit steps.
 pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
-    let recipe = TrainConfig::default();
+    let base = if run_cfg.algo == Algo::Ppo {
+        TrainConfig {
+            adversary: crate::config::AdversaryChoice::Learned,
+            ..run_cfg.clone()
+        }
+    } else {
+        a3c_recipe(run_cfg)
+    };
     TrainConfig {
-        gamma: recipe.gamma,
-        t_max: recipe.t_max,
-        entropy_beta: recipe.entropy_beta,
-        actor_lr: recipe.actor_lr,
-        critic_lr: recipe.critic_lr,
-        rmsprop_decay: recipe.rmsprop_decay,
-        rmsprop_eps: recipe.rmsprop_eps,
-        max_grad_norm: recipe.max_grad_norm,
-        init_std: recipe.init_std,
-        reward_offset: recipe.reward_offset,
-        reward_scale: recipe.reward_scale,
-        truncation: recipe.truncation,
-        envs_per_worker: recipe.envs_per_worker,
-        hogwild: recipe.hogwild,
-        algo: Algo::ArA3c,
-        // The attacker is a learned adversary, whatever the run's own `adversary` was.
-        adversary: crate::config::AdversaryChoice::Auto,
         difficulty: s.difficulty,
         adversaries: 1,
         action_robust: ActionRobust::None,
@@ -113,6 +106,31 @@ pub fn attack_config(run_cfg: &TrainConfig, s: &AttackSettings) -> TrainConfig {
         // The attacker's training is not the run's: it stays out of the run's TensorBoard
         // directory (its own curves are in its progress.csv).
         tensorboard: String::new(),
+        ..base
+    }
+}
+
+/// The A3C attacker's learning settings: the defaults' (the paper's code).
+fn a3c_recipe(run_cfg: &TrainConfig) -> TrainConfig {
+    let recipe = TrainConfig::default();
+    TrainConfig {
+        gamma: recipe.gamma,
+        t_max: recipe.t_max,
+        entropy_beta: recipe.entropy_beta,
+        actor_lr: recipe.actor_lr,
+        critic_lr: recipe.critic_lr,
+        rmsprop_decay: recipe.rmsprop_decay,
+        rmsprop_eps: recipe.rmsprop_eps,
+        max_grad_norm: recipe.max_grad_norm,
+        init_std: recipe.init_std,
+        reward_offset: recipe.reward_offset,
+        reward_scale: recipe.reward_scale,
+        truncation: recipe.truncation,
+        envs_per_worker: recipe.envs_per_worker,
+        hogwild: recipe.hogwild,
+        algo: Algo::ArA3c,
+        // The attacker is a learned adversary, whatever the run's own `adversary` was.
+        adversary: crate::config::AdversaryChoice::Auto,
         ..run_cfg.clone()
     }
 }
@@ -137,9 +155,14 @@ pub fn attack_announced(
     }
     let run_cfg = run::read_run_config(&policy::run_dir_of(&s.run))?;
     let file = policy::load_policy_choice(&s.run, s.policy_choice)?;
-    let cfg = attack_config(&run_cfg, s);
-    cfg.validate()?;
+    let mut cfg = attack_config(&run_cfg, s);
     let spec = world::spec(&cfg.env, &cfg.physics)?;
+    if cfg.algo == Algo::Ppo {
+        // PPO learns by steps: as many as `episodes` full episodes.
+        cfg.steps = (s.episodes as u64).saturating_mul(spec.time_limit.max(1) as u64);
+        cfg.steps = cfg.steps.max(cfg.ppo_rollout as u64);
+    }
+    cfg.validate()?;
     let mut state = algo::initial_state(&cfg, &spec);
     let protagonist = state
         .agent_mut(PROTAGONIST)

@@ -96,7 +96,7 @@ impl ObsNorm {
         {
             return Err("the observation normaliser holds non-finite or negative values".into());
         }
-        if !(self.clip > 0.0) {
+        if self.clip.is_nan() || self.clip <= 0.0 {
             return Err(format!(
                 "the observation normaliser's clip {} is not positive",
                 self.clip
@@ -186,14 +186,15 @@ mod tests {
 
     #[test]
     fn reward_scaler_divides_by_the_returns_std_and_resets_on_termination() {
-        let mut s = RewardScaler::new(1, 0.99, 10.0);
+        let mut s = RewardScaler::new(1, 0.99, 100.0);
         let r1 = s.scale(0, 1.0, false);
         // After one update: var of {prior, G = 1} pooled.
         let expected = 1.0 / (s.returns.var[0] + NORM_EPS).sqrt();
         assert!((r1 - expected).abs() < 1e-12);
         s.scale(0, 2.0, true);
         assert_eq!(s.running[0], 2.0, "termination restarts G from the reward");
-        let big = s.scale(0, 1e9, false);
-        assert_eq!(big, 10.0, "clipped");
+        let mut tight = RewardScaler::new(1, 0.99, 0.5);
+        assert_eq!(tight.scale(0, 1.0, false), 0.5, "clipped");
+        assert_eq!(tight.scale(0, -1.0, false), -0.5, "clipped");
     }
 }
