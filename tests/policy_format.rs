@@ -231,7 +231,11 @@ fn ara3c_outputs(actor: &mut Actor, obs: &[f64]) -> (Vec<f64>, Vec<f64>, f64) {
     actor.act(obs, None, &mut mu);
     let value = actor.value(obs);
     let net = &actor.agent.nets.actor;
-    let obs32: Vec<f32> = obs.iter().map(|&x| x as f32).collect();
+    let mut obs32: Vec<f32> = Vec::with_capacity(obs.len());
+    match &actor.agent.params.obs_norm {
+        Some(n) => n.normalize_into(obs, &mut obs32),
+        None => obs32.extend(obs.iter().map(|&x| x as f32)),
+    }
     let (mut mu32, mut sigma32) = (vec![0.0f32; dim], vec![0.0f32; dim]);
     let mut ws = Workspace::new(&net.mlp);
     net.act(
@@ -241,8 +245,14 @@ fn ara3c_outputs(actor: &mut Actor, obs: &[f64]) -> (Vec<f64>, Vec<f64>, f64) {
         &mut mu32,
         &mut sigma32,
     );
+    let bound = net.bound as f32;
     for (a, &b) in mu.iter().zip(&mu32) {
-        assert_eq!(*a, b as f64, "Actor::act and GaussianActor::act disagree");
+        // (A linear head's mean is played clipped to the bound.)
+        assert_eq!(
+            *a,
+            b.clamp(-bound, bound) as f64,
+            "Actor::act and GaussianActor::act disagree"
+        );
     }
     (mu, sigma32.iter().map(|&s| s as f64).collect(), value)
 }
@@ -285,6 +295,28 @@ fn compare(dir: &Path, path: &Path) {
             None => assert!(row.get("adv_mu").is_none(), "no adversary in the file"),
         }
     }
+}
+
+/// PPO's policy: a linear head with a free log σ and the observation normaliser, protagonist
+/// and adversary (AR-PPO).
+#[test]
+fn ppo_with_its_normaliser_matches_the_doc_and_the_reader() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("ppo");
+    let source = ara3c::run::presets::ConfigSource {
+        preset: None,
+        config: None,
+        resume: None,
+    };
+    let fields: toml::Table = "algo = \"ppo\"\nadversary = \"learned\"\nsteps = 4096\nworkers = 1"
+        .parse()
+        .unwrap();
+    let cfg = ara3c::run::presets::train_config(source, fields).unwrap();
+    let path = train(cfg, &dir);
+    let file = policy::load_policy(&dir).unwrap();
+    assert!(file.protagonist.params.obs_norm.is_some());
+    assert!(!file.protagonist.nets.actor.log_std(&file.protagonist.params.actor).is_empty());
+    compare(&dir, &path);
 }
 
 #[test]

@@ -79,11 +79,31 @@ def trunk(tensors, net, act, x):
     return x
 
 
+def normalised(tensors, meta, agent, obs):
+    """The observation through the agent's normaliser (PPO's), if it has one."""
+    if agent + ".obs_norm.mean" not in tensors:
+        return obs
+    _, mean = tensors[agent + ".obs_norm.mean"]
+    _, var = tensors[agent + ".obs_norm.var"]
+    clip = float(meta[agent + ".obs_norm.clip"])
+    return [
+        min(max((o - m) / math.sqrt(v + 1e-8), -clip), clip) for o, m, v in zip(obs, mean, var)
+    ]
+
+
 def agent_outputs(tensors, meta, agent, act, obs):
     bound = float(meta[agent + ".action_bound"])
+    obs = normalised(tensors, meta, agent, obs)
+    # Networks read f32 values.
+    obs = [struct.unpack("<f", struct.pack("<f", v))[0] for v in obs]
     h = trunk(tensors, agent + ".actor", act, obs)
-    mu = [bound * math.tanh(z) for z in linear(tensors, agent + ".actor.mu", h)]
-    sigma = [softplus(z) + SIGMA_FLOOR for z in linear(tensors, agent + ".actor.sigma", h)]
+    if agent + ".log_std" in tensors:
+        # A linear head (PPO): the mean as played, clipped to the bound; σ = exp(log σ).
+        mu = [min(max(z, -bound), bound) for z in linear(tensors, agent + ".actor.mu", h)]
+        sigma = [math.exp(l) for l in tensors[agent + ".log_std"][1]]
+    else:
+        mu = [bound * math.tanh(z) for z in linear(tensors, agent + ".actor.mu", h)]
+        sigma = [softplus(z) + SIGMA_FLOOR for z in linear(tensors, agent + ".actor.sigma", h)]
     hc = trunk(tensors, agent + ".critic", act, obs)
     (value,) = linear(tensors, agent + ".critic.value", hc)
     return mu, sigma, value

@@ -37,7 +37,18 @@ def actor_module(tensors, metadata, prefix: str, bound: float):
     for k in hidden:
         layers += [linear(f"hidden{k}"), activations[act_name]()]
     body = nn.Sequential(*layers)
-    mu, sigma = linear("mu"), linear("sigma")
+    # PPO's actor (a `{prefix}.log_std` tensor): a linear mean, clipped to the bound when
+    # played, a free log σ, and the observation normaliser (`{prefix}.obs_norm.*`) in front.
+    log_std = tensors.get(f"{prefix}.log_std")
+    linear_head = log_std is not None
+    mu = linear("mu")
+    sigma = None if linear_head else linear("sigma")
+    norm = None
+    if f"{prefix}.obs_norm.mean" in tensors:
+        mean = torch.from_numpy(tensors[f"{prefix}.obs_norm.mean"].astype("float64"))
+        var = torch.from_numpy(tensors[f"{prefix}.obs_norm.var"].astype("float64"))
+        clip = float(metadata[f"{prefix}.obs_norm.clip"])
+        norm = (mean, torch.sqrt(var + 1e-8), clip)
     sigma_floor = float(metadata.get("sigma_floor", "1e-4"))
     # An asymmetric action box (metadata action_low/action_high, protagonist only): the policy
     # acts in [-1, 1] and forward() maps that onto the box, as ara3c does.
@@ -49,7 +60,8 @@ def actor_module(tensors, metadata, prefix: str, bound: float):
             box = (torch.tensor(low), torch.tensor(high))
 
     class Actor(nn.Module):
-        """μ(s) = bound · tanh(W_mu h + b_mu), mapped onto an asymmetric action box;
+        """μ(s) = bound · tanh(W_mu h + b_mu) (PPO: W_mu h + b_mu clipped to ±bound, h read
+        through the observation normaliser), mapped onto an asymmetric action box;
         ``distribution(obs)`` gives N(μ, σ²) in the policy's own units."""
 
         def __init__(self):
@@ -57,17 +69,31 @@ def actor_module(tensors, metadata, prefix: str, bound: float):
             self.body, self.mu, self.sigma = body, mu, sigma
             self.bound = float(bound)
 
+        def features(self, obs):
+            if norm is not None:
+                mean, std, clip = norm
+                obs = ((obs.double() - mean) / std).clamp(-clip, clip).float()
+            return self.body(obs)
+
+        def mean(self, h):
+            if linear_head:
+                return self.mu(h)
+            return self.bound * torch.tanh(self.mu(h))
+
         def forward(self, obs):
-            a = self.bound * torch.tanh(self.mu(self.body(obs)))
+            a = self.mean(self.features(obs)).clamp(-self.bound, self.bound)
             if box is None:
                 return a
             low, high = box
             return low + (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * (high - low)
 
         def distribution(self, obs):
-            h = self.body(obs)
-            mean = self.bound * torch.tanh(self.mu(h))
-            std = nn.functional.softplus(self.sigma(h)) + sigma_floor
+            h = self.features(obs)
+            mean = self.mean(h)
+            if linear_head:
+                std = torch.exp(torch.from_numpy(log_std.copy())).expand_as(mean)
+            else:
+                std = nn.functional.softplus(self.sigma(h)) + sigma_floor
             return torch.distributions.Normal(mean, std)
 
     return Actor().eval()
