@@ -315,7 +315,12 @@ fn ppo_with_its_normaliser_matches_the_doc_and_the_reader() {
     let path = train(cfg, &dir);
     let file = policy::load_policy(&dir).unwrap();
     assert!(file.protagonist.params.obs_norm.is_some());
-    assert!(!file.protagonist.nets.actor.log_std(&file.protagonist.params.actor).is_empty());
+    assert!(!file
+        .protagonist
+        .nets
+        .actor
+        .log_std(&file.protagonist.params.actor)
+        .is_empty());
     compare(&dir, &path);
 }
 

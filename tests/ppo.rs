@@ -156,6 +156,13 @@ fn ppo_is_reproducible_and_resumes_by_steps() {
     assert_eq!(s["global_steps"], 8192, "{s}");
     assert_eq!(s["steps_planned"], 8192, "{s}");
     assert_ne!(policy_bytes(&a), policy_bytes(&b), "the resume trained");
+    // The observation statistics came through the checkpoint: they are over every step.
+    let resumed = ara3c::run::policy::load_policy(&a).unwrap();
+    let count = resumed.protagonist.params.obs_norm.unwrap().stats.count;
+    assert!(
+        count >= 8192.0,
+        "the normaliser restarted on resume: {count} observations"
+    );
     let o = ara3c(&["train", "--resume", a.to_str().unwrap(), "--steps", "8192"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(

@@ -152,6 +152,10 @@ fn param_name(agent: &str, net: &str) -> String {
     format!("{agent}.{net}.params")
 }
 
+fn norm_name(agent: &str, part: &str) -> String {
+    format!("{agent}.obs_norm.{part}")
+}
+
 fn opt_name(agent: &str, net: &str, state: &str) -> String {
     format!("{agent}.{net}.opt.{state}")
 }
@@ -162,12 +166,23 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
     let mut push = |name: String, values: &[f32]| {
         tensors.push((name, vec![values.len()], f32_bytes(values)));
     };
+    let mut norm_counts = Vec::new();
     for agent in &state.agents {
         for (net, params, opt) in agent.global.networks() {
             push(param_name(agent.name, net), params);
             for (name, values) in opt.state() {
                 push(opt_name(agent.name, net, name), values);
             }
+        }
+        // PPO's observation statistics: part of the training state.
+        if let Some(n) = &agent.global.params.obs_norm {
+            let f32s = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+            push(norm_name(agent.name, "mean"), &f32s(&n.stats.mean));
+            push(norm_name(agent.name, "var"), &f32s(&n.stats.var));
+            norm_counts.push((
+                norm_name(agent.name, "count"),
+                format!("{:?}", n.stats.count),
+            ));
         }
     }
     if let Some((_, against)) = &state.plan {
@@ -204,6 +219,7 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
         ),
     ]);
     let mut metadata = metadata;
+    metadata.extend(norm_counts);
     if let Some((block, _)) = &state.plan {
         metadata.insert(PLAN_BLOCK.to_string(), block.to_string());
     }
@@ -298,6 +314,18 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
                 expected += 1;
             }
             expected += 1;
+        }
+        if let Some(n) = agent.global.params.obs_norm.as_mut() {
+            let dim = n.dim();
+            let f64s = |v: Vec<f32>| v.into_iter().map(f64::from).collect();
+            n.stats.mean = f64s(read(&norm_name(agent.name, "mean"), dim)?);
+            n.stats.var = f64s(read(&norm_name(agent.name, "var"), dim)?);
+            let key = norm_name(agent.name, "count");
+            n.stats.count = field(&key)?
+                .parse()
+                .map_err(|_| anyhow!("metadata `{key}` is not a number"))?;
+            n.check(dim).map_err(|e| anyhow!("{}: {e}", agent.name))?;
+            expected += 2;
         }
     }
     if meta.contains_key(PLAN_BLOCK) {
