@@ -11,6 +11,9 @@
 # gymnasium 1.4 and mujoco, default /work/torchvenv/bin/python), SEED (default 0),
 # ENV_STEPS (steps of the env-only measurements, default 200000; 0 skips them).
 # Timings are wall clock on whatever else the machine is doing: `uptime` is printed before and after.
+# On a busy 2-core machine torch's 2-thread run can be many times slower than its 1-thread run:
+# libgomp's threads spin-wait for each tiny (64-row) op while other processes hold the cores.
+# OMP_WAIT_POLICY=PASSIVE in the environment (inherited by torch_ppo.py) avoids that.
 set -euo pipefail
 
 STEPS=${1:-102400}
