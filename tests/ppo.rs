@@ -129,6 +129,18 @@ fn ppo_is_reproducible_and_resumes_by_steps() {
         ara3c(&args)
     };
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    // A switch on by default turns off with `=false`.
+    let plain = dir.path().join("plain");
+    let o = train(
+        &plain,
+        "2048",
+        &["--normalize-obs=false", "--normalize-reward=false"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cfg = std::fs::read_to_string(plain.join("config.toml")).unwrap();
+    assert!(cfg.contains("normalize_obs = false") && cfg.contains("normalize_reward = false"));
+    let policy = ara3c::run::policy::load_policy(&plain).unwrap();
+    assert!(policy.protagonist.params.obs_norm.is_none());
     for d in [&a, &b] {
         let o = train(d, "4096", &["--envs-per-worker", "2"]);
         assert!(o.status.success(), "{}", stderr(&o));

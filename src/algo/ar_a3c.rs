@@ -63,6 +63,7 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
         difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
         wall_seconds: 0.0,
         plan: None,
+        reward_stats: None,
     }
 }
 

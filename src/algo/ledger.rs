@@ -16,6 +16,7 @@ use super::agents::{Agent, AgentNets, AgentParams};
 use super::schedule::{adapt, is_adaptive};
 use super::{lock, EpisodeRecord, Event, PolicySnapshot, TrainState};
 use crate::config::TrainConfig;
+use crate::nn::norm::RunningMeanStd;
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,6 +33,10 @@ pub(super) trait Snapshots {
     fn weights(&self) -> Result<Vec<(&'static str, AgentNets, AgentParams)>>;
     /// The planned adversary's plan to keep in a checkpoint ([`TrainState::plan`]).
     fn plan(&self) -> Result<Option<(usize, AgentParams)>>;
+    /// The reward scaler's statistics to keep in a checkpoint (PPO's; none by default).
+    fn reward_stats(&self) -> Result<Option<RunningMeanStd>> {
+        Ok(None)
+    }
 }
 
 /// Episode records are sent in bursts, at most this long after they were booked: each send
@@ -309,6 +314,7 @@ impl<'a> Ledger<'a> {
             difficulty: is_adaptive(self.cfg).then_some(c.difficulty),
             wall_seconds: self.wall_seconds(),
             plan: agents.plan()?,
+            reward_stats: agents.reward_stats()?,
         })
     }
 

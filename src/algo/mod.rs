@@ -29,6 +29,7 @@ pub use failure::{env_backoff, EnvFailure, EnvGaveUp, MAX_ENV_BACKOFF};
 
 use crate::config::{Algo, TrainConfig};
 use crate::env::EnvSpec;
+use crate::nn::norm::RunningMeanStd;
 use crate::world;
 use agents::{Agent, AgentNets, AgentParams};
 use anyhow::{anyhow, Result};
@@ -61,6 +62,9 @@ pub struct TrainState {
     /// adversary). A plan is a pure function of those weights, so a resume re-plans from them
     /// and plays the same pushes as the run that never stopped.
     pub plan: Option<(usize, AgentParams)>,
+    /// PPO's reward scaler: the running statistics of the discounted return (`None`: no
+    /// reward normalisation). Each environment's running return restarts at 0 on a resume.
+    pub reward_stats: Option<RunningMeanStd>,
 }
 
 impl TrainState {

@@ -38,7 +38,7 @@ use super::slots::{episode_rng, start_episodes, LocalAgent, Setup, Slot};
 use super::{EpisodeRecord, Event, LearnStats, TrainState};
 use crate::config::{LrSchedule, TrainConfig, Truncation};
 use crate::env::{ActionBox, EnvSpec};
-use crate::nn::norm::{ObsNorm, RewardScaler};
+use crate::nn::norm::{ObsNorm, RewardScaler, RunningMeanStd};
 use crate::nn::optim::Adam;
 use crate::nn::ppo_loss::{
     log_prob, orthogonal_params, surrogate_loss_and_grad, value_loss_and_grad, SurrogateStats,
@@ -110,12 +110,15 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
         difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
         wall_seconds: 0.0,
         plan: None,
+        reward_stats: cfg.normalize_reward.then(|| RunningMeanStd::new(1)),
     }
 }
 
-/// What the ledger's snapshots read: the global agents.
+/// What the ledger's snapshots read: the global agents, and the reward scaler's statistics as
+/// of the last update.
 struct Shared {
     global: Global,
+    reward_stats: std::sync::Mutex<Option<RunningMeanStd>>,
 }
 
 impl Snapshots for Shared {
@@ -127,6 +130,9 @@ impl Snapshots for Shared {
     }
     fn plan(&self) -> Result<Option<(usize, AgentParams)>> {
         Ok(None)
+    }
+    fn reward_stats(&self) -> Result<Option<RunningMeanStd>> {
+        Ok(super::lock(&self.reward_stats)?.clone())
     }
 }
 
@@ -523,6 +529,7 @@ fn train_with(
     let plans: PlanCache = restored_plans(cfg, &protagonist.nets, None)?;
     let shared = Shared {
         global: Global::new(protagonist, adversaries, cfg),
+        reward_stats: std::sync::Mutex::new(state.reward_stats.clone()),
     };
     let global = &shared.global;
     let ledger = Ledger::new(cfg, &state, stop, events);
@@ -560,9 +567,14 @@ fn train_with(
         protagonist: Columns::new(rows, p_dim),
         adversary: Columns::new(rows, adv_dim.max(1)),
         norm,
-        rewards: cfg
-            .normalize_reward
-            .then(|| RewardScaler::new(envs, cfg.gamma, cfg.norm_clip)),
+        rewards: cfg.normalize_reward.then(|| {
+            let mut s = RewardScaler::new(envs, cfg.gamma, cfg.norm_clip);
+            if let Some(stats) = &state.reward_stats {
+                // Restored from a checkpoint.
+                s.returns = stats.clone();
+            }
+            s
+        }),
         disturbers: Disturbers::new(cfg, &spec, !advs.is_empty()),
         rescale: spec.action.rescaling(),
         claiming: true,
@@ -668,6 +680,7 @@ fn train_with(
         for a in std::iter::once(&mut p).chain(advs.iter_mut()) {
             a.local.obs_norm = run.norm.clone();
         }
+        *super::lock(&shared.reward_stats)? = run.rewards.as_ref().map(|r| r.returns.clone());
         iteration += 1;
     }
     ledger.flush();

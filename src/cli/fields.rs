@@ -48,7 +48,9 @@ pub fn add_flags(mut cmd: Command, groups: &[Group]) -> Command {
             }
             taken.push(long.clone());
             // A text field whose default is empty (e.g. `--tensorboard`) is off unless given.
-            let help = if f.kind == Kind::Bool {
+            let help = if f.kind == Kind::Bool && f.default == "true" {
+                format!("{} [default: on; --{}=false turns it off]", f.help, long)
+            } else if f.kind == Kind::Bool {
                 f.help.to_string()
             } else if f.default.is_empty() {
                 format!("{} [default: none]", f.help)
@@ -61,7 +63,14 @@ pub fn add_flags(mut cmd: Command, groups: &[Group]) -> Command {
                 .help_heading(g.heading)
                 .required(false);
             let arg = match f.kind {
-                Kind::Bool => arg.action(ArgAction::SetTrue),
+                // `--flag` sets it; `--flag=false` clears a field that is on by default.
+                Kind::Bool => arg
+                    .action(ArgAction::Set)
+                    .num_args(0..=1)
+                    .require_equals(true)
+                    .default_missing_value("true")
+                    .value_parser(clap::value_parser!(bool))
+                    .value_name("BOOL"),
                 kind => arg
                     .action(ArgAction::Set)
                     .value_name(value_name(kind))
@@ -85,7 +94,7 @@ pub fn collect(m: &ArgMatches, groups: &[Group]) -> Result<toml::Table, clap::Er
             };
             let text = match f.kind {
                 Kind::Bool => match m.try_get_one::<bool>(&id) {
-                    Ok(Some(true)) => "true".to_string(),
+                    Ok(Some(b)) => b.to_string(),
                     _ => continue,
                 },
                 _ if !present => continue,

@@ -172,6 +172,12 @@ impl TrainConfig {
             return Ok(());
         }
         let envs = self.workers * self.envs_per_worker;
+        if let Some(steps) = self.steps_budget().filter(|&s| s < self.ppo_rollout as u64) {
+            return Err(field_error(
+                "steps",
+                format!("{steps} steps are less than one rollout (ppo_rollout = {}): PPO would never update", self.ppo_rollout),
+            ));
+        }
         if self.ppo_rollout == 0 || !self.ppo_rollout.is_multiple_of(envs) {
             return Err(field_error(
                 "ppo_rollout",
@@ -258,7 +264,7 @@ impl TrainConfig {
             return Err(field_error(
                 "adversaries",
                 format!(
-                    "a population of {} needs adversaries (algo = ar-a3c)",
+                    "a population of {} needs adversaries (algo = ar-a3c, or adversary = learned)",
                     self.adversaries
                 ),
             ));
@@ -336,7 +342,10 @@ impl TrainConfig {
             if !self.has_adversary() {
                 return Err(field_error(
                     "action_robust",
-                    format!("{} needs an adversary (algo = ar-a3c)", self.action_robust),
+                    format!(
+                        "{} needs an adversary (algo = ar-a3c, or adversary = learned)",
+                        self.action_robust
+                    ),
                 ));
             }
             if self.curriculum != Curriculum::Constant {

@@ -146,7 +146,7 @@ pub fn prepare(policy_path: &Path, args: &EvalRequest) -> Result<(Actor, EvalSet
             }
             let adv = file.adversary.clone().ok_or_else(|| {
                 anyhow::anyhow!(
-                    "--adversary own: {} has no adversary (trained with --algo a3c)",
+                    "--adversary own: {} has no adversary (trained without one: --algo a3c, or ppo without --adversary learned)",
                     policy_path.display()
                 )
             })?;
@@ -157,7 +157,7 @@ pub fn prepare(policy_path: &Path, args: &EvalRequest) -> Result<(Actor, EvalSet
                 .with_context(|| format!("--adversary {path} (expected none, random, inverse, own, or a run with an adversary)"))?;
             let adv = adv_file.adversary.ok_or_else(|| {
                 anyhow::anyhow!(
-                    "--adversary {path}: that run has no adversary (trained with --algo a3c)"
+                    "--adversary {path}: that run has no adversary (trained without one: --algo a3c, or ppo without --adversary learned)"
                 )
             })?;
             Opponent::Trained(Box::new(Actor::new(adv)))

@@ -16,6 +16,7 @@ pub use crate::policy::*;
 use crate::algo::TrainState;
 use crate::config::{ActionRobust, TrainConfig};
 use crate::env::ActionBox;
+use crate::nn::norm::RunningMeanStd;
 use crate::policy::file::{
     agent_extras, f32_bytes, f32_from_view, network_tensors, serialize, toml_text,
 };
@@ -152,6 +153,11 @@ fn param_name(agent: &str, net: &str) -> String {
     format!("{agent}.{net}.params")
 }
 
+/// PPO's reward scaler in a checkpoint: the return's mean and variance (tensors) and count.
+const REWARD_MEAN: &str = "reward_stats.mean";
+const REWARD_VAR: &str = "reward_stats.var";
+const REWARD_COUNT: &str = "reward_stats.count";
+
 fn norm_name(agent: &str, part: &str) -> String {
     format!("{agent}.obs_norm.{part}")
 }
@@ -220,6 +226,11 @@ pub fn save_checkpoint(path: &Path, state: &TrainState, cfg: &TrainConfig) -> Re
     ]);
     let mut metadata = metadata;
     metadata.extend(norm_counts);
+    if let Some(r) = &state.reward_stats {
+        push(REWARD_MEAN.to_string(), &[r.mean[0] as f32]);
+        push(REWARD_VAR.to_string(), &[r.var[0] as f32]);
+        metadata.insert(REWARD_COUNT.to_string(), format!("{:?}", r.count));
+    }
     if let Some((block, _)) = &state.plan {
         metadata.insert(PLAN_BLOCK.to_string(), block.to_string());
     }
@@ -340,6 +351,17 @@ fn parse_checkpoint(bytes: &[u8], cfg: &TrainConfig, mut state: TrainState) -> R
             obs_norm: None,
         };
         state.plan = Some((block, against));
+        expected += 2;
+    }
+    if meta.contains_key(REWARD_COUNT) {
+        let count: f64 = field(REWARD_COUNT)?
+            .parse()
+            .map_err(|_| anyhow!("metadata `{REWARD_COUNT}` is not a number"))?;
+        state.reward_stats = Some(RunningMeanStd {
+            mean: vec![read(REWARD_MEAN, 1)?[0] as f64],
+            var: vec![read(REWARD_VAR, 1)?[0] as f64],
+            count,
+        });
         expected += 2;
     }
     if st.len() != expected {

@@ -202,6 +202,11 @@ pub fn resolve(source: ConfigSource<'_>, mut overrides: toml::Table) -> Result<R
             );
         }
     }
+    if cfg.algo == crate::config::Algo::Ppo && given.iter().any(|k| k == "episodes") {
+        anyhow::bail!(
+            "invalid config field `episodes`: PPO trains by environment steps, not episodes: give --steps N (1 000 000 by default)"
+        );
+    }
     if source.resume.is_none() {
         cfg = algorithm_defaults(cfg, &given)?;
         task_defaults(&mut cfg, &user);
