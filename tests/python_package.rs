@@ -80,7 +80,7 @@ fn python_package_builds_and_passes_its_checks() {
     assert!(out.status.success(), "the package checks failed:\n{text}");
     // Every check ran (a check skipped by mistake must not pass silently).
     let passed = text.lines().filter(|l| l.starts_with("ok check_")).count();
-    assert_eq!(passed, 11, "{text}");
+    assert_eq!(passed, 12, "{text}");
     eprintln!("{text}");
 
     // ara3c.ray on a local `ray.init(num_cpus=2)` cluster (tests/python/ray_test.py).

@@ -81,6 +81,32 @@ def numpy_actor(weights, prefix, bound, activation, x):
     return bound * np.tanh(h @ weights[f"{prefix}.actor.mu.weight"].T + weights[f"{prefix}.actor.mu.bias"])
 
 
+def check_ppo():
+    """``ara3c.train(algo="ppo")``: PPO's defaults and steps budget, its policy acting through
+    its observation normaliser as the CLI's eval plays it."""
+    run = ara3c.train(out=WORK / "ppo", algo="ppo", env="InvertedPendulum-v5", steps=4096,
+                      seed=1, quiet=True)
+    s = run.summary
+    assert s["algo"] == "ppo" and s["global_steps"] == 4096 and not s["interrupted"], s
+    assert run.config["gamma"] == 0.99 and run.config["actor_hidden"] == [64, 64], run.config
+    pi = run.policy
+    assert "protagonist.obs_norm.mean" in pi.weights and "protagonist.log_std" in pi.weights
+    obs = np.random.default_rng(1).normal(0.0, 0.3, (50, 4))
+    a = pi.act(obs)
+    assert a.shape == (50, 1) and np.all(np.abs(a) <= 3.0)
+    # The same numbers as the documented forward pass (normaliser, linear mean, clip).
+    w = pi.weights
+    x = (obs - w["protagonist.obs_norm.mean"]) / np.sqrt(w["protagonist.obs_norm.var"] + 1e-8)
+    x = np.clip(x, -10, 10).astype(np.float32)
+    for k in (0, 1):
+        x = np.tanh(x @ w[f"protagonist.actor.hidden{k}.weight"].T + w[f"protagonist.actor.hidden{k}.bias"])
+    mu = np.clip(x @ w["protagonist.actor.mu.weight"].T + w["protagonist.actor.mu.bias"], -3, 3)
+    assert np.max(np.abs(a - mu)) < 1e-4, np.max(np.abs(a - mu))
+    py = ara3c.evaluate(WORK / "ppo", episodes=3, seed=2)
+    ref = cli_json("eval", "--policy", str(WORK / "ppo"), "--episodes", "3", "--seed", "2", "--json")
+    assert py == ref, (py, ref)
+
+
 def check_policy():
     pi = ara3c.load_policy(WORK / "run")
     assert pi.obs_dim == 3 and pi.action_dim == 1 and pi.action_bound == 2.0
@@ -430,6 +456,7 @@ def check_gymnasium_env_errors_and_ctrl_c():
 
 CHECKS = [
     check_train_run_and_callback,
+    check_ppo,
     check_policy,
     check_evaluate_matches_cli,
     check_errors_are_the_clis,
