@@ -157,7 +157,7 @@ impl<'a> Ledger<'a> {
     }
 
     /// Whether the run is asked to stop or a worker failed.
-    fn stopping(&self) -> bool {
+    pub fn stopping(&self) -> bool {
         self.stop.load(Ordering::Relaxed) || self.failed.load(Ordering::Relaxed)
     }
 

@@ -716,6 +716,10 @@ fn collect<'w>(
     let mut act_obs: Vec<f32> = Vec::with_capacity(envs * obs_dim);
     let mut row_obs: Vec<f32> = Vec::with_capacity(obs_dim);
     for _ in 0..per_env {
+        // A stop is honoured at once, not at the next episode's end (episodes may be long).
+        if setup.ledger.stopping() {
+            return Ok(false);
+        }
         // Start the episodes of idle slots.
         let idle: Vec<bool> = run.slots.iter().map(|s| !s.playing).collect();
         let started = start_episodes(

@@ -51,7 +51,7 @@ pub fn add_flags(mut cmd: Command, groups: &[Group]) -> Command {
             let help = if f.kind == Kind::Bool && f.default == "true" {
                 format!("{} [default: on; --{}=false turns it off]", f.help, long)
             } else if f.kind == Kind::Bool {
-                f.help.to_string()
+                format!("{} [default: off]", f.help)
             } else if f.default.is_empty() {
                 format!("{} [default: none]", f.help)
             } else {
