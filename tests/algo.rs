@@ -180,7 +180,13 @@ fn every_config_field_has_a_flag_with_help_and_default() {
             .find(|l| l.trim_start().starts_with(&flag))
             .unwrap_or_else(|| panic!("{flag} is not in train --help:\n{help}"));
         if f.kind == ara3c::fields::Kind::Bool {
-            assert!(!line.contains("[default:"), "{line}");
+            // A switch: `--flag` turns it on, `--flag=false` off.
+            let shown = if f.default == "true" {
+                "[default: on;"
+            } else {
+                "[default: off]"
+            };
+            assert!(line.contains(shown), "{line}");
         } else if f.default.is_empty() {
             // A field that is off unless given (`--tensorboard DIR`).
             assert!(line.contains("[default: none]"), "{line}");

@@ -70,6 +70,7 @@ pub fn add_flags(mut cmd: Command, groups: &[Group]) -> Command {
                     .require_equals(true)
                     .default_missing_value("true")
                     .value_parser(clap::value_parser!(bool))
+                    .hide_possible_values(true)
                     .value_name("BOOL"),
                 kind => arg
                     .action(ArgAction::Set)
