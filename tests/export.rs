@@ -100,16 +100,11 @@ fn check(name: &str, flags: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let run = tmp.path().join(name);
     let run_s = run.to_str().unwrap();
-    let mut args = vec![
-        "train",
-        "--out",
-        run_s,
-        "--episodes",
-        "20",
-        "--workers",
-        "1",
-        "--quiet",
-    ];
+    let mut args = vec!["train", "--out", run_s, "--workers", "1", "--quiet"];
+    // PPO trains by steps (its flags give them); the A3C cases by episodes.
+    if !flags.contains(&"ppo") {
+        args.extend(["--episodes", "20"]);
+    }
     args.extend(flags);
     ok(&args);
     let policy = load_policy(&run).unwrap();
