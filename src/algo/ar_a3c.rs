@@ -31,7 +31,6 @@ use super::disturb::{
 use super::failure::{env_call, gave_up, Failures};
 use super::global::Global;
 use super::ledger::{Ledger, Snapshots};
-use super::schedule::is_adaptive;
 use super::slots::{episode_rng, start_episodes, LocalAgent, Setup, Slot};
 use super::{joined, EpisodeRecord, Event, LearnStats, TrainState};
 use crate::config::{TrainConfig, Truncation};
@@ -47,24 +46,12 @@ use std::sync::mpsc::Sender;
 pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
     let spec = &training_spec(cfg, spec);
     let mut rng = episode_rng(cfg.seed, u64::MAX / 4, 0);
-    let mut agent = |name, nets: AgentNets| {
-        let global = GlobalAgent::new(&nets, cfg, &mut rng);
-        Agent { name, nets, global }
-    };
-    let mut agents = vec![agent(PROTAGONIST, AgentNets::protagonist(cfg, spec))];
-    for i in 0..population(cfg) {
-        agents.push(agent(adversary_name(i), AgentNets::adversary(cfg, spec)));
-    }
-    TrainState {
-        agents,
-        next_episode: 0,
-        global_steps: 0,
-        moving_average: None,
-        difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
-        wall_seconds: 0.0,
-        plan: None,
-        reward_stats: None,
-    }
+    super::fresh_state(
+        cfg,
+        spec,
+        |nets| GlobalAgent::new(nets, cfg, &mut rng),
+        None,
+    )
 }
 
 /// Shared context of the workers.

@@ -143,6 +143,42 @@ impl LearnStats {
     }
 }
 
+/// A fresh run's state: the protagonist and the config's adversaries (`adversary`,
+/// `adversary1`, …), in that order, each agent's global network made by `global`; the counters
+/// at zero. What every algorithm's `initial_state` shares.
+pub(crate) fn fresh_state(
+    cfg: &TrainConfig,
+    spec: &EnvSpec,
+    mut global: impl FnMut(&AgentNets) -> agents::GlobalAgent,
+    reward_stats: Option<RunningMeanStd>,
+) -> TrainState {
+    let mut agent = |name, nets: AgentNets| Agent {
+        name,
+        global: global(&nets),
+        nets,
+    };
+    let mut agents = vec![agent(
+        agents::PROTAGONIST,
+        AgentNets::protagonist(cfg, spec),
+    )];
+    for i in 0..disturb::population(cfg) {
+        agents.push(agent(
+            disturb::adversary_name(i),
+            AgentNets::adversary(cfg, spec),
+        ));
+    }
+    TrainState {
+        agents,
+        next_episode: 0,
+        global_steps: 0,
+        moving_average: None,
+        difficulty: schedule::is_adaptive(cfg).then_some(cfg.difficulty_start),
+        wall_seconds: 0.0,
+        plan: None,
+        reward_stats,
+    }
+}
+
 /// The agents' weights at one moment of training, without optimiser state: what an evaluation
 /// during training plays. Taken at the watermark like a checkpoint, so that the worker goes
 /// straight back to training and the evaluation runs elsewhere (the run loop's thread).

@@ -24,16 +24,12 @@
 //! for bit. A resume continues from the checkpoint's weights, optimiser and normaliser state at
 //! an episode boundary; the rollout in progress is collected again, so it is not bit-exact.
 
-use super::agents::PROTAGONIST;
 use super::agents::{f32_into, Agent, AgentNets, AgentOptimizer, AgentParams, GlobalAgent};
 use super::ar_a3c::split_agents;
 use super::disturb::planned::{restored_plans, PlanCache};
-use super::disturb::{
-    adversary_name, population, registry_env, training_spec, Disturbers, MakeEnv,
-};
+use super::disturb::{registry_env, training_spec, Disturbers, MakeEnv};
 use super::global::{Global, SharedAgent};
 use super::ledger::{Ledger, Snapshots};
-use super::schedule::is_adaptive;
 use super::slots::{episode_rng, start_episodes, LocalAgent, Setup, Slot};
 use super::{EpisodeRecord, Event, LearnStats, TrainState};
 use crate::config::{LrSchedule, TrainConfig, Truncation};
@@ -79,7 +75,7 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
     let obs_norm = cfg
         .normalize_obs
         .then(|| ObsNorm::new(spec.obs_dim, cfg.norm_clip));
-    let mut agent = |name, nets: AgentNets| {
+    let global = |nets: &AgentNets| {
         let mut actor = orthogonal_params(&nets.actor.mlp, 0.01, &mut rng);
         actor.extend(std::iter::repeat_n(0.0, nets.actor.action_dim));
         let critic = orthogonal_params(&nets.critic.mlp, 1.0, &mut rng);
@@ -87,7 +83,7 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
             let (b1, b2) = (crate::nn::optim::ADAM_BETA1, crate::nn::optim::ADAM_BETA2);
             AgentOptimizer::Adam(Adam::new(n, lr, b1, b2, cfg.adam_eps))
         };
-        let global = GlobalAgent {
+        GlobalAgent {
             actor_opt: adam(actor.len(), cfg.actor_lr),
             critic_opt: adam(critic.len(), cfg.critic_lr),
             params: AgentParams {
@@ -95,23 +91,10 @@ pub fn initial_state(cfg: &TrainConfig, spec: &EnvSpec) -> TrainState {
                 critic,
                 obs_norm: obs_norm.clone(),
             },
-        };
-        Agent { name, nets, global }
+        }
     };
-    let mut agents = vec![agent(PROTAGONIST, AgentNets::protagonist(cfg, spec))];
-    for i in 0..population(cfg) {
-        agents.push(agent(adversary_name(i), AgentNets::adversary(cfg, spec)));
-    }
-    TrainState {
-        agents,
-        next_episode: 0,
-        global_steps: 0,
-        moving_average: None,
-        difficulty: is_adaptive(cfg).then_some(cfg.difficulty_start),
-        wall_seconds: 0.0,
-        plan: None,
-        reward_stats: cfg.normalize_reward.then(|| RunningMeanStd::new(1)),
-    }
+    let reward_stats = cfg.normalize_reward.then(|| RunningMeanStd::new(1));
+    super::fresh_state(cfg, spec, global, reward_stats)
 }
 
 /// What the ledger's snapshots read: the global agents, and the reward scaler's statistics as

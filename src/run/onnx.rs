@@ -207,16 +207,7 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
         // (ActionBox::to_env; tanh keeps it inside [-1, 1], so no clip is needed).
         Some(boxed) => {
             let m = b.op("Mul", &[&t, &bound_c], "mu.policy");
-            let one = b.constant("box.one", &[], &[1.0]);
-            let half: Vec<f32> = (0..dim)
-                .map(|i| (0.5 * (boxed.high[i] - boxed.low[i])) as f32)
-                .collect();
-            let low: Vec<f32> = boxed.low.iter().map(|&v| v as f32).collect();
-            let half = b.constant("box.half_range", &[dim], &half);
-            let low_c = b.constant("box.low", &[dim], &low);
-            let shifted = b.op("Add", &[&m, &one], "mu.shifted");
-            let scaled = b.op("Mul", &[&shifted, &half], "mu.scaled");
-            b.op("Add", &[&scaled, &low_c], mu_out);
+            onto_box(&mut b, &m, boxed, mu_out);
             format!(
                 "mean action: low + (tanh(.) + 1) / 2 * (high - low), on the box [{}] to [{}]",
                 ActionBox::join(&boxed.low),
@@ -240,6 +231,22 @@ pub fn protagonist_model(policy: &PolicyFile, heads: Heads) -> Result<Vec<u8>> {
         ));
     }
     finish_model(policy, heads, b, outputs)
+}
+
+/// `low + (m + 1) / 2 · (high − low)`: the policy's action `m` in [-1, 1] onto the asymmetric
+/// box, as `ActionBox::to_env` plays it, into the node `out`.
+fn onto_box(b: &mut Builder, m: &str, boxed: &ActionBox, out: &str) {
+    let dim = boxed.dim();
+    let one = b.constant("box.one", &[], &[1.0]);
+    let half: Vec<f32> = (0..dim)
+        .map(|i| (0.5 * (boxed.high[i] - boxed.low[i])) as f32)
+        .collect();
+    let low: Vec<f32> = boxed.low.iter().map(|&v| v as f32).collect();
+    let half = b.constant("box.half_range", &[dim], &half);
+    let low_c = b.constant("box.low", &[dim], &low);
+    let shifted = b.op("Add", &[m, &one], "mu.shifted");
+    let scaled = b.op("Mul", &[&shifted, &half], "mu.scaled");
+    b.op("Add", &[&scaled, &low_c], out);
 }
 
 /// The hidden layers of `policy`'s protagonist actor from the node `h`; returns the last.
@@ -282,16 +289,7 @@ fn linear_model(policy: &PolicyFile, heads: Heads, mut b: Builder, h: String) ->
                 }
                 Some(boxed) => {
                     let m = b.op("Clip", &[&z_mu, &lo, &hi], "mu.policy");
-                    let one = b.constant("box.one", &[], &[1.0]);
-                    let half: Vec<f32> = (0..dim)
-                        .map(|i| (0.5 * (boxed.high[i] - boxed.low[i])) as f32)
-                        .collect();
-                    let low: Vec<f32> = boxed.low.iter().map(|&v| v as f32).collect();
-                    let half = b.constant("box.half_range", &[dim], &half);
-                    let low_c = b.constant("box.low", &[dim], &low);
-                    let shifted = b.op("Add", &[&m, &one], "mu.shifted");
-                    let scaled = b.op("Mul", &[&shifted, &half], "mu.scaled");
-                    b.op("Add", &[&scaled, &low_c], ACTION);
+                    onto_box(&mut b, &m, boxed, ACTION);
                     format!(
                         "mean action clipped to [-1, 1] and mapped onto the box [{}] to [{}]",
                         ActionBox::join(&boxed.low),
